@@ -1,0 +1,197 @@
+"""TOML configuration -> validated, typed settings.
+
+One file describes a whole set-up: the nominal plant the controller is designed on, the
+controller and its limits, the rig models the simulator plays, the scenario, the bus and the
+service. Every section is a dataclass; every number has an allowed range; a bad value is
+reported as `file: [section] field = value: reason` so a rig engineer can act on it.
+Sections left out take their defaults, which are the values of parameters.md.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from .control.controller import CONTROLLER_STRATEGIES, ControllerSettings
+from .control.model import PlantParams
+from .control.safety import Limits
+from .control.sdc import H2Weights, NoiseModel
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased for the person editing the file."""
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    rate: float = 1000.0  # Hz
+    resolution: float = 1e-5  # m per count
+    noise: float = 2e-6  # m rms
+
+
+@dataclass(frozen=True)
+class ActuatorSpec:
+    latch_delay: float = 0.002  # s from the crank trigger to the latch instant
+    latch_window: float = 0.005  # s after the trigger in which a command is still taken
+    command_timeout: float = 0.2  # s without a latched command -> zero force
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    force_before: float = -3.0  # N
+    force_after: float = 3.0  # N
+    t_step: float = 2.0  # s
+    ramp: float = 0.1  # s, raised-cosine change
+    duration: float = 6.0  # s
+    case: int = 3  # fluctuation case of parameters.md
+    seed: int = 0
+    demand_rate: float = 100.0  # Hz of DriverDemand frames
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    interface: str = "udp_multicast"  # socketcan | udp_multicast | virtual
+    channel: str = "239.74.163.2"
+    bitrate: int = 500000
+    record: str = ""  # python-can log file (.blf, .asc, .log); empty: none
+    dbc: str = ""  # empty: the DBC shipped in configs/
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    log_level: str = "INFO"
+    status_every: int = 1  # periods between ControllerStatus frames
+    realtime_priority: int = 0  # SCHED_FIFO priority; 0: do not ask
+    cpu: int = -1  # CPU to pin the loop to; -1: do not pin
+    lock_memory: bool = False
+    freeze_gc: bool = True
+
+
+@dataclass(frozen=True)
+class Config:
+    path: str = "<defaults>"
+    plant: PlantParams = field(default_factory=PlantParams)
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    encoder: EncoderSpec = field(default_factory=EncoderSpec)
+    actuator: ActuatorSpec = field(default_factory=ActuatorSpec)
+    scenario: ScenarioSpec = field(default_factory=ScenarioSpec)
+    bus: BusSpec = field(default_factory=BusSpec)
+    service: ServiceSpec = field(default_factory=ServiceSpec)
+
+
+_NOISE = {"body_force": (0.0, 1e6, "N^2 s"), "engine_force": (1e-9, 1e6, "N^2 s"), "encoder": (1e-16, 1e-2, "m^2")}
+# (section, field) -> (low, high, unit) or a tuple of allowed strings. Ranges are closed.
+RULES: dict[str, dict[str, tuple]] = {
+    "plant": {
+        "M_B": (1e-3, 1e4, "kg"), "m_G": (1e-4, 1e3, "kg"), "M_E": (1e-3, 1e4, "kg"),
+        "K_B": (1e-3, 1e8, "N/m"), "K_D": (1e-3, 1e8, "N/m"), "K_G": (1e-3, 1e9, "N/m"),
+        "C_B": (0.0, 1e6, "N s/m"), "C_D": (0.0, 1e6, "N s/m"), "C_G": (0.0, 1e6, "N s/m"),
+        "C_E": (0.0, 1e6, "N s/m"), "delta": (0.0, 0.1, "m"),
+    },
+    "controller": {
+        "period": (0.002, 0.2, "s"), "predict_step": (1e-4, 0.01, "s"),
+        "strategy": CONTROLLER_STRATEGIES, "v_max": (1e-4, 10.0, "m/s"),
+        "reference_frequency": (0.05, 20.0, "Hz"),
+    },
+    "weights": {"q_xb": (0.0, 1e14, ""), "q_vb": (0.0, 1e14, ""), "r_u": (1e-9, 1e9, "")},
+    "noise": _NOISE,  # the H2 design's
+    "estimator": _NOISE,  # the predictor's Kalman filter's
+    "limits": {
+        "u_min": (-1e4, 0.0, "N"), "u_max": (0.0, 1e4, "N"), "slew": (1e-3, 1e4, "N per update"),
+        "encoder_timeout": (0.002, 5.0, "s"), "demand_timeout": (0.01, 10.0, "s"),
+        "demand_ramp": (1e-3, 1e5, "N/s"),
+    },
+    "encoder": {"rate": (10.0, 10000.0, "Hz"), "resolution": (0.0, 1e-2, "m"), "noise": (0.0, 1e-2, "m")},
+    "actuator": {"latch_delay": (0.0, 0.02, "s"), "latch_window": (1e-4, 0.05, "s"),
+                 "command_timeout": (0.01, 10.0, "s")},
+    "scenario": {
+        "force_before": (-1e3, 1e3, "N"), "force_after": (-1e3, 1e3, "N"), "t_step": (0.0, 3600.0, "s"),
+        "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 4, ""),
+        "seed": (0, 2**32 - 1, ""), "demand_rate": (1.0, 1000.0, "Hz"),
+    },
+    "bus": {"interface": ("socketcan", "udp_multicast", "virtual"), "channel": None,
+            "bitrate": (10000, 1000000, "bit/s"), "record": None, "dbc": None},
+    "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
+                "realtime_priority": (0, 99, ""), "cpu": (-1, 1023, ""), "lock_memory": None,
+                "freeze_gc": None},
+}
+
+
+def _field_value(where: str, name: str, value: Any, default: Any, rule) -> Any:
+    kind = type(default)
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} {name} = {value!r}: must be true or false")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} {name} = {value!r}: must be a string")
+        if rule is not None and value not in rule:
+            raise ConfigError(f"{where} {name} = {value!r}: must be one of {', '.join(rule)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not isinstance(value, int)):
+        raise ConfigError(f"{where} {name} = {value!r}: must be {'an integer' if kind is int else 'a number'}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} {name} = {value!r}: must be finite")
+    lo, hi, unit = rule
+    if not lo <= value <= hi:
+        raise ConfigError(f"{where} {name} = {value!r}: allowed range [{lo:g}, {hi:g}]{' ' + unit if unit else ''}")
+    return kind(value)
+
+
+def _section(path: str, name: str, table: Any, default):
+    where = f"{path}: [{name}]"
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table")
+    known = {f.name for f in fields(default)} & set(RULES[name])
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ConfigError(f"{where} {unknown[0]}: unknown field; known: {', '.join(sorted(known))}")
+    values = {k: _field_value(where, k, v, getattr(default, k), RULES[name][k]) for k, v in table.items()}
+    return replace(default, **values)
+
+
+def _cross_checks(cfg: Config) -> None:
+    c, lim, act = cfg.controller, cfg.controller.limits, cfg.actuator
+    p = cfg.path
+    if c.predict_step > c.period:
+        raise ConfigError(f"{p}: [controller] predict_step = {c.predict_step!r}: must not exceed period = {c.period!r}")
+    if lim.u_min >= lim.u_max:
+        raise ConfigError(f"{p}: [limits] u_min = {lim.u_min!r}: must be below u_max = {lim.u_max!r}")
+    if act.latch_delay >= act.latch_window:
+        raise ConfigError(f"{p}: [actuator] latch_delay = {act.latch_delay!r}: must be below latch_window = "
+                          f"{act.latch_window!r}, or no command could ever be latched")
+    if lim.encoder_timeout * cfg.encoder.rate < 2:
+        raise ConfigError(f"{p}: [limits] encoder_timeout = {lim.encoder_timeout!r}: must span at least two "
+                          f"encoder samples at [encoder] rate = {cfg.encoder.rate!r}")
+
+
+def from_dict(data: dict, path: str = "<dict>") -> Config:
+    base = Config(path=path)
+    sections = set(RULES)
+    unknown = sorted(set(data) - sections)
+    if unknown:
+        raise ConfigError(f"{path}: [{unknown[0]}]: unknown section; known: {', '.join(sorted(sections))}")
+    get = lambda name, default: _section(path, name, data[name], default) if name in data else default
+    controller = get("controller", base.controller)
+    controller = replace(controller, weights=get("weights", controller.weights), noise=get("noise", controller.noise),
+                         estimator=get("estimator", controller.estimator), limits=get("limits", controller.limits))
+    cfg = Config(path=path, plant=get("plant", base.plant), controller=controller, encoder=get("encoder", base.encoder),
+                 actuator=get("actuator", base.actuator), scenario=get("scenario", base.scenario),
+                 bus=get("bus", base.bus), service=get("service", base.service))
+    _cross_checks(cfg)
+    return cfg
+
+
+def load(path: str | Path) -> Config:
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return from_dict(data, path)

@@ -1,0 +1,77 @@
+"""Switched Kalman filter on the absolute plant state, fed by body-encoder samples.
+
+The predictor needs the true state including the gear play d = X_E - x_G, which the
+SDC's own deviation estimate does not carry; so this filter runs the full switched model
+(region from the estimated d at each step, backlash offset as a known input) at the
+encoder rate. Discretisations are exact and cached per (mode, interval), so the hot path
+does no matrix exponential once the encoder rate is steady.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from .model import OUTPUT, XE, XG, VB, N_STATES, PlantParams, backlash_offset, equilibrium, input_matrix, noise_matrix, region, system_matrix, zoh
+from .sdc import NoiseModel, noise_integral
+
+# Intervals are rounded to this before the cache lookup: bus timestamps jitter by microseconds.
+_DT_QUANTUM = 1e-5
+# Initial uncertainty: positions to a few backlash widths, velocities to a few cm/s.
+_P0 = np.diag([1e-8, 1e-5, 1e-5, 1e-4, 1e-3, 1e-3])
+
+
+class SwitchedKalman:
+    def __init__(self, p: PlantParams, noise: NoiseModel):
+        self.p = p
+        self.noise = noise
+        self._b = input_matrix(p)
+        self._offset = {reg: backlash_offset(p, reg) for reg in (-1, 0, 1)}
+        self._a = {sw: system_matrix(p, sw) for sw in (0, 1)}
+        self._g = noise_matrix(p)
+        self._discrete = lru_cache(maxsize=512)(self._discretise)
+        self.kf = KalmanFilter(dim_x=N_STATES, dim_z=1, dim_u=2)
+        self.kf.H = OUTPUT.copy()
+        self.kf.R = np.array([[noise.encoder]])
+        self.t: float | None = None
+
+    def _discretise(self, sw: int, n_quanta: int):
+        dt = n_quanta * _DT_QUANTUM
+        phi, gam = zoh(self._a[sw], self._b, dt)
+        q = noise_integral(self._a[sw], self._g, self.noise.intensity, dt)
+        return phi, gam, q
+
+    @property
+    def initialised(self) -> bool:
+        return self.t is not None
+
+    def reset(self, t: float, x_b: float, force: float) -> None:
+        """Start from the static state for the present force, shifted onto the measurement."""
+        x0 = equilibrium(self.p, force)
+        x0[:3] += x_b - x0[0]
+        self.kf.x = x0
+        self.kf.P = _P0.copy()
+        self.t = t
+
+    def invalidate(self) -> None:
+        self.t = None
+
+    def step(self, t: float, x_b: float, u: float) -> None:
+        """Propagate to t with the applied force u held, then correct with the sample."""
+        n = int(round((t - self.t) / _DT_QUANTUM))
+        if n > 0:
+            x = self.kf.x
+            reg = region(x[XE] - x[XG], self.p.delta)
+            phi, gam, q = self._discrete(int(reg != 0), n)
+            self.kf.predict(u=np.array([u, self._offset[reg]]), B=gam, F=phi, Q=q)
+        self.kf.update(np.array([x_b]))
+        self.t = t
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x
+
+    @property
+    def body_speed(self) -> float:
+        return float(self.kf.x[VB])

@@ -1,0 +1,58 @@
+"""Crank-event instants of the fluctuation cases (parameters.md): when the actuator may update.
+
+Cases 3 and 4 are seeded generators, so a comparison of methods on the same seed is paired.
+Each event also carries what an engine ECU would put in its CrankTrigger: the engine speed
+implied by the interval (two firing events per revolution) and the crank angle.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+T_MIN, T_MAX = 0.028, 0.050
+EVENTS_PER_REV = 2  # four-stroke, four cylinders: a firing event every 180 deg
+CASES = (1, 2, 3, 4)
+
+
+def _accumulate(duration: float, interval) -> np.ndarray:
+    t, out = 0.0, []
+    n = 0
+    while t < duration:
+        out.append(t)
+        t += interval(t, n)
+        n += 1
+    return np.array(out)
+
+
+def crank_events(case: int, duration: float, seed: int = 0) -> np.ndarray:
+    """Instants (s) from 0 of the actuator's update opportunities."""
+    if case == 1:
+        return _accumulate(duration, lambda t, n: 0.039 + 0.011 * math.sin(2 * math.pi * t / 1.7))
+    if case == 2:
+        return _accumulate(duration, lambda t, n: T_MAX - (T_MAX - T_MIN) * min(t / duration, 1.0))
+    rng = np.random.default_rng(seed)
+    if case == 3:
+        return _accumulate(duration, lambda t, n: rng.uniform(T_MIN, T_MAX))
+    if case == 4:
+        state = {"T": rng.uniform(T_MIN, T_MAX)}
+
+        def walk(t, n):
+            if n:
+                x = state["T"] + rng.normal(0.0, 0.003)
+                while not T_MIN <= x <= T_MAX:  # reflect at the bounds
+                    x = 2 * T_MIN - x if x < T_MIN else 2 * T_MAX - x
+                state["T"] = x
+            return state["T"]
+
+        return _accumulate(duration, walk)
+    raise ValueError(f"unknown fluctuation case {case}; one of {CASES}")
+
+
+def engine_speed_rpm(interval: float) -> float:
+    return 60.0 / (EVENTS_PER_REV * interval)
+
+
+def crank_angles(events: np.ndarray) -> np.ndarray:
+    """Crank angle (deg, mod 720) at each event: 360 / EVENTS_PER_REV per event."""
+    return (np.arange(len(events)) * (360.0 / EVENTS_PER_REV)) % 720.0
