@@ -102,7 +102,7 @@ class Controller:
         stale = not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout)
         if stale or not self.estimator.initialised:
             # first sample, or back after a dropout: the old estimate means nothing now
-            self.estimator.reset(t, x_b, self.applied_force(t))
+            self.estimator.reset(t, x_b)
             self.sdc.reset()
             self._tick_valid = False
         else:

@@ -46,10 +46,11 @@ class SwitchedKalman:
     def initialised(self) -> bool:
         return self.t is not None
 
-    def reset(self, t: float, x_b: float, force: float) -> None:
-        """Start from the static state for the present force, shifted onto the measurement."""
-        x0 = equilibrium(self.p, force)
-        x0[:3] += x_b - x0[0]
+    def reset(self, t: float, x_b: float) -> None:
+        """Start from the static state that holds the body where it is measured: the body
+        spring carries the whole force at rest, so F = K_B X_B (and its sign says on which
+        side of the backlash the gear rests)."""
+        x0 = equilibrium(self.p, self.p.K_B * x_b)
         self.kf.x = x0
         self.kf.P = _P0.copy()
         self.t = t

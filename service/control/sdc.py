@@ -110,9 +110,9 @@ class SampledH2:
         bottom = np.hstack([self.b_c @ c, self.a_c])
         return np.vstack([top, bottom])
 
-    def continuous_equivalent(self, poles: np.ndarray) -> list[tuple[float, float]]:
-        """Discrete poles z as (Hz, damping ratio) of s = log(z)/h, slowest first."""
-        return sorted(hz_zeta(complex(np.log(complex(z)) / self.h)) for z in poles if abs(z) > 0)
+    def continuous_equivalent(self, poles: np.ndarray) -> list[tuple[float, float, float]]:
+        """Discrete poles z as (Hz, damping ratio) of s = log(z)/h, and |z|; slowest first."""
+        return sorted((*hz_zeta(complex(np.log(complex(z)) / self.h)), float(abs(z))) for z in poles if abs(z) > 0)
 
 
 def lqr_gain(a_d, b_d, q_d, n_d, r_d) -> np.ndarray:

@@ -1,0 +1,121 @@
+"""`ptdamp` and its subcommands.
+
+Each subcommand imports what it needs when it runs: the daemon must not carry the study,
+the simulator or matplotlib in its memory.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import configs
+
+from .config import ConfigError, load
+
+
+def _csv(kind):
+    return lambda text: [kind(x) for x in text.split(",") if x]
+
+
+def _config(args) -> "Config":  # noqa: F821
+    return load(args.config)
+
+
+def cmd_check_config(args) -> int:
+    cfg = load(args.file)
+    print(f"{cfg.path}: ok (strategy {cfg.controller.strategy}, period {cfg.controller.period * 1e3:g} ms, "
+          f"bus {cfg.bus.interface}:{cfg.bus.channel})")
+    return 0
+
+
+def cmd_design(args) -> int:
+    from . import design_report
+
+    rep = design_report.report(_config(args))
+    print(design_report.dumps(rep) if args.json else design_report.text(rep))
+    return 0
+
+
+def cmd_study(args) -> int:
+    from sim import figures, study
+    from sim.closed_loop import METHODS
+
+    cfg = _config(args)
+    if args.quick:
+        cases, seeds, periods, plants = args.cases or [1, 2, 3, 4], args.seeds or 2, args.periods or [30.0], \
+            args.plants or ["nominal"]
+    else:
+        cases, seeds, periods, plants = args.cases or [1, 2, 3, 4], args.seeds or 8, args.periods or [30.0, 40.0], \
+            args.plants or list(study.PLANTS)
+    methods = args.strategies or list(METHODS)
+    for name, allowed, given in (("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
+                                 ("--cases", (1, 2, 3, 4), cases)):
+        bad = [g for g in given if g not in allowed]
+        if bad:
+            raise SystemExit(f"ptdamp study: {name}: unknown {bad}; allowed: {', '.join(map(str, allowed))}")
+    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods)
+    print(f"study: {len(run_specs)} runs ({len(methods)} methods, cases {cases}, {seeds} seeds for cases 3-4, "
+          f"periods {periods} ms, plants {plants})", flush=True)
+    rows = study.run_study(cfg, run_specs, workers=args.workers)
+    out = Path(args.out)
+    js, md = study.write(rows, out)
+    print(f"wrote {js} and {md}")
+    if not args.no_figures:
+        spec_case, spec_seed, period = cfg.scenario.case, cfg.scenario.seed, periods[0] / 1e3
+        runs = {m: study.run_one(cfg, study.RunSpec(m, spec_case, spec_seed, period, "nominal"), record=True)
+                for m in methods}
+        series = [figures.Series.from_run(m, r) for m, r in runs.items()]
+        tag = f"case {spec_case}, seed {spec_seed}, h = {period * 1e3:g} ms"
+        paths = [figures.response(series, out / "response.png", f"tip-in, {tag}"),
+                 figures.compensation_map(out / "compensation_map.png")]
+        if "six_rule" in runs:
+            s6 = figures.Series.from_run("six_rule", runs["six_rule"])
+            paths += [figures.rule_weights(s6, out / "rule_weights.png", f"six_rule degrees of match, {tag}"),
+                      figures.commands(s6, out / "commands_six_rule.png", f"six_rule commands, {tag}")]
+        print("figures: " + ", ".join(str(p) for p in paths))
+    print()
+    print(md.read_text().split("\n## ")[1].join(["## ", ""]) if "\n## " in md.read_text() else md.read_text())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ptdamp", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    default_cfg = str(configs.path("rig.toml"))
+
+    p = sub.add_parser("check-config", help="validate a configuration file")
+    p.add_argument("file")
+    p.set_defaults(func=cmd_check_config)
+
+    p = sub.add_parser("design", help="print the SDC gains and poles at the configured period")
+    p.add_argument("--config", default=default_cfg)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
+    p.add_argument("--config", default=default_cfg)
+    p.add_argument("--cases", type=_csv(int), help="e.g. 1,2,3,4")
+    p.add_argument("--seeds", type=int, help="seeds per random case (3, 4); default 8, quick 2")
+    p.add_argument("--periods", type=_csv(float), help="SDC periods in ms, e.g. 30,40")
+    p.add_argument("--plants", type=_csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
+    p.add_argument("--strategies", type=_csv(str), help="methods to compare (default all)")
+    p.add_argument("--out", default="out/study")
+    p.add_argument("--workers", type=int, help="processes (default: all cores)")
+    p.add_argument("--quick", action="store_true", help="2 seeds, 30 ms, nominal plant")
+    p.add_argument("--no-figures", action="store_true")
+    p.set_defaults(func=cmd_study)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"ptdamp: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""Figures of a run, like the paper's Fig. 8-10 and 14, and the compensation map.
+
+The plotting functions take plain series (time, body position, target, applied force, and
+per-update traces) so the same code draws an offline run and, later, a decoded bus log.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from service.control import compensation  # noqa: E402
+
+
+@dataclass
+class Series:
+    """What a figure needs of one run."""
+
+    label: str
+    t: np.ndarray  # 1 kHz samples
+    y: np.ndarray  # body position X_B
+    r: np.ndarray  # target
+    u: np.ndarray  # force the actuator held
+    t_upd: np.ndarray  # update (latch) instants
+    t_k: np.ndarray
+    u_k: np.ndarray
+    u_k1: np.ndarray
+    u_cmd: np.ndarray  # the command sent at the update
+    weights: np.ndarray  # (n_updates, 6)
+
+    @classmethod
+    def from_run(cls, label: str, run) -> "Series":
+        cmds = run.commands
+        arr = lambda f: np.array([f(c) for c in cmds])
+        return cls(label, run.t, run.y, run.r, run.u, arr(lambda c: c.t), arr(lambda c: c.trace.t_k),
+                   arr(lambda c: c.trace.u_k), arr(lambda c: c.trace.u_k1), arr(lambda c: c.u),
+                   np.array([c.trace.weights for c in cmds]).reshape(-1, 6))
+
+
+def response(series: list[Series], path: Path, title: str) -> Path:
+    """Body position against the target, and the applied force, per method (Fig. 8-9)."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    ax1.plot(series[0].t, series[0].r * 1e3, "k--", lw=1.5, label="target r")
+    for s in series:
+        ax1.plot(s.t, s.y * 1e3, lw=1, label=s.label)
+        ax2.step(s.t, s.u, where="post", lw=1, label=s.label)
+    ax1.set_ylabel("X_B (mm)")
+    ax2.set_ylabel("applied force (N)")
+    ax2.set_xlabel("t (s)")
+    ax1.legend(fontsize=8, ncol=2)
+    ax1.set_title(title)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def rule_weights(s: Series, path: Path, title: str) -> Path:
+    """Degrees of match w1..w6 at each update (Fig. 10)."""
+    fig, axes = plt.subplots(6, 1, figsize=(10, 8), sharex=True)
+    for i, ax in enumerate(axes):
+        ax.vlines(s.t_upd, 0, s.weights[:, i], lw=1)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel(f"w{i + 1}")
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("t (s)")
+    return _save(fig, path)
+
+
+def commands(s: Series, path: Path, title: str, window: tuple[float, float] = (1.95, 2.6)) -> Path:
+    """u(k), u(k+1), the compensated command and the applied force, enlarged (Fig. 14)."""
+    fig, ax = plt.subplots(figsize=(10, 5))
+    sel = (s.t_upd >= window[0]) & (s.t_upd <= window[1])
+    ax.step(s.t_k[sel], s.u_k[sel], where="post", color="tab:blue", label="u(k) (SDC)")
+    ax.step(s.t_k[sel], s.u_k1[sel], where="post", color="tab:cyan", label="u(k+1) (prediction)")
+    ax.plot(s.t_upd[sel], s.u_cmd[sel], "ko", ms=4, label="u(t*) command")
+    tsel = (s.t >= window[0]) & (s.t <= window[1])
+    ax.step(s.t[tsel], s.u[tsel], where="post", color="tab:red", lw=1, label="applied")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("force (N)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def compensation_map(path: Path) -> Path:
+    """Where each strategy puts u(t*) between u(k) (0) and u(k+1) (1) over s = t*/h."""
+    s = np.linspace(0, 1, 801)
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, f in compensation.STRATEGIES.items():
+        speeds = (0.0, 0.5, 1.0) if name == "six_rule" else (0.0,)
+        for v in speeds:
+            label = f"{name}" + (f" v={v}" if name == "six_rule" else "")
+            ax.plot(s, [f(0.0, 1.0, si, v) for si in s], lw=1.2, label=label)
+    ax.set_xlabel("s = t*/h")
+    ax.set_ylabel("fraction of the way from u(k) to u(k+1)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

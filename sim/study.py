@@ -1,0 +1,184 @@
+"""The offline study: every method on the same crank timings and encoder noise (paired),
+over cases, seeds, periods and robustness plants, run in parallel processes.
+
+A method's advantage is only reported with the spread of its paired differences, so a
+reader can tell a real difference from the luck of a seed.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from collections import defaultdict
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from statistics import mean, stdev
+
+from scipy import stats
+
+from service.config import Config
+
+from .closed_loop import METHODS, simulate
+from .timing import crank_events
+
+# parameters.md, "Robustness": the controller keeps the nominal values, the plant does not
+PLANTS: dict[str, dict[str, float]] = {
+    "nominal": {},
+    "M_B+20%": {"M_B": 1.2},
+    "K_D-20%": {"K_D": 0.8},
+    "delta_x2": {"delta": 2.0},
+    "all_three": {"M_B": 1.2, "K_D": 0.8, "delta": 2.0},
+}
+DETERMINISTIC_CASES = (1, 2)  # one realisation each; 3 and 4 are seeded generators
+BASELINE = "six_rule"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    method: str
+    case: int
+    seed: int
+    period: float
+    plant: str
+
+    @property
+    def group(self) -> tuple[float, str]:
+        return self.period, self.plant
+
+
+def specs(cases, seeds: int, periods, plants, methods, robust_period: float | None = None) -> list[RunSpec]:
+    """The nominal plant at every period; perturbed plants at `robust_period` (the first period)."""
+    robust_period = periods[0] if robust_period is None else robust_period
+    out = []
+    for plant in plants:
+        for period in periods if plant == "nominal" else (robust_period,):
+            for case in cases:
+                for seed in range(1 if case in DETERMINISTIC_CASES else seeds):
+                    out.extend(RunSpec(m, case, seed, period, plant) for m in methods)
+    return out
+
+
+def run_one(cfg: Config, spec: RunSpec, record: bool = False):
+    """One run of the study; the same encoder noise for every method of a (case, seed)."""
+    cfg = replace(cfg, controller=replace(cfg.controller, period=spec.period))
+    events = crank_events(spec.case, cfg.scenario.duration, spec.seed)
+    plant = cfg.plant.scaled(**PLANTS[spec.plant])
+    return simulate(cfg, spec.method, events, plant, noise_seed=1000 * spec.case + spec.seed, record=record)
+
+
+def _row(cfg: Config, spec: RunSpec) -> dict:
+    res = run_one(cfg, spec)
+    return {**asdict(spec), "e2": res.e2, "e2_late": res.e2_late, "updates": res.updates,
+            "missed": res.missed, "limited": res.limited}
+
+
+def _progress(done: int, total: int) -> None:
+    if sys.stderr.isatty():
+        width = 40
+        fill = int(width * done / total)
+        sys.stderr.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {done}/{total} runs")
+        if done == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_study(cfg: Config, run_specs: list[RunSpec], executor: Executor | None = None,
+              workers: int | None = None) -> list[dict]:
+    """All runs through an executor (a local process pool unless one is given)."""
+    own = executor is None
+    executor = executor or ProcessPoolExecutor(max_workers=workers or os.cpu_count())
+    try:
+        futures = [executor.submit(_row, cfg, s) for s in run_specs]
+        rows = []
+        for i, fut in enumerate(futures, 1):
+            rows.append(fut.result())
+            _progress(i, len(futures))
+        return rows
+    finally:
+        if own:
+            executor.shutdown()
+
+
+# --- statistics -------------------------------------------------------------------------
+
+def paired(rows: list[dict], method: str, baseline: str, metric: str = "e2"):
+    """(mean difference method - baseline, 95 % half-width or nan, n) over common (case, seed)."""
+    a = {(r["case"], r["seed"]): r[metric] for r in rows if r["method"] == method}
+    b = {(r["case"], r["seed"]): r[metric] for r in rows if r["method"] == baseline}
+    diffs = [a[k] - b[k] for k in sorted(a.keys() & b.keys())]
+    if not diffs:
+        return math.nan, math.nan, 0
+    if len(diffs) < 2:
+        return diffs[0], math.nan, 1
+    return mean(diffs), stats.t.ppf(0.975, len(diffs) - 1) * stdev(diffs) / math.sqrt(len(diffs)), len(diffs)
+
+
+def gap_closed(means: dict[str, float], method: str) -> float:
+    """Fraction of the none -> ideal_timing gap that `method` closes."""
+    gap = means["none"] - means["ideal_timing"]
+    return (means["none"] - means[method]) / gap if gap > 0 else math.nan
+
+
+def _fmt(x: float, digits: int = 4) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
+
+
+def summarise(rows: list[dict]) -> str:
+    """results.md: per (period, plant) the method x case means, paired differences and gap closed."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["period"], r["plant"])].append(r)
+    out = ["# Offline study", "",
+           "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
+           "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "
+           "encoder noise for each (case, seed). Paired differences are `method - six_rule` "
+           "(negative: better than six_rule) with a 95 % t-interval over the seeds; "
+           "cases 1 and 2 are single deterministic runs.", ""]
+    for (period, plant), grp in sorted(groups.items()):
+        methods = [m for m in METHODS if any(r["method"] == m for r in grp)]
+        cases = sorted({r["case"] for r in grp})
+        out += [f"## period {period * 1e3:.0f} ms, plant {plant}", ""]
+        for metric, title in (("e2", "||e||_2, whole run"), ("e2_late", "||e||_2, t >= 2.5 s")):
+            out += [f"### {title} (mean over seeds)", "",
+                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |",
+                    "|---|" + "---|" * len(cases)]
+            for m in methods:
+                vals = [mean(r[metric] for r in grp if r["method"] == m and r["case"] == c) for c in cases]
+                out.append(f"| {m} | " + " | ".join(_fmt(v) for v in vals) + " |")
+            out.append("")
+        if BASELINE in methods:
+            out += ["### paired difference against six_rule, whole run (mean ± 95 % half-width, n)", "",
+                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
+            for m in methods:
+                if m == BASELINE:
+                    continue
+                cells = []
+                for c in cases:
+                    d, hw, n = paired([r for r in grp if r["case"] == c], m, BASELINE)
+                    cells.append(f"{d:+.4f}" + ("" if math.isnan(hw) else f" ± {hw:.4f}") + f" (n={n})")
+                out.append(f"| {m} | " + " | ".join(cells) + " |")
+            out.append("")
+        if {"none", "ideal_timing"} <= set(methods):
+            out += ["### fraction of the none -> ideal_timing gap closed (from the means)", "",
+                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
+            for m in methods:
+                if m in ("none", "ideal_timing", "open_loop"):
+                    continue
+                cells = []
+                for c in cases:
+                    means = {k: mean(r["e2"] for r in grp if r["method"] == k and r["case"] == c)
+                             for k in ("none", "ideal_timing", m)}
+                    cells.append(f"{100 * gap_closed(means, m):.0f} %")
+                out.append(f"| {m} | " + " | ".join(cells) + " |")
+            out.append("")
+    return "\n".join(out)
+
+
+def write(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    js, md = out_dir / "results.json", out_dir / "results.md"
+    js.write_text(json.dumps(rows, indent=1))
+    md.write_text(summarise(rows))
+    return js, md

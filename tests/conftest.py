@@ -1,0 +1,15 @@
+"""Shared fixtures: the nominal plant and the default configuration."""
+import pytest
+
+from service.config import Config
+from service.control.model import PlantParams
+
+
+@pytest.fixture(scope="session")
+def plant() -> PlantParams:
+    return PlantParams()
+
+
+@pytest.fixture(scope="session")
+def cfg() -> Config:
+    return Config()

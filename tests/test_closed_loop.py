@@ -1,0 +1,45 @@
+"""Closed-loop results of the shipped controller on the simulated rig, with margins."""
+import pytest
+
+from sim.closed_loop import METHODS, simulate
+from sim.timing import crank_events
+
+CLOSED_LOOP = [m for m in METHODS if m != "open_loop"]
+
+
+@pytest.fixture(scope="module")
+def results(cfg):
+    out = {}
+    for case in (1, 2, 3, 4):
+        ev = crank_events(case, cfg.scenario.duration, 0)
+        out[case] = {m: simulate(cfg, m, ev, noise_seed=case) for m in METHODS}
+    return out
+
+
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+def test_ideal_timing_beats_no_compensation_by_20_percent(results, case):
+    r = results[case]
+    assert r["ideal_timing"].e2 < 0.8 * r["none"].e2
+
+
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+@pytest.mark.parametrize("method", CLOSED_LOOP)
+def test_every_closed_loop_method_beats_open_loop_by_20_percent(results, case, method):
+    r = results[case]
+    assert r[method].e2 < 0.8 * r["open_loop"].e2
+    # and the residual shuffle after the tip-in by far more
+    assert r[method].e2_late < 0.4 * r["open_loop"].e2_late
+
+
+@pytest.mark.parametrize("case", [1, 2, 3, 4])
+def test_every_update_is_latched_and_nothing_saturates(results, case, cfg):
+    n_events = len(crank_events(case, cfg.scenario.duration, 0))
+    for method, r in results[case].items():
+        if method != "ideal_timing":
+            assert r.updates in (n_events, n_events - 1)  # the last latch may fall past the end
+        assert r.missed == 0 and r.limited == 0
+
+
+def test_runs_are_reproducible(cfg):
+    ev = crank_events(3, cfg.scenario.duration, 4)
+    assert simulate(cfg, "six_rule", ev, noise_seed=9).e2 == simulate(cfg, "six_rule", ev, noise_seed=9).e2

@@ -1,0 +1,57 @@
+"""Configuration: the shipped file is the documented defaults; bad values are named."""
+import subprocess
+import sys
+
+import pytest
+
+import configs
+from service.config import Config, ConfigError, from_dict, load
+
+
+def test_shipped_rig_config_is_the_defaults():
+    cfg = load(configs.path("rig.toml"))
+    assert cfg == Config(path=cfg.path)
+
+
+@pytest.mark.parametrize("data,needle", [
+    ({"plant": {"M_B": -1.0}}, "[plant] M_B = -1.0: allowed range [0.001, 10000] kg"),
+    ({"controller": {"strategy": "magic"}}, "[controller] strategy = 'magic': must be one of"),
+    ({"controller": {"period": "fast"}}, "[controller] period = 'fast': must be a number"),
+    ({"controller": {"perod": 0.03}}, "[controller] perod: unknown field"),
+    ({"plants": {}}, "[plants]: unknown section"),
+    ({"scenario": {"case": 2.5}}, "[scenario] case = 2.5: must be an integer"),
+    ({"scenario": {"case": 7}}, "[scenario] case = 7: allowed range [1, 4]"),
+    ({"limits": {"u_min": 5.0}}, "[limits] u_min = 5.0: allowed range"),
+    ({"weights": {"q_xb": float("nan")}}, "[weights] q_xb = nan: must be finite"),
+    ({"controller": {"period": 0.003, "predict_step": 0.005}}, "predict_step = 0.005: must not exceed period"),
+    ({"actuator": {"latch_delay": 0.01, "latch_window": 0.005}}, "latch_delay = 0.01: must be below latch_window"),
+    ({"service": {"lock_memory": 1}}, "[service] lock_memory = 1: must be true or false"),
+    ({"bus": {"interface": "serial"}}, "[bus] interface = 'serial': must be one of"),
+])
+def test_bad_values_name_file_field_and_range(data, needle):
+    with pytest.raises(ConfigError) as exc:
+        from_dict(data, "rig.toml")
+    assert str(exc.value).startswith("rig.toml: ")
+    assert needle in str(exc.value)
+
+
+def test_sections_override_only_what_they_name():
+    cfg = from_dict({"weights": {"q_xb": 2e7}, "estimator": {"encoder": 1e-10}})
+    assert cfg.controller.weights.q_xb == 2e7 and cfg.controller.weights.r_u == 1.0
+    assert cfg.controller.estimator.encoder == 1e-10 and cfg.controller.noise.encoder == 1e-9
+
+
+def test_check_config_command(tmp_path):
+    good, bad, broken = tmp_path / "good.toml", tmp_path / "bad.toml", tmp_path / "broken.toml"
+    good.write_text("[controller]\nperiod = 0.04\n")
+    bad.write_text("[controller]\nv_max = -1\n")
+    broken.write_text("[controller\n")
+    run = lambda f: subprocess.run([sys.executable, "-m", "service.cli", "check-config", str(f)],
+                                   capture_output=True, text=True)
+    assert run(good).returncode == 0
+    r = run(bad)
+    assert r.returncode == 1 and f"{bad}: [controller] v_max = -1: allowed range" in r.stderr
+    r = run(broken)
+    assert r.returncode == 1 and "not valid TOML" in r.stderr
+    r = run(tmp_path / "missing.toml")
+    assert r.returncode == 1 and "no such file" in r.stderr

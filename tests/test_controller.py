@@ -1,0 +1,107 @@
+"""The Controller driven by calls only: modes, timeouts, limits and its trace."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from service.control.controller import Controller, ControllerSettings
+from service.control.safety import Fault, Limits, Mode, effective_demand, limit
+
+
+def feed(ctrl, t0, t1, x_b=-0.02, force=-3.0, h=0.03, encoder=True, demand=True):
+    """1 kHz encoder, 100 Hz demand and SDC ticks from t0 to t1 (ms grid)."""
+    last = None
+    for i in range(int(round(t0 * 1000)), int(round(t1 * 1000))):
+        t = i / 1000
+        if encoder:
+            ctrl.encoder(t, x_b)
+        if demand and i % 10 == 0:
+            ctrl.demand(t, force)
+        if i % int(round(h * 1000)) == 0:
+            last = ctrl.tick(t)
+    return last
+
+
+@pytest.fixture
+def ctrl(plant):
+    return Controller(plant, ControllerSettings())
+
+
+def test_at_rest_on_target_commands_the_demand(ctrl):
+    feed(ctrl, 0.0, 0.5)
+    cmd = ctrl.update(0.512)
+    assert cmd.mode is Mode.ACTIVE and cmd.faults == Fault.NONE
+    assert cmd.u == pytest.approx(-3.0, abs=0.05)
+    assert 0 <= cmd.trace.s <= 1 and cmd.trace.t_k == pytest.approx(0.48)
+    assert cmd.trace.t_star == pytest.approx(0.032)
+
+
+def test_encoder_timeout_falls_back_and_recovers_with_a_fresh_estimate(ctrl):
+    feed(ctrl, 0.0, 0.3)
+    feed(ctrl, 0.3, 0.4, encoder=False)  # encoder silent for 100 ms, timeout 20 ms
+    cmd = ctrl.update(0.395)
+    assert cmd.mode is Mode.FALLBACK and cmd.faults & Fault.ENCODER_TIMEOUT
+    assert cmd.u == pytest.approx(-3.0)  # demand feed-forward only
+    # the stream resumes with the body elsewhere: the estimate starts from there
+    ctrl.encoder(0.4, -0.015)
+    assert ctrl.estimator.x[0] == pytest.approx(-0.015)
+    feed(ctrl, 0.401, 0.5, x_b=-0.015)
+    cmd = ctrl.update(0.49)
+    assert cmd.mode is Mode.ACTIVE and not cmd.faults & Fault.ENCODER_TIMEOUT
+
+
+def test_demand_timeout_ramps_to_zero(ctrl):
+    feed(ctrl, 0.0, 0.3)
+    feed(ctrl, 0.3, 0.6, demand=False)
+    lim = ctrl.settings.limits
+    # last demand at 0.29 s; ramp starts at 0.39 s at 20 N/s
+    assert ctrl.demand_at(0.39) == pytest.approx(-3.0)
+    assert ctrl.demand_at(0.49) == pytest.approx(-3.0 + lim.demand_ramp * 0.1)
+    assert ctrl.demand_at(5.0) == 0.0
+    assert ctrl.faults(0.5) & Fault.DEMAND_TIMEOUT
+
+
+def test_open_loop_sends_the_demand(plant):
+    c = Controller(plant, ControllerSettings(strategy="open_loop"))
+    feed(c, 0.0, 0.2, x_b=-0.018)  # off target: feedback would act, open loop must not
+    assert c.update(0.19).u == -3.0
+
+
+def test_commands_are_slew_limited_and_clamped(plant):
+    settings = ControllerSettings(limits=Limits(u_min=-4.0, u_max=4.0, slew=0.5))
+    c = Controller(plant, settings)
+    feed(c, 0.0, 0.2)
+    c.update(0.19)
+    feed(c, 0.2, 0.3, x_b=-0.01)  # 10 mm off target: a big feedback command
+    cmd = c.update(0.29)
+    assert cmd.faults & Fault.SLEW_LIMITED
+    assert abs(cmd.u - (-3.0)) <= 0.5 + 1e-9
+    us = [c.update(0.29 + 0.001 * i).u for i in range(1, 40)]
+    assert all(-4.0 <= u <= 4.0 for u in us) and np.all(np.abs(np.diff(us)) <= 0.5 + 1e-9)
+
+
+def test_limit_and_effective_demand_functions():
+    lim = Limits(u_min=-1, u_max=1, slew=0.3, demand_timeout=0.1, demand_ramp=10)
+    assert limit(0.9, 0.8, lim) == (0.9, Fault.NONE)
+    assert limit(1.1, 0.9, lim) == (1.0, Fault.CLAMPED)
+    assert limit(2.0, 0.9, lim) == (1.0, Fault.CLAMPED | Fault.SLEW_LIMITED)
+    assert limit(-1.0, 0.5, lim) == (pytest.approx(0.2), Fault.SLEW_LIMITED)
+    assert effective_demand(3.0, None, 1.0, lim) == 0.0
+    assert effective_demand(-3.0, 0.0, 0.15, lim) == pytest.approx(-2.5)
+
+
+def test_stale_and_duplicate_samples_are_refused(ctrl):
+    assert ctrl.encoder(0.01, -0.02)
+    assert not ctrl.encoder(0.01, -0.02)
+    assert not ctrl.encoder(0.005, -0.02)
+
+
+def test_off_command(ctrl):
+    feed(ctrl, 0.0, 0.1)
+    cmd = ctrl.off(0.1)
+    assert cmd.mode is Mode.OFF and cmd.u == 0.0
+
+
+def test_unknown_strategy_is_refused(plant):
+    with pytest.raises(ValueError, match="unknown strategy"):
+        Controller(plant, replace(ControllerSettings(), strategy="ideal_timing"))
