@@ -74,8 +74,8 @@ def cmd_study(args) -> int:
             paths += [figures.rule_weights(s6, out / "rule_weights.png", f"six_rule degrees of match, {tag}"),
                       figures.commands(s6, out / "commands_six_rule.png", f"six_rule commands, {tag}")]
         print("figures: " + ", ".join(str(p) for p in paths))
-    print()
-    print(md.read_text().split("\n## ")[1].join(["## ", ""]) if "\n## " in md.read_text() else md.read_text())
+    sections = md.read_text().split("\n## ")
+    print("\n## " + "\n## ".join(sections[1:3]))  # the overview and the first group
     return 0
 
 

@@ -130,13 +130,15 @@ def summarise(rows: list[dict]) -> str:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["period"], r["plant"])].append(r)
+    order = lambda key: (key[1] != "nominal", key[0], list(PLANTS).index(key[1]) if key[1] in PLANTS else 99)
     out = ["# Offline study", "",
            "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
            "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "
            "encoder noise for each (case, seed). Paired differences are `method - six_rule` "
            "(negative: better than six_rule) with a 95 % t-interval over the seeds; "
            "cases 1 and 2 are single deterministic runs.", ""]
-    for (period, plant), grp in sorted(groups.items()):
+    out += overview(groups, order)
+    for (period, plant), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
         methods = [m for m in METHODS if any(r["method"] == m for r in grp)]
         cases = sorted({r["case"] for r in grp})
         out += [f"## period {period * 1e3:.0f} ms, plant {plant}", ""]
@@ -174,6 +176,26 @@ def summarise(rows: list[dict]) -> str:
                 out.append(f"| {m} | " + " | ".join(cells) + " |")
             out.append("")
     return "\n".join(out)
+
+
+def overview(groups: dict, order) -> list[str]:
+    """One line per (period, plant): each method's ||e||_2 averaged over the cases (each case
+    weighted once, its seeds averaged first), and six_rule's share of the gap closed."""
+    methods = [m for m in METHODS if any(r["method"] == m for g in groups.values() for r in g)]
+    head = "| period, plant | " + " | ".join(methods) + (" | six_rule gap closed |" if {
+        "none", "ideal_timing", "six_rule"} <= set(methods) else "")
+    lines = ["## Overview: ||e||_2 whole run, mean over cases", "", head,
+             "|---|" + "---|" * (head.count("|") - 2)]
+    for key in sorted(groups, key=order):
+        grp = groups[key]
+        cases = sorted({r["case"] for r in grp})
+        means = {m: mean(mean(r["e2"] for r in grp if r["method"] == m and r["case"] == c) for c in cases)
+                 for m in methods}
+        cells = [_fmt(means[m]) for m in methods]
+        if head.endswith("closed |"):
+            cells.append(f"{100 * gap_closed(means, 'six_rule'):.0f} %")
+        lines.append(f"| {key[0] * 1e3:.0f} ms, {key[1]} | " + " | ".join(cells) + " |")
+    return lines + [""]
 
 
 def write(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:

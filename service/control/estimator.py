@@ -34,6 +34,9 @@ class SwitchedKalman:
         self.kf = KalmanFilter(dim_x=N_STATES, dim_z=1, dim_u=2)
         self.kf.H = OUTPUT.copy()
         self.kf.R = np.array([[noise.encoder]])
+        # one measurement: the innovation covariance is 1x1 and its inverse a reciprocal
+        # (filterpy's documented hook; linalg.inv costs a third of the update here)
+        self.kf.inv = np.reciprocal
         self.t: float | None = None
 
     def _discretise(self, sw: int, n_quanta: int):

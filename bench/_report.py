@@ -1,0 +1,27 @@
+"""Benchmarks print their figures and write them to bench/results/NAME.json."""
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def percentiles(samples_s, unit=1e6) -> dict:
+    """p50 / p99 / p99.9 / max of samples in seconds, in microseconds."""
+    a = np.asarray(samples_s) * unit
+    return {"n": int(a.size), "p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
+            "p99_9_us": float(np.percentile(a, 99.9)), "max_us": float(a.max())}
+
+
+def write(name: str, figures: dict) -> Path:
+    RESULTS.mkdir(exist_ok=True)
+    figures = {"when": time.strftime("%Y-%m-%dT%H:%M:%S"), "machine": platform.node(),
+               "python": platform.python_version(), **figures}
+    path = RESULTS / f"{name}.json"
+    path.write_text(json.dumps(figures, indent=1))
+    print(json.dumps(figures, indent=1))
+    print(f"written to {path}")
+    return path

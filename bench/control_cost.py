@@ -1,0 +1,71 @@
+"""Cost of the control core: one 6 s closed-loop six_rule run, and each Controller call.
+
+    python bench/control_cost.py [--runs N]
+
+Target (issue 2): one run in <= 0.2 s of one core (30x real time). Per-call costs come
+from the same run with the Controller's methods timed one by one.
+"""
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import service  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
+from _report import percentiles, write  # noqa: E402
+
+from service.config import Config  # noqa: E402
+from service.control.controller import Controller  # noqa: E402
+from sim.closed_loop import simulate  # noqa: E402
+from sim.timing import crank_events  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=10)
+    args = ap.parse_args()
+    cfg = Config()
+    ev = crank_events(3, cfg.scenario.duration, 0)
+    simulate(cfg, "six_rule", ev)  # warm caches
+    cpu = []
+    for _ in range(args.runs):
+        t = time.process_time()
+        simulate(cfg, "six_rule", ev)
+        cpu.append(time.process_time() - t)
+
+    samples = {"encoder": [], "tick": [], "update": []}
+    originals = {name: getattr(Controller, name) for name in samples}
+
+    def timed(name):
+        fn = originals[name]
+
+        def wrapper(self, *a):
+            t0 = time.perf_counter()
+            out = fn(self, *a)
+            samples[name].append(time.perf_counter() - t0)
+            return out
+        return wrapper
+
+    for name in samples:
+        setattr(Controller, name, timed(name))
+    for seed in range(3):
+        simulate(cfg, "six_rule", crank_events(3, cfg.scenario.duration, seed))
+    for name, fn in originals.items():
+        setattr(Controller, name, fn)
+    # one SDC period of estimator work: the samples that arrive in it plus the tick
+    per_period = cfg.controller.period * cfg.encoder.rate
+    write("control_cost", {
+        "run_6s_six_rule_cpu_s": {"median": statistics.median(cpu), "min": min(cpu), "runs": args.runs},
+        "realtime_factor": cfg.scenario.duration / statistics.median(cpu),
+        "target_run_cpu_s": 0.2,
+        "encoder_sample (Kalman step)": percentiles(samples["encoder"]),
+        "tick (SDC + predictor)": percentiles(samples["tick"]),
+        "update (compensation + safety)": percentiles(samples["update"]),
+        "estimator+predictor+SDC per period, median us":
+            statistics.median(samples["encoder"]) * 1e6 * per_period + statistics.median(samples["tick"]) * 1e6,
+    })
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""python-can buses from the configuration, behind a port that survives a lost interface.
+
+The daemon and the simulator talk to a `BusPort`: it receives and sends plain
+(id, payload, timestamp) values, records both directions when asked, counts send errors,
+and when the interface vanishes it closes it and reopens it with exponential back-off,
+so the control loop keeps its cadence and its fallback while the bus is away.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import can
+
+log = logging.getLogger("ptdamp.bus")
+
+INTERFACES = ("socketcan", "udp_multicast", "virtual")
+RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: give it room
+
+
+def open_bus(interface: str, channel: str, filters: list[dict] | None = None, bitrate: int = 500000) -> can.BusABC:
+    if interface not in INTERFACES:
+        raise ValueError(f"unknown bus interface {interface!r}; one of {INTERFACES}")
+    kwargs: dict = {"interface": interface, "channel": channel, "can_filters": filters}
+    if interface == "virtual":
+        kwargs["receive_own_messages"] = False
+    bus = can.Bus(**kwargs)
+    if interface == "socketcan":
+        _raise_receive_buffer(bus)
+    return bus
+
+
+def _raise_receive_buffer(bus) -> None:
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
+        if opt is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+            return
+        except OSError:
+            continue
+
+
+class Recorder:
+    """A python-can log (.blf, .asc, .log, ...: by the file's suffix) of both directions."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self._writer = can.Logger(path)
+
+    def write(self, arbitration_id: int, data: bytes, t: float, rx: bool) -> None:
+        self._writer.on_message_received(can.Message(arbitration_id=arbitration_id, data=data, timestamp=t,
+                                                     is_extended_id=False, is_rx=rx))
+
+    def close(self) -> None:
+        self._writer.stop()
+
+
+@dataclass
+class PortStats:
+    sent: int = 0
+    received: int = 0
+    send_errors: int = 0
+    receive_errors: int = 0
+    reopens: int = 0
+    down_since: float | None = None
+    last_error: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+class BusPort:
+    BACKOFF_MIN, BACKOFF_MAX = 0.05, 2.0
+
+    def __init__(self, interface: str, channel: str, filters: list[dict] | None = None, bitrate: int = 500000,
+                 record: str = "", clock=time.monotonic):
+        self.interface, self.channel, self.filters, self.bitrate = interface, channel, filters, bitrate
+        self.clock = clock
+        self.stats = PortStats()
+        self.recorder = Recorder(record) if record else None
+        self._bus: can.BusABC | None = None
+        self._backoff = self.BACKOFF_MIN
+        self._next_try = 0.0
+
+    @property
+    def up(self) -> bool:
+        return self._bus is not None
+
+    def open(self) -> bool:
+        """Try to (re)open now; False if the interface is not there (counted, backed off)."""
+        try:
+            self._bus = open_bus(self.interface, self.channel, self.filters, self.bitrate)
+        except (OSError, can.CanError) as exc:
+            self._down(f"open: {exc}")
+            return False
+        if self.stats.down_since is not None:
+            self.stats.reopens += 1
+            log.warning("bus %s:%s back after %.2f s", self.interface, self.channel,
+                        self.clock() - self.stats.down_since)
+        self.stats.down_since = None
+        self._backoff = self.BACKOFF_MIN
+        return True
+
+    def _down(self, why: str) -> None:
+        if self._bus is not None:
+            try:
+                self._bus.shutdown()
+            except Exception:  # it is already broken; closing is best effort
+                pass
+            self._bus = None
+        now = self.clock()
+        if self.stats.down_since is None:
+            self.stats.down_since = now
+            log.error("bus %s:%s down: %s", self.interface, self.channel, why)
+        self.stats.last_error = why
+        self._next_try = now + self._backoff
+        self._backoff = min(self._backoff * 2, self.BACKOFF_MAX)
+
+    def _ensure(self) -> bool:
+        if self._bus is None and self.clock() >= self._next_try:
+            self.open()
+        return self._bus is not None
+
+    def recv(self, timeout: float):
+        """(id, payload, timestamp, is_extended) or None; never raises for a bus fault."""
+        if not self._ensure():
+            time.sleep(max(0.0, min(timeout, self._next_try - self.clock())))
+            return None
+        try:
+            msg = self._bus.recv(timeout=max(0.0, timeout))
+        except (OSError, can.CanError) as exc:
+            self.stats.receive_errors += 1
+            self._down(f"recv: {exc}")
+            return None
+        if msg is None or msg.is_error_frame or msg.is_remote_frame:
+            return None
+        self.stats.received += 1
+        data = bytes(msg.data)
+        if self.recorder:
+            self.recorder.write(msg.arbitration_id, data, msg.timestamp, rx=True)
+        return msg.arbitration_id, data, msg.timestamp, msg.is_extended_id
+
+    def send(self, arbitration_id: int, data: bytes, t: float | None = None) -> bool:
+        """Send one frame; a failure is counted and, if the interface is gone, it is reopened later."""
+        if not self._ensure():
+            self.stats.send_errors += 1
+            return False
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            self._bus.send(msg, timeout=0.005)
+        except can.CanOperationError as exc:
+            self.stats.send_errors += 1
+            self.stats.last_error = f"send: {exc}"
+            if isinstance(exc.__cause__, OSError) and getattr(exc.__cause__, "errno", None) in (6, 19, 100):
+                self._down(f"send: {exc}")  # ENXIO, ENODEV, ENETDOWN: the interface is gone
+            return False
+        except (OSError, can.CanError) as exc:
+            self.stats.send_errors += 1
+            self._down(f"send: {exc}")
+            return False
+        self.stats.sent += 1
+        if self.recorder:
+            self.recorder.write(arbitration_id, data, time.time() if t is None else t, rx=False)
+        return True
+
+    def close(self) -> None:
+        if self._bus is not None:
+            self._bus.shutdown()
+            self._bus = None
+        if self.recorder:
+            self.recorder.close()

@@ -1,0 +1,199 @@
+"""Frames <-> typed samples, through the DBC and AUTOSAR E2E profile 2 (cantools).
+
+A received frame becomes a typed sample, or a Rejection with its reason, or None for an
+ID this side does not consume. Nothing unvalidated reaches the controller. What can be
+worked out once (message objects, data IDs, signal ranges, the sample builders) is worked
+out when the codec is made, so decoding a frame is a dictionary lookup, a CRC and a
+cantools decode.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Any, Callable
+
+import cantools
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+import configs
+
+
+class Reason(str, Enum):
+    CRC = "crc"
+    COUNTER = "counter"
+    LENGTH = "length"
+    RANGE = "range"
+    NON_FINITE = "non_finite"
+    UNDECODABLE = "undecodable"
+
+
+@dataclass(frozen=True)
+class Rejection:
+    t: float
+    message: str
+    reason: Reason
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class EncoderSample:
+    t: float
+    x_b: float
+
+
+@dataclass(frozen=True)
+class Trigger:
+    t: float
+    crank_angle: float
+    engine_speed: float
+    latch_delay: float
+    event: int
+
+
+@dataclass(frozen=True)
+class DemandSample:
+    t: float
+    force: float
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    t: float
+    torque: float
+    mode: int
+    event: int
+
+
+# message name -> builder from (timestamp, decoded signals); the contract's names
+BUILDERS: dict[str, Callable[[float, dict], Any]] = {
+    "BodyEncoder": lambda t, s: EncoderSample(t, s["Position"]),
+    "CrankTrigger": lambda t, s: Trigger(t, s["CrankAngle"], s["EngineSpeed"], s["LatchDelay"], int(s["Event"])),
+    "DriverDemand": lambda t, s: DemandSample(t, s["Force"]),
+    "TorqueCommand": lambda t, s: CommandSample(t, s["Torque"], int(s["Mode"]), int(s["Event"])),
+}
+CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
+CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace")
+RIG_RX = ("TorqueCommand",)
+RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
+E2E_SIGNALS = ("CRC", "Counter")
+
+
+def data_id(frame_id: int) -> int:
+    """The E2E data ID of a message: the low 8 bits of its CAN ID (rig.md). The one place."""
+    return frame_id & 0xFF
+
+
+def default_dbc() -> Path:
+    return configs.path("rig.dbc")
+
+
+class CounterCheck:
+    """The alive-counter check of one message, in the manner of opendbc's CAN parser.
+
+    A step of 1 is good; a step of 2 is one lost frame and is tolerated; a repeat is a
+    stale frame and is refused. Every other step adds to a failure count that good steps
+    pay back; at MAX_BAD the message is invalid and its frames are refused until the
+    count has come down again.
+    """
+
+    MAX_BAD = 5
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.fails = 0
+
+    def accept(self, counter: int) -> bool:
+        if self.last is None:
+            self.last = counter
+            return True
+        step = (counter - self.last) % 16
+        self.last = counter
+        if step == 1:
+            self.fails = max(self.fails - 1, 0)
+        elif step != 2:
+            self.fails = min(self.fails + 1, self.MAX_BAD)
+        return step != 0 and self.fails < self.MAX_BAD
+
+
+@dataclass
+class _Rx:
+    msg: Any
+    name: str
+    data_id: int
+    ranges: list[tuple[str, float, float]]
+    build: Callable[[float, dict], Any]
+    counter: CounterCheck
+
+
+class Codec:
+    def __init__(self, consume=CONTROLLER_RX, produce=CONTROLLER_TX, dbc: str | Path | None = None):
+        self.db = cantools.database.load_file(str(dbc or default_dbc()))
+        self._rx: dict[int, _Rx] = {}
+        for name in consume:
+            m = self.db.get_message_by_name(name)
+            ranges = [(s.name, s.minimum, s.maximum) for s in m.signals
+                      if s.name not in E2E_SIGNALS and s.minimum is not None]
+            self._rx[m.frame_id] = _Rx(m, name, data_id(m.frame_id), ranges, BUILDERS[name], CounterCheck())
+        self._tx = {name: self.db.get_message_by_name(name) for name in produce}
+        self._tx_counter = {name: 0 for name in produce}
+        self.rejected: Counter[Reason] = Counter()
+
+    def frame_id(self, name: str) -> int:
+        return self.db.get_message_by_name(name).frame_id
+
+    def filters(self) -> list[dict]:
+        """python-can receive filters for exactly the consumed IDs."""
+        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in self._rx]
+
+    def decode(self, arbitration_id: int, data: bytes, t: float, is_extended: bool = False):
+        """A typed sample, a Rejection (counted), or None for an ID not consumed here."""
+        rx = None if is_extended else self._rx.get(arbitration_id)
+        if rx is None:
+            return None
+        if len(data) != rx.msg.length:
+            return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.msg.length}")
+        if not check_profile2_crc(data, rx.data_id):
+            return self._reject(t, rx, Reason.CRC)
+        # the CRC is good, so the counter is the sender's: check it before the content
+        if not rx.counter.accept(data[1] & 0x0F):
+            return self._reject(t, rx, Reason.COUNTER, f"counter {data[1] & 0x0F}")
+        try:
+            signals = rx.msg.decode(data, decode_choices=False)
+        except Exception as exc:  # a mux page the DBC does not know, and the like
+            return self._reject(t, rx, Reason.UNDECODABLE, str(exc))
+        for name, lo, hi in rx.ranges:
+            v = signals[name]
+            if not math.isfinite(v):
+                return self._reject(t, rx, Reason.NON_FINITE, name)
+            if not lo <= v <= hi:
+                return self._reject(t, rx, Reason.RANGE, f"{name} = {v:g} outside [{lo:g}, {hi:g}]")
+        return rx.build(t, signals)
+
+    def _reject(self, t: float, rx: _Rx, reason: Reason, detail: str = "") -> Rejection:
+        self.rejected[reason] += 1
+        return Rejection(t, rx.name, reason, detail)
+
+    def encode(self, name: str, signals: dict) -> tuple[int, bytes]:
+        """(frame id, payload) with the next alive counter and the CRC applied."""
+        msg = self._tx[name]
+        counter = self._tx_counter[name]
+        self._tx_counter[name] = (counter + 1) % 16
+        for k, v in signals.items():
+            if not math.isfinite(v):
+                raise ValueError(f"{name}.{k} = {v}: not finite; refusing to send it")
+        payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=True)
+        return msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id)))
+
+    def decode_any(self, arbitration_id: int, data: bytes) -> tuple[str, dict] | None:
+        """Every DBC message, for analysis of a log: (name, signals), or None if unknown."""
+        try:
+            m = self.db.get_message_by_frame_id(arbitration_id)
+        except KeyError:
+            return None
+        try:
+            return m.name, m.decode(data, decode_choices=False)
+        except Exception:
+            return None
