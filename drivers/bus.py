@@ -19,12 +19,14 @@ INTERFACES = ("socketcan", "udp_multicast", "virtual")
 RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: give it room
 
 
-def open_bus(interface: str, channel: str, filters: list[dict] | None = None, bitrate: int = 500000) -> can.BusABC:
+def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113) -> can.BusABC:
     if interface not in INTERFACES:
         raise ValueError(f"unknown bus interface {interface!r}; one of {INTERFACES}")
     kwargs: dict = {"interface": interface, "channel": channel, "can_filters": filters}
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
+    if interface == "udp_multicast":
+        kwargs["port"] = port
     bus = can.Bus(**kwargs)
     if interface == "socketcan":
         _raise_receive_buffer(bus)
@@ -77,9 +79,9 @@ class PortStats:
 class BusPort:
     BACKOFF_MIN, BACKOFF_MAX = 0.05, 2.0
 
-    def __init__(self, interface: str, channel: str, filters: list[dict] | None = None, bitrate: int = 500000,
+    def __init__(self, interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
                  record: str = "", clock=time.monotonic):
-        self.interface, self.channel, self.filters, self.bitrate = interface, channel, filters, bitrate
+        self.interface, self.channel, self.filters, self.port = interface, channel, filters, port
         self.clock = clock
         self.stats = PortStats()
         self.recorder = Recorder(record) if record else None
@@ -94,7 +96,7 @@ class BusPort:
     def open(self) -> bool:
         """Try to (re)open now; False if the interface is not there (counted, backed off)."""
         try:
-            self._bus = open_bus(self.interface, self.channel, self.filters, self.bitrate)
+            self._bus = open_bus(self.interface, self.channel, self.filters, self.port)
         except (OSError, can.CanError) as exc:
             self._down(f"open: {exc}")
             return False

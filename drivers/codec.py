@@ -138,6 +138,8 @@ class Codec:
                       if s.name not in E2E_SIGNALS and s.minimum is not None]
             self._rx[m.frame_id] = _Rx(m, name, data_id(m.frame_id), ranges, BUILDERS[name], CounterCheck())
         self._tx = {name: self.db.get_message_by_name(name) for name in produce}
+        self._tx_ranges = {name: {s.name: (s.minimum, s.maximum) for s in m.signals if s.minimum is not None}
+                           for name, m in self._tx.items()}
         self._tx_counter = {name: 0 for name in produce}
         self.rejected: Counter[Reason] = Counter()
 
@@ -176,14 +178,26 @@ class Codec:
         self.rejected[reason] += 1
         return Rejection(t, rx.name, reason, detail)
 
-    def encode(self, name: str, signals: dict) -> tuple[int, bytes]:
-        """(frame id, payload) with the next alive counter and the CRC applied."""
+    def signal_range(self, message: str, signal: str) -> tuple[float, float]:
+        m = self.db.get_message_by_name(message)
+        s = m.get_signal_by_name(signal)
+        return s.minimum, s.maximum
+
+    def encode(self, name: str, signals: dict, saturate: bool = False) -> tuple[int, bytes]:
+        """(frame id, payload) with the next alive counter and the CRC applied.
+
+        `saturate` clips values to the DBC ranges (for diagnostics such as the trace, where a
+        pinned value beats a lost frame); without it a value out of range raises.
+        """
         msg = self._tx[name]
-        counter = self._tx_counter[name]
-        self._tx_counter[name] = (counter + 1) % 16
         for k, v in signals.items():
             if not math.isfinite(v):
                 raise ValueError(f"{name}.{k} = {v}: not finite; refusing to send it")
+        if saturate:
+            ranges = self._tx_ranges[name]
+            signals = {k: min(max(v, ranges[k][0]), ranges[k][1]) if k in ranges else v for k, v in signals.items()}
+        counter = self._tx_counter[name]
+        self._tx_counter[name] = (counter + 1) % 16
         payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=True)
         return msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id)))
 

@@ -29,6 +29,12 @@ def cmd_check_config(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    from . import daemon
+
+    return daemon.main(args.config)
+
+
 def cmd_design(args) -> int:
     from . import design_report
 
@@ -87,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("check-config", help="validate a configuration file")
     p.add_argument("file")
     p.set_defaults(func=cmd_check_config)
+
+    p = sub.add_parser("run", help="the controller service (the daemon systemd runs)")
+    p.add_argument("--config", default=default_cfg)
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("design", help="print the SDC gains and poles at the configured period")
     p.add_argument("--config", default=default_cfg)

@@ -105,3 +105,22 @@ def test_off_command(ctrl):
 def test_unknown_strategy_is_refused(plant):
     with pytest.raises(ValueError, match="unknown strategy"):
         Controller(plant, replace(ControllerSettings(), strategy="ideal_timing"))
+
+
+def test_tick_before_any_demand_does_not_fail(plant):
+    c = Controller(plant, ControllerSettings())
+    c.encoder(0.0, 0.0)
+    res = c.tick(0.0)
+    assert res.r == 0.0 and res.mode is Mode.ACTIVE
+
+
+def test_retuned_controller_carries_the_running_state(plant):
+    c = Controller(plant, ControllerSettings())
+    feed(c, 0.0, 0.6, x_b=-0.019)
+    new = c.retuned(plant, ControllerSettings(weights=replace(ControllerSettings().weights, q_xb=1e8)))
+    assert np.array_equal(new.estimator.x, c.estimator.x) and np.array_equal(new.sdc.x, c.sdc.x)
+    assert not np.allclose(new.sdc_design.k, c.sdc_design.k)
+    # it goes on without a fallback or a fresh estimate
+    new.encoder(0.6, -0.019)
+    assert new.update(0.605).mode is Mode.ACTIVE
+    assert new.estimator.x[0] == pytest.approx(-0.019, abs=1e-5)

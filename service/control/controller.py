@@ -94,6 +94,26 @@ class Controller:
         self._tick: TickResult | None = None
         self._tick_valid = False
 
+    def retuned(self, plant: PlantParams, settings: ControllerSettings) -> "Controller":
+        """A controller designed from new numbers that carries on from this one's state.
+
+        The estimate, the SDC state, the target and the command history all mean the same
+        thing under the new design (the state basis does not change), so a reload at a
+        period boundary does not restart the estimator or drop to feed-forward.
+        """
+        new = Controller(plant, settings)
+        kf_old, kf_new = self.estimator.kf, new.estimator.kf
+        kf_new.x, kf_new.P = kf_old.x.copy(), kf_old.P.copy()
+        new.estimator.t = self.estimator.t
+        new.sdc.x = self.sdc.x.copy()
+        ref = self.reference
+        new.reference.t, new.reference.r, new.reference.dr, new.reference.target = ref.t, ref.r, ref.dr, ref.target
+        new._encoder_t, new._x_b = self._encoder_t, self._x_b
+        new._demand_t, new._demand = self._demand_t, self._demand
+        new._latch_t, new._latch_u = list(self._latch_t), list(self._latch_u)
+        new._last_u, new._tick, new._tick_valid = self._last_u, self._tick, self._tick_valid
+        return new
+
     # --- inputs -----------------------------------------------------------------------
     def encoder(self, t: float, x_b: float) -> bool:
         """A valid body-position sample. Returns False for one not newer than the last."""

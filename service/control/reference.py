@@ -26,6 +26,8 @@ class ReferenceModel:
         self.r, self.dr = self.target, 0.0
 
     def _propagate(self, t: float) -> tuple[float, float]:
+        if self.t is None:  # no demand seen yet: the target is the rest position of zero force
+            return self.r, self.dr
         tau = t - self.t
         if tau <= 0:
             return self.r, self.dr

@@ -1,0 +1,268 @@
+"""The controller service: the only place that owns the bus, the clock and the signals.
+
+One loop. SDC ticks fall on absolute deadlines of the monotonic clock; an overrun is
+counted and whole periods are skipped, never burst through to catch up. Between deadlines
+the loop receives frames with a timeout up to the next deadline and hands each to the
+controller with its bus timestamp. A CrankTrigger is answered at once with exactly one
+TorqueCommand; the trace follows the command, never before it.
+
+Bus timestamps (kernel receive times on SocketCAN and udp_multicast) are wall-clock; the
+deadlines are monotonic. One offset, taken at start-up, maps deadlines onto the bus clock,
+so every instant the controller sees is on one clock.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+from drivers.bus import BusPort
+from drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection, Trigger
+
+from . import realtime
+from .config import Config, ConfigError, load
+from .control.controller import Command, Controller, TickResult, Trace
+from .control.safety import Mode
+from .notify import Notifier
+
+log = logging.getLogger("ptdamp.daemon")
+
+FAULT_BUS = 16  # a send failed or the interface was down since the last status
+FAULT_OVERRUN = 32  # a deadline was missed by a whole period since the last status
+STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
+
+
+def check_against_dbc(cfg: Config, codec: Codec) -> None:
+    """The command limits must fit the TorqueCommand signal, or a command could not be sent."""
+    lo, hi = codec.signal_range("TorqueCommand", "Torque")
+    lim = cfg.controller.limits
+    for name, value in (("u_min", lim.u_min), ("u_max", lim.u_max)):
+        if not lo <= value <= hi:
+            raise ConfigError(f"{cfg.path}: [limits] {name} = {value!r}: outside the DBC's TorqueCommand.Torque "
+                              f"range [{lo:g}, {hi:g}] N")
+
+
+@dataclass
+class Counts:
+    triggers: int = 0
+    commands: int = 0
+    ticks: int = 0
+    overruns: int = 0
+    out_of_order: int = 0
+    reloads: int = 0
+    reloads_refused: int = 0
+    internal_errors: int = 0
+
+
+class Daemon:
+    def __init__(self, cfg: Config, notifier: Notifier | None = None, mono=time.monotonic, wall=time.time):
+        self.mono, self.wall = mono, wall
+        self.notifier = notifier or Notifier()
+        self.counts = Counts()
+        self._stop = False
+        self._reload = False
+        self._ready = False
+        self._last_event = 0
+        self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
+        self._apply(cfg, first=True)
+
+    # --- configuration ------------------------------------------------------------------
+    def _apply(self, cfg: Config, first: bool = False) -> None:
+        """Build everything the new configuration needs, then switch: a failure leaves all as it was."""
+        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
+        check_against_dbc(cfg, codec)
+        controller = (Controller(cfg.plant, cfg.controller) if first
+                      else self.controller.retuned(cfg.plant, cfg.controller))
+        if first or self.cfg.bus != cfg.bus:
+            if not first:
+                self.port.close()
+            self.codec = codec
+            self.port = BusPort(cfg.bus.interface, cfg.bus.channel, codec.filters(), cfg.bus.port, cfg.bus.record,
+                                clock=self.mono)
+        self.controller = controller
+        logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
+        self.cfg = cfg
+
+    def request_reload(self, *_):
+        self._reload = True
+
+    def request_stop(self, *_):
+        self._stop = True
+
+    def _reload_now(self) -> None:
+        """Validate first; a bad file keeps everything as it runs. Called at a period boundary."""
+        self._reload = False
+        self.notifier.send("RELOADING=1", f"MONOTONIC_USEC={int(time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6)}")
+        path = self.cfg.path
+        old_k = self.controller.sdc_design.k.ravel()
+        try:
+            new = load(path)
+            self._apply(new)
+        except ConfigError as exc:
+            self.counts.reloads_refused += 1
+            log.error("reload refused, running configuration kept: %s", exc)
+        except Exception as exc:  # a design that cannot be solved, a DBC that does not load
+            self.counts.reloads_refused += 1
+            log.error("reload refused, running configuration kept: %s: %s", path, exc)
+        else:
+            self.counts.reloads += 1
+            k = self.controller.sdc_design.k.ravel()
+            log.info("reloaded %s: strategy %s, period %g ms, K[X_B] %.4g -> %.4g", path,
+                     new.controller.strategy, new.controller.period * 1e3, old_k[0], k[0])
+        self.notifier.send("READY=1", self._status_line())
+
+    # --- frames ---------------------------------------------------------------------------
+    def on_frame(self, arbitration_id: int, data: bytes, t: float, is_extended: bool) -> None:
+        sample = self.codec.decode(arbitration_id, data, t, is_extended)
+        if sample is None:
+            return
+        if isinstance(sample, Rejection):
+            log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
+        elif isinstance(sample, EncoderSample):
+            if not self.controller.encoder(sample.t, sample.x_b):
+                self.counts.out_of_order += 1
+        elif isinstance(sample, Trigger):
+            self.answer(sample)
+        elif isinstance(sample, DemandSample):
+            self.controller.demand(sample.t, sample.force)
+
+    def answer(self, trig: Trigger) -> Command:
+        """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches."""
+        self.counts.triggers += 1
+        self._last_event = trig.event
+        cmd = self.controller.update(trig.t + trig.latch_delay)
+        fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(cmd.mode), "Event": trig.event})
+        if self.port.send(fid, data):
+            self.counts.commands += 1
+        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
+        return cmd
+
+    def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
+        values = {0: {"UK": tr.u_k, "UK1": tr.u_k1, "UTStar": u_cmd},
+                  1: {"TStar": tr.t_star, "R": tr.r},
+                  2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)}}
+        for page in pages:
+            fid, data = self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True)
+            self.port.send(fid, data)
+
+    # --- the period -----------------------------------------------------------------------
+    def tick(self, t_k: float) -> TickResult:
+        res = self.controller.tick(t_k)
+        self.counts.ticks += 1
+        last_u = self.controller.applied_force(t_k)
+        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r), last_u, pages=(0, 1))
+        if self.counts.ticks % self.cfg.service.status_every == 0:
+            self._status(t_k)
+        return res
+
+    def _rejected(self) -> dict[str, int]:
+        return {r.value: self.codec.rejected[r] for r in Reason if self.codec.rejected[r]}
+
+    def _status(self, t: float) -> None:
+        rej = self.codec.rejected
+        faults = int(self.controller.faults(t))
+        seen_now = (self.port.stats.send_errors, self.counts.overruns)
+        if seen_now[0] != self._status_seen[0] or not self.port.up:
+            faults |= FAULT_BUS
+        if seen_now[1] != self._status_seen[1]:
+            faults |= FAULT_OVERRUN
+        self._status_seen = seen_now
+        other = sum(rej[r] for r in Reason if r not in (Reason.CRC, Reason.COUNTER)) + self.counts.out_of_order
+        fid, data = self.codec.encode("ControllerStatus", {
+            "Mode": int(self.controller.mode(t)), "Faults": faults, "RejectedCrc": rej[Reason.CRC] % 256,
+            "RejectedCounter": rej[Reason.COUNTER] % 256, "RejectedOther": other % 256,
+            "MissedDeadlines": self.counts.overruns % 256})
+        self.port.send(fid, data)
+
+    def _status_line(self) -> str:
+        mode = self.controller.mode(self.wall()).name.lower()
+        rej = ", ".join(f"{k} {v}" for k, v in self._rejected().items()) or "none"
+        s = self.port.stats
+        return (f"STATUS=mode {mode}; strategy {self.cfg.controller.strategy}; commands {self.counts.commands}; "
+                f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; bus {'up' if self.port.up else 'down'} "
+                f"(send errors {s.send_errors}, reopens {s.reopens})")
+
+    # --- the loop -------------------------------------------------------------------------
+    def run(self) -> int:
+        svc = self.cfg.service
+        for line in realtime.apply(svc.realtime_priority, svc.cpu, svc.lock_memory):
+            log.info("real-time: %s", line)
+        signal.signal(signal.SIGHUP, self.request_reload)
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        if self.port.open():
+            log.info("bus %s:%s open", self.cfg.bus.interface, self.cfg.bus.channel)
+        if svc.freeze_gc:
+            log.info("real-time: %s", realtime.freeze_gc())
+        watchdog = self.notifier.watchdog_interval()
+        offset = self.wall() - self.mono()
+        next_deadline = self.mono() + self.cfg.controller.period
+        last_watchdog = last_status = self.mono()
+        last_mode = None
+        while not self._stop:
+            now = self.mono()
+            if now >= next_deadline:
+                h = self.cfg.controller.period
+                skipped = int((now - next_deadline) // h)
+                if skipped:
+                    self.counts.overruns += skipped
+                    next_deadline += skipped * h
+                    log.warning("deadline overrun: %d period(s) skipped", skipped)
+                self._guarded(self.tick, next_deadline + offset)
+                next_deadline += h
+                if self._reload:
+                    self._reload_now()
+                    next_deadline = max(next_deadline, self.mono())
+                if watchdog and now - last_watchdog >= watchdog:
+                    self.notifier.send("WATCHDOG=1")
+                    last_watchdog = now
+                mode = self.controller.mode(next_deadline + offset - self.cfg.controller.period)
+                if mode != last_mode or now - last_status >= STATUS_NOTIFY_EVERY:
+                    if mode != last_mode:
+                        log.info("mode %s", mode.name.lower())
+                    self.notifier.send(self._status_line())
+                    last_mode, last_status = mode, now
+                continue
+            frame = self.port.recv(next_deadline - now)
+            if frame is not None:
+                self._guarded(self.on_frame, *frame)
+                if not self._ready and self.controller.mode(frame[2]) is Mode.ACTIVE:
+                    self._ready = True
+                    log.info("ready: bus open and encoder frames valid")
+                    self.notifier.send("READY=1", self._status_line())
+        return self.shutdown()
+
+    def _guarded(self, fn, *args) -> None:
+        """A bug met by one frame or one tick is logged and counted; the loop, its fallback and
+        its record go on (the first ten in full, then every hundredth)."""
+        try:
+            fn(*args)
+        except Exception:
+            self.counts.internal_errors += 1
+            n = self.counts.internal_errors
+            if n <= 10 or n % 100 == 0:
+                log.exception("internal error #%d in %s", n, fn.__name__)
+
+    def shutdown(self) -> int:
+        self.notifier.send("STOPPING=1")
+        cmd = self.controller.off(self.wall())
+        fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(Mode.OFF),
+                                                        "Event": self._last_event})
+        sent = self.port.send(fid, data)
+        log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
+        self.port.close()
+        return 0
+
+
+def main(config_path: str) -> int:
+    logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
+    try:
+        cfg = load(config_path)
+        daemon = Daemon(cfg)
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 1
+    return daemon.run()

@@ -1,0 +1,168 @@
+"""The rig's side of the bus for daemon tests: a paced encoder stream, demand, crank triggers,
+and a record of everything the controller sends. Plus the daemon as a real subprocess with
+its own NOTIFY_SOCKET."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drivers.bus import BusPort
+from drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
+
+GROUP = "239.74.163.2"
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Heard:
+    commands: list = field(default_factory=list)  # (t, CommandSample)
+    bad_commands: list = field(default_factory=list)  # Rejections of TorqueCommand frames
+    status: list = field(default_factory=list)  # (t, signals)
+    trace: list = field(default_factory=list)  # (t, signals)
+
+
+class RigPeer:
+    def __init__(self, port: int, interface: str = "udp_multicast", channel: str = GROUP):
+        self.codec = Codec(consume=RIG_RX, produce=RIG_TX)
+        self.bus = BusPort(interface, channel, None, port)
+        assert self.bus.open(), self.bus.stats.last_error
+        self.heard = Heard()
+        self.event = 0
+        self.sent_events: list[int] = []
+
+    def send(self, name: str, signals: dict, corrupt: str | None = None) -> None:
+        fid, data = self.codec.encode(name, signals)
+        data = bytearray(data)
+        if corrupt == "crc":
+            data[0] ^= 0x5A
+        elif corrupt == "length":
+            data = data[:6]
+        elif corrupt == "counter":  # a repeated frame: same counter as the one before
+            self.codec._tx_counter[name] = (self.codec._tx_counter[name] - 2) % 16
+            fid, data = self.codec.encode(name, signals)
+        self.bus.send(fid, bytes(data))
+
+    def _listen(self, until: float) -> None:
+        while (left := until - time.monotonic()) > 0:
+            frame = self.bus.recv(left)
+            if frame is None:
+                continue
+            fid, data, t, ext = frame
+            got = self.codec.decode(fid, data, t, ext)
+            if isinstance(got, CommandSample):
+                self.heard.commands.append((t, got))
+            elif isinstance(got, Rejection):
+                self.heard.bad_commands.append(got)
+            else:
+                named = self.codec.decode_any(fid, data)
+                if named and named[0] == "ControllerStatus":
+                    self.heard.status.append((t, named[1]))
+                elif named and named[0] == "ControllerTrace":
+                    self.heard.trace.append((t, named[1]))
+
+    def play(self, duration: float, x_b: float = -0.02, force: float = -3.0, encoder: bool = True,
+             trigger_every: float = 0.037, corrupt_every: int = 0, corrupt: str = "crc") -> None:
+        """Encoder at 1 kHz, demand at 100 Hz, a trigger every `trigger_every` s, for `duration` s.
+        With corrupt_every = N, every Nth encoder frame is corrupted the named way."""
+        t0 = time.monotonic()
+        next_enc, next_dem, next_trig = t0, t0, t0 + trigger_every
+        n = 0
+        while (now := time.monotonic()) < t0 + duration:
+            if now >= next_enc:
+                if encoder:
+                    n += 1
+                    bad = corrupt if corrupt_every and n % corrupt_every == 0 else None
+                    self.send("BodyEncoder", {"Position": x_b}, corrupt=bad)
+                next_enc += 0.001
+            if now >= next_dem:
+                self.send("DriverDemand", {"Force": force})
+                next_dem += 0.01
+            if now >= next_trig:
+                self.event = (self.event + 1) % 256
+                self.send("CrankTrigger", {"CrankAngle": 180.0 * (self.event % 4), "EngineSpeed": 800.0,
+                                           "LatchDelay": 0.002, "Event": self.event})
+                self.sent_events.append(self.event)
+                next_trig += trigger_every
+            self._listen(min(next_enc, next_dem, next_trig))
+
+    def answers(self, events) -> dict[int, int]:
+        """How many commands answered each of `events`."""
+        got = [c.event for _, c in self.heard.commands]
+        return {e: got.count(e) for e in events}
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+class DaemonProcess:
+    """`ptdamp run` as a subprocess, with a unix datagram socket standing in for systemd."""
+
+    def __init__(self, tmp: Path, config_text: str, watchdog_usec: int = 200000):
+        self.tmp = tmp
+        self.config = tmp / "rig.toml"
+        self.config.write_text(config_text)
+        self.notify_path = str(tmp / "notify.sock")
+        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.notify.bind(self.notify_path)
+        self.notify.settimeout(0.1)
+        self.messages: list[tuple[float, str]] = []
+        # read all the time, as systemd does: the queue holds only ten datagrams
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._closing = False
+        self.log = open(tmp / "daemon.log", "w+")
+        env = {**os.environ, "NOTIFY_SOCKET": self.notify_path, "WATCHDOG_USEC": str(watchdog_usec)}
+        env.pop("WATCHDOG_PID", None)
+        self.proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(self.config)],
+                                     env=env, stdout=self.log, stderr=subprocess.STDOUT,
+                                     cwd=Path(__file__).resolve().parents[1])
+        self._reader.start()
+
+    def _read(self) -> None:
+        while not self._closing:
+            try:
+                data = self.notify.recv(4096)
+            except (socket.timeout, OSError):
+                continue
+            self.messages.append((time.monotonic(), data.decode()))
+
+    def drain(self) -> list[str]:
+        return [m for _, m in list(self.messages)]
+
+    def wait_for(self, needle: str, timeout: float, while_doing=None) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if while_doing:
+                while_doing()
+            if any(needle in m for m in self.drain()):
+                return True
+            if self.proc.poll() is not None:
+                return False
+        return False
+
+    def signal(self, sig: int) -> None:
+        self.proc.send_signal(sig)
+
+    def log_text(self) -> str:
+        self.log.flush()
+        return (self.tmp / "daemon.log").read_text()
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait()
+        self._closing = True
+        self._reader.join()
+        self.notify.close()
+        self.log.close()

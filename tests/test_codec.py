@@ -1,0 +1,143 @@
+"""The frame codec: round trips, every rejection reason, and no byte string crashes it."""
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
+                           DemandSample, EncoderSample, Reason, Rejection, Trigger, data_id)
+from cantools.autosar.end_to_end import check_profile2_crc
+
+
+@pytest.fixture
+def pair():
+    """The controller's codec and the rig's: each decodes what the other encodes."""
+    return Codec(CONTROLLER_RX, CONTROLLER_TX), Codec(RIG_RX, RIG_TX)
+
+
+def test_round_trip_of_the_frames_each_side_consumes(pair):
+    ctrl, rig = pair
+    cases = [("BodyEncoder", {"Position": -0.01999}, EncoderSample(1.0, -0.01999)),
+             ("CrankTrigger", {"CrankAngle": 540.0, "EngineSpeed": 812.5, "LatchDelay": 0.0021, "Event": 77},
+              Trigger(1.0, 540.0, 812.5, 0.0021, 77)),
+             ("DriverDemand", {"Force": 2.345}, DemandSample(1.0, 2.345))]
+    for name, signals, expected in cases:
+        got = ctrl.decode(*rig.encode(name, signals), 1.0)
+        assert type(got) is type(expected)
+        for f in expected.__dataclass_fields__:
+            assert getattr(got, f) == pytest.approx(getattr(expected, f), abs=1e-9)
+    got = rig.decode(*ctrl.encode("TorqueCommand", {"Torque": -12.346, "Mode": 2, "Event": 200}), 2.0)
+    assert got == CommandSample(2.0, pytest.approx(-12.346), 2, 200)
+
+
+def test_round_trip_of_status_and_every_trace_page(pair):
+    ctrl, rig = pair
+    frames = [("ControllerStatus", {"Mode": 1, "Faults": 5, "RejectedCrc": 3, "RejectedCounter": 4,
+                                    "RejectedOther": 250, "MissedDeadlines": 9}),
+              ("ControllerTrace", {"Page": 0, "UK": 1.5, "UK1": -2.25, "UTStar": 0.75}),
+              ("ControllerTrace", {"Page": 1, "TStar": 0.01234, "R": -0.019876}),
+              ("ControllerTrace", {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0})]
+    for name, signals in frames:
+        fid, data = ctrl.encode(name, signals)
+        assert check_profile2_crc(data, data_id(fid))
+        got_name, got = rig.decode_any(fid, data)
+        assert got_name == name
+        for k, v in signals.items():
+            assert got[k] == pytest.approx(v, abs=0.0021)
+
+
+def test_counter_runs_0_to_15_and_wraps(pair):
+    ctrl, _ = pair
+    counters = [ctrl.encode("TorqueCommand", {"Torque": 0.0, "Mode": 1, "Event": 0})[1][1] & 0x0F for _ in range(34)]
+    assert counters[:17] == list(range(16)) + [0]
+
+
+def _encoder_frame(rig, position=-0.02):
+    return rig.encode("BodyEncoder", {"Position": position})
+
+
+def test_every_rejection_reason(pair):
+    ctrl, rig = pair
+    fid, good = _encoder_frame(rig)
+    assert isinstance(ctrl.decode(fid, good, 0.0), EncoderSample)
+    bad_crc = bytearray(_encoder_frame(rig)[1])
+    bad_crc[3] ^= 0x01  # one bit of the position flipped in transit
+    assert ctrl.decode(fid, bytes(bad_crc), 0.0).reason is Reason.CRC
+    fid, short = _encoder_frame(rig)
+    assert ctrl.decode(fid, short[:7], 0.0).reason is Reason.LENGTH
+    # a repeated frame (the same counter twice) is stale
+    fid, frame = _encoder_frame(rig)
+    assert isinstance(ctrl.decode(fid, frame, 0.0), EncoderSample)
+    assert ctrl.decode(fid, frame, 0.0).reason is Reason.COUNTER
+    # out of range: the DBC allows [-1, 1] m; a sender with a wider view of the world
+    loose = Codec(RIG_RX, RIG_TX)
+    loose._tx["BodyEncoder"].get_signal_by_name("Position").maximum = 10.0
+    fid, far = loose.encode("BodyEncoder", {"Position": 5.0})
+    fresh = Codec(CONTROLLER_RX, CONTROLLER_TX)
+    got = fresh.decode(fid, far, 0.0)
+    assert got.reason is Reason.RANGE and "Position" in got.detail
+    assert ctrl.rejected == {Reason.CRC: 1, Reason.LENGTH: 1, Reason.COUNTER: 1}
+    assert fresh.rejected == {Reason.RANGE: 1}
+
+
+def test_non_finite_values_are_never_sent(pair):
+    ctrl, _ = pair
+    with pytest.raises(ValueError, match="not finite"):
+        ctrl.encode("TorqueCommand", {"Torque": math.nan, "Mode": 1, "Event": 0})
+
+
+def test_saturating_encode_pins_diagnostics_to_the_dbc_range(pair):
+    ctrl, rig = pair
+    fid, data = ctrl.encode("ControllerTrace", {"Page": 0, "UK": 500.0, "UK1": -500.0, "UTStar": 1.0}, saturate=True)
+    got = rig.decode_any(fid, data)[1]
+    assert got["UK"] == pytest.approx(65.0, abs=0.01) and got["UK1"] == pytest.approx(-65.0, abs=0.01)
+    with pytest.raises(Exception):
+        ctrl.encode("ControllerTrace", {"Page": 0, "UK": 500.0, "UK1": 0.0, "UTStar": 0.0})
+
+
+def test_unknown_and_extended_ids_are_ignored(pair):
+    ctrl, rig = pair
+    fid, data = _encoder_frame(rig)
+    assert ctrl.decode(0x7FF, data, 0.0) is None
+    assert ctrl.decode(fid, data, 0.0, is_extended=True) is None
+    assert not ctrl.rejected
+
+
+def test_counter_check_tolerates_one_lost_frame_and_invalidates_after_repeated_bad_ones():
+    c = CounterCheck()
+    assert all(c.accept(i % 16) for i in range(20))
+    assert c.accept(21 % 16)  # one frame lost: fine
+    accepted = [c.accept(x) for x in (10, 3, 8, 14, 4)]  # five wild jumps (steps 5, 9, 5, 6, 6)
+    assert accepted == [True, True, True, True, False]
+    # good steps pay the failures back
+    assert [c.accept(x % 16) for x in range(5, 9)] == [True, True, True, True]
+
+
+def test_filters_name_exactly_the_consumed_ids(pair):
+    ctrl, rig = pair
+    assert sorted(f["can_id"] for f in ctrl.filters()) == sorted(ctrl.frame_id(n) for n in CONTROLLER_RX)
+    assert [f["can_id"] for f in rig.filters()] == [rig.frame_id("TorqueCommand")]
+
+
+@settings(max_examples=3000, deadline=None)
+@given(fid_index=st.integers(0, 3), data=st.binary(min_size=0, max_size=12))
+def test_no_byte_string_crashes_the_decoder(fid_index, data):
+    ctrl = Codec(CONTROLLER_RX, CONTROLLER_TX)
+    fid = [0x110, 0x120, 0x130, 0x7FF][fid_index]
+    got = ctrl.decode(fid, data, 0.0)
+    assert got is None or isinstance(got, (Rejection, EncoderSample, Trigger, DemandSample))
+
+
+@settings(max_examples=2000, deadline=None)
+@given(data=st.binary(min_size=8, max_size=8))
+def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data):
+    """Past the CRC and counter checks the content itself is still validated."""
+    from cantools.autosar.end_to_end import apply_profile2_crc
+    ctrl = Codec(CONTROLLER_RX, CONTROLLER_TX)
+    frame = bytes(apply_profile2_crc(data, data_id(0x120)))
+    got = ctrl.decode(0x120, frame, 0.0)
+    if isinstance(got, Trigger):
+        assert 0 <= got.crank_angle <= 720 and 0 <= got.latch_delay <= 0.0255
+    else:
+        assert got.reason is Reason.RANGE

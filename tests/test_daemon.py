@@ -1,0 +1,156 @@
+"""The daemon as a real subprocess on a real bus interface (udp_multicast), with a unix
+datagram socket as its systemd."""
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from drivers.codec import Reason
+from service.control.model import PlantParams
+from service.control.sdc import H2Weights, NoiseModel, design
+from tests.rig_peer import DaemonProcess, RigPeer, free_udp_port
+
+CONFIG = """
+[bus]
+interface = "udp_multicast"
+port = {port}
+[limits]
+encoder_timeout = 0.02
+[service]
+log_level = "{level}"
+"""
+
+
+@pytest.fixture
+def rig(tmp_path):
+    port = free_udp_port()
+    made = []
+
+    def start(extra: str = "", level: str = "INFO"):
+        daemon = DaemonProcess(tmp_path, CONFIG.format(port=port, level=level) + extra)
+        peer = RigPeer(port)
+        made.append((daemon, peer))
+        # READY needs valid encoder frames: keep the rig playing until it comes
+        assert daemon.wait_for("READY=1", 15.0, while_doing=lambda: peer.play(0.05)), daemon.log_text()
+        return daemon, peer
+
+    yield start
+    for daemon, peer in made:
+        peer.close()
+        daemon.close()
+
+
+def _since(items, t0):
+    return [x for x in items if x[0] >= t0]
+
+
+def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
+    daemon, peer = rig()
+    peer.play(1.0)  # the estimator and the SDC settle from their start (about 0.7 s)
+    sent0, t0 = len(peer.sent_events), time.time()
+    peer.play(2.0)
+    peer.play(0.05, trigger_every=10.0)  # let the last answers arrive
+    cmds = _since(peer.heard.commands, t0)
+    events = peer.sent_events[sent0:]
+    assert len(events) >= 50
+    assert set(peer.answers(events).values()) == {1}  # exactly one answer each
+    assert not peer.heard.bad_commands  # every command had a good counter and CRC
+    assert all(c.mode == 1 for _, c in cmds)
+    assert np.allclose([c.torque for _, c in cmds], -3.0, atol=0.01)  # at rest on target: the demand
+    msgs = daemon.drain()
+    assert any(m == "WATCHDOG=1" for m in msgs)
+    assert any(m.startswith("STATUS=mode active") for m in msgs)
+    status = _since(peer.heard.status, t0)
+    assert len(status) >= 55  # one per 30 ms period
+    assert all(s["Mode"] == 1 and s["RejectedCrc"] == 0 for _, s in status)
+    pages = {int(s["Page"]) for _, s in peer.heard.trace}
+    assert pages == {0, 1, 2}
+
+
+def test_encoder_dropout_falls_back_and_recovers(rig):
+    daemon, peer = rig()
+    peer.play(0.5)
+    t_gap = time.time()
+    peer.play(0.4, encoder=False)
+    t_back = time.time()
+    peer.play(0.6)
+    during = [c for t, c in peer.heard.commands if t_gap + 0.05 < t < t_back]
+    after = [c for t, c in peer.heard.commands if t > t_back + 0.1]
+    assert during and all(c.mode == 2 for c in during)  # fallback
+    assert np.allclose([c.torque for c in during], -3.0, atol=1e-6)  # feed-forward only
+    assert after and all(c.mode == 1 for c in after)
+    fb_status = [s for t, s in peer.heard.status if t_gap + 0.05 < t < t_back]
+    assert fb_status and all(s["Mode"] == 2 and int(s["Faults"]) & 1 for s in fb_status)
+    assert "mode fallback" in daemon.log_text() and daemon.log_text().rfind("mode active") > \
+        daemon.log_text().find("mode fallback")
+
+
+@pytest.mark.parametrize("corruption,reason_signal", [("crc", "RejectedCrc"), ("counter", "RejectedCounter"),
+                                                       ("length", "RejectedOther")])
+def test_corrupted_stream_is_rejected_and_counted_while_commands_continue(rig, corruption, reason_signal):
+    daemon, peer = rig()
+    t0 = time.time()
+    sent0 = len(peer.sent_events)
+    peer.play(1.5, corrupt_every=10, corrupt=corruption)  # 150 bad encoder frames
+    peer.play(0.1, trigger_every=10.0)
+    assert set(peer.answers(peer.sent_events[sent0:]).values()) == {1}
+    assert all(c.mode == 1 for _, c in _since(peer.heard.commands, t0))  # 9 of 10 good: never a fallback
+    last = peer.heard.status[-1][1]
+    assert last[reason_signal] >= 100
+    msgs = daemon.drain()
+    status_lines = [m for m in msgs if m.startswith("STATUS=")]
+    assert f"{ {'crc': Reason.CRC, 'counter': Reason.COUNTER, 'length': Reason.LENGTH}[corruption].value} " \
+        in status_lines[-1]
+
+
+def _steady_uk(trace, t_from):
+    uk = [s["UK"] for t, s in trace if t > t_from and int(s["Page"]) == 0]
+    return float(np.median(uk[-20:]))
+
+
+def test_sighup_bad_file_keeps_running_good_file_changes_gains(rig):
+    daemon, peer = rig()
+    # hold the body 1 mm above the target: u(k) settles at demand + DC gain x 1 mm
+    peer.play(2.0, x_b=-0.019)
+    dc = {}
+    for q in (1e7, 1e8):
+        d = design(PlantParams(), H2Weights(q_xb=q), NoiseModel(), 0.03)
+        dc[q] = (d.c_c @ np.linalg.solve(np.eye(6) - d.a_c, d.b_c) + d.d_c).item()
+    before = _steady_uk(peer.heard.trace, 0)
+    assert before == pytest.approx(-3.0 + dc[1e7] * 1e-3, abs=0.02)
+
+    good_text = daemon.config.read_text()
+    daemon.config.write_text(good_text + "[weights]\nq_xb = -5.0\n")
+    t_bad = time.time()
+    daemon.signal(signal.SIGHUP)
+    peer.play(1.0, x_b=-0.019)
+    assert "reload refused" in daemon.log_text() and "[weights] q_xb = -5.0: allowed range" in daemon.log_text()
+    assert daemon.proc.poll() is None
+    assert _steady_uk(peer.heard.trace, t_bad) == pytest.approx(before, abs=0.01)
+    assert any(m.startswith("RELOADING=1") for m in daemon.drain())
+
+    daemon.config.write_text(good_text + "[weights]\nq_xb = 1.0e8\n")
+    t_good = time.time()
+    daemon.signal(signal.SIGHUP)
+    peer.play(2.5, x_b=-0.019)
+    after = _steady_uk(peer.heard.trace, t_good)
+    assert after == pytest.approx(-3.0 + dc[1e8] * 1e-3, abs=0.02)
+    assert "reloaded" in daemon.log_text()
+    cmds = _since(peer.heard.commands, t_good)
+    assert cmds and all(c.mode == 1 for _, c in cmds)  # no fallback across the reload
+
+
+def test_sigterm_sends_off_and_exits_zero_within_a_second(rig):
+    daemon, peer = rig()
+    peer.play(0.3)
+    t0 = time.monotonic()
+    daemon.signal(signal.SIGTERM)
+    while daemon.proc.poll() is None and time.monotonic() - t0 < 3.0:
+        peer.play(0.01, trigger_every=10.0)
+    elapsed = time.monotonic() - t0
+    assert daemon.proc.returncode == 0, daemon.log_text()
+    assert elapsed < 1.0
+    peer.play(0.05, trigger_every=10.0)
+    assert peer.heard.commands[-1][1].mode == 0 and peer.heard.commands[-1][1].torque == 0.0
+    assert any(m == "STOPPING=1" for m in daemon.drain())
