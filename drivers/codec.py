@@ -190,15 +190,22 @@ class Codec:
         pinned value beats a lost frame); without it a value out of range raises.
         """
         msg = self._tx[name]
+        ranges = self._tx_ranges[name]
         for k, v in signals.items():
             if not math.isfinite(v):
                 raise ValueError(f"{name}.{k} = {v}: not finite; refusing to send it")
         if saturate:
-            ranges = self._tx_ranges[name]
             signals = {k: min(max(v, ranges[k][0]), ranges[k][1]) if k in ranges else v for k, v in signals.items()}
+        else:
+            for k, v in signals.items():
+                lo, hi = ranges.get(k, (v, v))
+                if not lo <= v <= hi:
+                    raise ValueError(f"{name}.{k} = {v:g}: outside the DBC range [{lo:g}, {hi:g}]")
         counter = self._tx_counter[name]
         self._tx_counter[name] = (counter + 1) % 16
-        payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=True)
+        # ranges are checked above against the same DBC numbers; cantools' strict check would
+        # only repeat that work, a quarter of the cost of an encode on the answer path
+        payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=False)
         return msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id)))
 
     def decode_any(self, arbitration_id: int, data: bytes) -> tuple[str, dict] | None:

@@ -6,6 +6,13 @@ the loop receives frames with a timeout up to the next deadline and hands each t
 controller with its bus timestamp. A CrankTrigger is answered at once with exactly one
 TorqueCommand; the trace follows the command, never before it.
 
+Answer first, learn after: when the loop wakes it drains every frame already queued,
+answering triggers on the spot and only queueing encoder samples; the Kalman steps and the
+trace frames, the slow part, run once the socket is empty (and always before a tick). So a
+trigger never waits behind a filter step or another answer's trace. The answer uses an
+estimate at most a sample or two old; the controller places each sample against its own
+latch history, so the order of ingestion does not change what it computes.
+
 Bus timestamps (kernel receive times on SocketCAN and udp_multicast) are wall-clock; the
 deadlines are monotonic. One offset, taken at start-up, maps deadlines onto the bus clock,
 so every instant the controller sees is on one clock.
@@ -14,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import signal
+from array import array
 import sys
 import time
 from collections import Counter
@@ -45,6 +53,27 @@ def check_against_dbc(cfg: Config, codec: Codec) -> None:
                               f"range [{lo:g}, {hi:g}] N")
 
 
+class LatencyRing:
+    """The last N answer latencies (trigger receive timestamp -> command handed to the bus),
+    in a fixed array, so the record costs the same on the first trigger and the millionth."""
+
+    def __init__(self, size: int = 65536):
+        self._a = array("d", bytes(8 * size))
+        self._n = 0
+
+    def add(self, seconds: float) -> None:
+        self._a[self._n % len(self._a)] = seconds
+        self._n += 1
+
+    def summary(self) -> str:
+        n = min(self._n, len(self._a))
+        if not n:
+            return "no triggers"
+        v = sorted(self._a[:n])
+        pick = lambda q: v[min(n - 1, int(q * n))] * 1e6
+        return f"p50 {pick(0.5):.0f} us, p99 {pick(0.99):.0f} us, p99.9 {pick(0.999):.0f} us over {n} triggers"
+
+
 @dataclass
 class Counts:
     triggers: int = 0
@@ -67,6 +96,9 @@ class Daemon:
         self._ready = False
         self._last_event = 0
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
+        self.latency = LatencyRing()
+        self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
+        self._outbox: list[tuple[int, bytes]] = []  # trace frames waiting for a quiet moment
         self._apply(cfg, first=True)
 
     # --- configuration ------------------------------------------------------------------
@@ -122,8 +154,7 @@ class Daemon:
         if isinstance(sample, Rejection):
             log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
         elif isinstance(sample, EncoderSample):
-            if not self.controller.encoder(sample.t, sample.x_b):
-                self.counts.out_of_order += 1
+            self._samples.append(sample)
         elif isinstance(sample, Trigger):
             self.answer(sample)
         elif isinstance(sample, DemandSample):
@@ -137,6 +168,7 @@ class Daemon:
         fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(cmd.mode), "Event": trig.event})
         if self.port.send(fid, data):
             self.counts.commands += 1
+            self.latency.add(self.wall() - trig.t)
         self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
         return cmd
 
@@ -145,11 +177,21 @@ class Daemon:
                   1: {"TStar": tr.t_star, "R": tr.r},
                   2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)}}
         for page in pages:
-            fid, data = self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True)
+            self._outbox.append(self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True))
+
+    def learn(self) -> None:
+        """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
+        for sample in sorted(self._samples, key=lambda s: s.t) if len(self._samples) > 1 else self._samples:
+            if not self.controller.encoder(sample.t, sample.x_b):
+                self.counts.out_of_order += 1
+        self._samples.clear()
+        for fid, data in self._outbox:
             self.port.send(fid, data)
+        self._outbox.clear()
 
     # --- the period -----------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:
+        self.learn()  # u(k) from the latest sample
         res = self.controller.tick(t_k)
         self.counts.ticks += 1
         last_u = self.controller.applied_force(t_k)
@@ -227,12 +269,14 @@ class Daemon:
                     last_mode, last_status = mode, now
                 continue
             frame = self.port.recv(next_deadline - now)
-            if frame is not None:
+            while frame is not None:  # drain what is queued: answers first
                 self._guarded(self.on_frame, *frame)
-                if not self._ready and self.controller.mode(frame[2]) is Mode.ACTIVE:
-                    self._ready = True
-                    log.info("ready: bus open and encoder frames valid")
-                    self.notifier.send("READY=1", self._status_line())
+                frame = self.port.recv(0.0)
+            self._guarded(self.learn)
+            if not self._ready and self.controller.mode(self.wall()) is Mode.ACTIVE:
+                self._ready = True
+                log.info("ready: bus open and encoder frames valid")
+                self.notifier.send("READY=1", self._status_line())
         return self.shutdown()
 
     def _guarded(self, fn, *args) -> None:
@@ -248,11 +292,13 @@ class Daemon:
 
     def shutdown(self) -> int:
         self.notifier.send("STOPPING=1")
+        self.learn()
         cmd = self.controller.off(self.wall())
         fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(Mode.OFF),
                                                         "Event": self._last_event})
         sent = self.port.send(fid, data)
         log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
+        log.info("answer latency: %s", self.latency.summary())
         self.port.close()
         return 0
 

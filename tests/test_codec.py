@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
                            DemandSample, EncoderSample, Reason, Rejection, Trigger, data_id)
-from cantools.autosar.end_to_end import check_profile2_crc
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 
 @pytest.fixture
@@ -70,10 +70,11 @@ def test_every_rejection_reason(pair):
     fid, frame = _encoder_frame(rig)
     assert isinstance(ctrl.decode(fid, frame, 0.0), EncoderSample)
     assert ctrl.decode(fid, frame, 0.0).reason is Reason.COUNTER
-    # out of range: the DBC allows [-1, 1] m; a sender with a wider view of the world
-    loose = Codec(RIG_RX, RIG_TX)
-    loose._tx["BodyEncoder"].get_signal_by_name("Position").maximum = 10.0
-    fid, far = loose.encode("BodyEncoder", {"Position": 5.0})
+    # out of range: the DBC allows [-1, 1] m; a frame saying 5 m (500000 counts), CRC intact
+    far = bytearray(8)
+    far[1] = 0x03
+    far[2:6] = (500000).to_bytes(4, "little", signed=True)
+    far = bytes(apply_profile2_crc(bytes(far), data_id(fid)))
     fresh = Codec(CONTROLLER_RX, CONTROLLER_TX)
     got = fresh.decode(fid, far, 0.0)
     assert got.reason is Reason.RANGE and "Position" in got.detail
@@ -133,7 +134,6 @@ def test_no_byte_string_crashes_the_decoder(fid_index, data):
 @given(data=st.binary(min_size=8, max_size=8))
 def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data):
     """Past the CRC and counter checks the content itself is still validated."""
-    from cantools.autosar.end_to_end import apply_profile2_crc
     ctrl = Codec(CONTROLLER_RX, CONTROLLER_TX)
     frame = bytes(apply_profile2_crc(data, data_id(0x120)))
     got = ctrl.decode(0x120, frame, 0.0)

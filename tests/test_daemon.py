@@ -54,15 +54,17 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     cmds = _since(peer.heard.commands, t0)
     events = peer.sent_events[sent0:]
     assert len(events) >= 50
-    assert set(peer.answers(events).values()) == {1}  # exactly one answer each
-    assert not peer.heard.bad_commands  # every command had a good counter and CRC
-    assert all(c.mode == 1 for _, c in cmds)
-    assert np.allclose([c.torque for _, c in cmds], -3.0, atol=0.01)  # at rest on target: the demand
+    answers = peer.answers(events)
+    assert set(answers.values()) == {1}, {e: n for e, n in answers.items() if n != 1}  # exactly one each
+    assert not peer.heard.bad_commands, peer.heard.bad_commands[:3]  # every command: good counter and CRC
+    assert all(c.mode == 1 for _, c in cmds), [c for _, c in cmds if c.mode != 1][:3]
+    torques = [c.torque for _, c in cmds]
+    assert np.allclose(torques, -3.0, atol=0.01), torques  # at rest on target: the demand
     msgs = daemon.drain()
     assert any(m == "WATCHDOG=1" for m in msgs)
     assert any(m.startswith("STATUS=mode active") for m in msgs)
     status = _since(peer.heard.status, t0)
-    assert len(status) >= 55  # one per 30 ms period
+    assert len(status) >= 55, (len(status), daemon.log_text()[-500:])  # one per 30 ms period
     assert all(s["Mode"] == 1 and s["RejectedCrc"] == 0 for _, s in status)
     pages = {int(s["Page"]) for _, s in peer.heard.trace}
     assert pages == {0, 1, 2}
