@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import can
 
+from .record import Recorder
+
 log = logging.getLogger("ptdamp.bus")
 
 INTERFACES = ("socketcan", "udp_multicast", "virtual")
@@ -47,21 +49,6 @@ def _raise_receive_buffer(bus) -> None:
             return
         except OSError:
             continue
-
-
-class Recorder:
-    """A python-can log (.blf, .asc, .log, ...: by the file's suffix) of both directions."""
-
-    def __init__(self, path: str):
-        self.path = path
-        self._writer = can.Logger(path)
-
-    def write(self, arbitration_id: int, data: bytes, t: float, rx: bool) -> None:
-        self._writer.on_message_received(can.Message(arbitration_id=arbitration_id, data=data, timestamp=t,
-                                                     is_extended_id=False, is_rx=rx))
-
-    def close(self) -> None:
-        self._writer.stop()
 
 
 @dataclass

@@ -85,6 +85,73 @@ def cmd_study(args) -> int:
     return 0
 
 
+def cmd_sim(args) -> int:
+    from dataclasses import replace
+
+    from drivers.bus import BusPort
+    from sim import study
+    from sim.rig import VirtualRig
+    from sim.timing import crank_events
+
+    cfg = _config(args)
+    sc = replace(cfg.scenario, case=args.case or cfg.scenario.case,
+                 seed=cfg.scenario.seed if args.seed is None else args.seed)
+    cfg = replace(cfg, scenario=sc)
+    if args.plant not in study.PLANTS:
+        raise SystemExit(f"ptdamp sim: --plant: unknown {args.plant!r}; allowed: {', '.join(study.PLANTS)}")
+    runs = 0
+    while True:
+        record = args.record or cfg.bus.record
+        bus = BusPort(cfg.bus.interface, cfg.bus.channel, None, cfg.bus.port, record=record)
+        if not bus.open():
+            print(f"ptdamp sim: cannot open {cfg.bus.interface}:{cfg.bus.channel}: {bus.stats.last_error}",
+                  file=sys.stderr)
+            return 1
+        rig = VirtualRig(cfg, bus, crank_events(sc.case, sc.duration, sc.seed),
+                         cfg.plant.scaled(**study.PLANTS[args.plant]), noise_seed=study.noise_seed(sc.case, sc.seed),
+                         plant_name=args.plant)
+        report = rig.run()
+        bus.close()
+        print(report.line(), flush=True)
+        if args.json:
+            Path(args.json).write_text(report.json())
+        runs += 1
+        if not args.repeat or (args.repeat > 0 and runs >= args.repeat):
+            return 0
+
+
+def cmd_demo(args) -> int:
+    import json
+
+    from sim import demo, report
+
+    cfg = _config(args)
+    out = Path(args.out)
+    print(f"demo: the controller service and the virtual rig as two processes on udp_multicast; "
+          f"case {cfg.scenario.case}, seed {cfg.scenario.seed}, strategies {', '.join(args.strategies)}", flush=True)
+    rows = demo.demo(cfg, args.strategies, args.plant, out)
+    text = demo.table(rows, cfg, args.plant)
+    (out / "demo.md").write_text(text + "\n")
+    (out / "demo.json").write_text(json.dumps(rows, indent=1))
+    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"])
+    print()
+    print(text)
+    print(f"\nbus logs: {', '.join(r['log'] for r in rows)}")
+    print("figures from the bus log: " + ", ".join(map(str, paths)))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from sim import report
+
+    paths = report.draw(args.log, Path(args.out))
+    log = report.read(args.log)
+    print(f"{args.log}: {len(log.encoder)} encoder frames, {len(log.triggers)} triggers, "
+          f"{len([c for c in log.commands if c[2] != 0])} commands, {len(log.missed)} missed updates")
+    print("figures: " + ", ".join(map(str, paths)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ptdamp", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -97,6 +164,29 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the controller service (the daemon systemd runs)")
     p.add_argument("--config", default=default_cfg)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("sim", help="the virtual rig (plant, encoder, engine, actuator, sequencer) on the bus")
+    p.add_argument("--config", default=default_cfg)
+    p.add_argument("--case", type=int, choices=(1, 2, 3, 4))
+    p.add_argument("--seed", type=int)
+    p.add_argument("--plant", default="nominal", help="the true plant: nominal or a robustness plant of the study")
+    p.add_argument("--record", default="", help="python-can log of the whole bus (.blf, .asc, .log)")
+    p.add_argument("--json", default="", help="write the run's report as JSON here")
+    p.add_argument("--repeat", type=int, default=None, nargs="?", const=-1,
+                   help="run the scenario N times (no N: forever)")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("demo", help="service + virtual rig over udp_multicast, several strategies, vs offline")
+    p.add_argument("--config", default=default_cfg)
+    p.add_argument("--strategies", type=_csv(str), default=["six_rule", "none", "open_loop"])
+    p.add_argument("--plant", default="nominal")
+    p.add_argument("--out", default="out/demo")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("report", help="figures of a run from its bus log")
+    p.add_argument("log")
+    p.add_argument("--out", default="out/report")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("design", help="print the SDC gains and poles at the configured period")
     p.add_argument("--config", default=default_cfg)

@@ -8,6 +8,7 @@ Sections left out take their defaults, which are the values of parameters.md.
 """
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -184,6 +185,31 @@ def from_dict(data: dict, path: str = "<dict>") -> Config:
                  bus=get("bus", base.bus), service=get("service", base.service))
     _cross_checks(cfg)
     return cfg
+
+
+def sections(cfg: Config) -> dict[str, object]:
+    """The file's sections and the settings each one holds."""
+    c = cfg.controller
+    return {"plant": cfg.plant, "controller": c, "weights": c.weights, "noise": c.noise, "estimator": c.estimator,
+            "limits": c.limits, "encoder": cfg.encoder, "actuator": cfg.actuator, "scenario": cfg.scenario,
+            "bus": cfg.bus, "service": cfg.service}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(v)
+
+
+def to_toml(cfg: Config) -> str:
+    """A complete configuration file for `cfg`; load(to_toml(cfg)) gives `cfg` back."""
+    out = [f"# written by ptdamp from {cfg.path}"]
+    for name, section in sections(cfg).items():
+        out.append(f"\n[{name}]")
+        out += [f"{k} = {_toml_value(getattr(section, k))}" for k in RULES[name]]
+    return "\n".join(out) + "\n"
 
 
 def load(path: str | Path) -> Config:

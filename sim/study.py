@@ -60,12 +60,17 @@ def specs(cases, seeds: int, periods, plants, methods, robust_period: float | No
     return out
 
 
-def run_one(cfg: Config, spec: RunSpec, record: bool = False):
+def noise_seed(case: int, seed: int) -> int:
+    """The encoder noise of a (case, seed): the same for every method, offline and on the bus."""
+    return 1000 * case + seed
+
+
+def run_one(cfg: Config, spec: RunSpec, record: bool = False, tick_phase: float = 0.0):
     """One run of the study; the same encoder noise for every method of a (case, seed)."""
     cfg = replace(cfg, controller=replace(cfg.controller, period=spec.period))
     events = crank_events(spec.case, cfg.scenario.duration, spec.seed)
     plant = cfg.plant.scaled(**PLANTS[spec.plant])
-    return simulate(cfg, spec.method, events, plant, noise_seed=1000 * spec.case + spec.seed, record=record)
+    return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, tick_phase)
 
 
 def _row(cfg: Config, spec: RunSpec) -> dict:

@@ -55,3 +55,16 @@ def test_check_config_command(tmp_path):
     assert r.returncode == 1 and "not valid TOML" in r.stderr
     r = run(tmp_path / "missing.toml")
     assert r.returncode == 1 and "no such file" in r.stderr
+
+
+def test_to_toml_round_trips(tmp_path):
+    import tomllib
+    from dataclasses import replace
+
+    from service.config import to_toml
+    cfg = from_dict({"controller": {"strategy": "linear", "period": 0.04}, "weights": {"q_xb": 3.5e7},
+                     "bus": {"interface": "virtual", "channel": "x\"y"}, "service": {"lock_memory": True}}, "a.toml")
+    text = to_toml(cfg)
+    assert from_dict(tomllib.loads(text), "a.toml") == cfg
+    (tmp_path / "b.toml").write_text(text)
+    assert replace(load(tmp_path / "b.toml"), path="a.toml") == cfg

@@ -1,0 +1,133 @@
+"""`ptdamp demo`: the controller service and the virtual rig as two processes on a bus that
+needs no hardware and no root (udp_multicast), run for the tip-in with several strategies on
+the same case and seed, compared with the offline study's numbers for the same runs.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from drivers.bus import BusPort
+from service.config import Config, to_toml
+
+from . import study
+from .rig import RigReport, VirtualRig
+from .timing import crank_events
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("", 0))
+        return s.getsockname()[1]
+
+
+class ServiceProcess:
+    """`ptdamp run` in a child process, with a notify socket to know when its loop is running."""
+
+    def __init__(self, cfg: Config, workdir: Path):
+        self.workdir = workdir
+        path = workdir / f"{cfg.controller.strategy}.toml"
+        path.write_text(to_toml(cfg))
+        self.notify_path = str(workdir / f"{cfg.controller.strategy}.notify")
+        if os.path.exists(self.notify_path):
+            os.unlink(self.notify_path)
+        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.notify.bind(self.notify_path)
+        self.log_path = workdir / f"{cfg.controller.strategy}.daemon.log"
+        self._log = open(self.log_path, "w")
+        env = {**os.environ, "NOTIFY_SOCKET": self.notify_path}
+        env.pop("WATCHDOG_USEC", None)
+        self.proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(path)],
+                                     env=env, stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT)
+
+    def wait_running(self, timeout: float = 30.0) -> None:
+        """Its loop sends STATUS= from the first tick on (READY needs the rig's encoder)."""
+        self.notify.settimeout(0.2)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                if b"STATUS=" in self.notify.recv(4096):
+                    return
+            except socket.timeout:
+                if self.proc.poll() is not None:
+                    break
+        raise RuntimeError(f"the controller service did not start; see {self.log_path}")
+
+    def stop(self) -> int:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            code = self.proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self.notify.close()
+        self._log.close()
+        return code
+
+
+def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path) -> RigReport:
+    """One run: the service with `strategy`, the rig with the scenario's case and seed."""
+    port = free_udp_port()
+    cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy),
+                  bus=replace(cfg.bus, interface="udp_multicast", port=port, record=""))
+    service = ServiceProcess(cfg, workdir)
+    try:
+        service.wait_running()
+        bus = BusPort("udp_multicast", cfg.bus.channel, None, port, record=str(record) if record else "")
+        if not bus.open():
+            raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
+        sc = cfg.scenario
+        rig = VirtualRig(cfg, bus, crank_events(sc.case, sc.duration, sc.seed),
+                         cfg.plant.scaled(**study.PLANTS[plant_name]), noise_seed=study.noise_seed(sc.case, sc.seed),
+                         plant_name=plant_name)
+        report = rig.run()
+        bus.close()
+    finally:
+        service.stop()
+    return report
+
+
+def offline(cfg: Config, strategy: str, plant_name: str, tick_phase: float = 0.0) -> float:
+    """The same run offline: same case, seed, noise, plant and the service's own tick phase."""
+    sc = cfg.scenario
+    spec = study.RunSpec(strategy, sc.case, sc.seed, cfg.controller.period, plant_name)
+    return study.run_one(cfg, spec, tick_phase=tick_phase).e2
+
+
+def demo(cfg: Config, strategies: list[str], plant_name: str, out: Path) -> list[dict]:
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for strategy in strategies:
+            log = out / f"{strategy}.blf"
+            rep = run_over_bus(cfg, strategy, plant_name, log, Path(tmp))
+            off = offline(cfg, strategy, plant_name, rep.controller_tick_phase)
+            rows.append({"strategy": strategy, "bus_e2": rep.e2, "bus_e2_late": rep.e2_late, "offline_e2": off,
+                         "tick_phase_ms": 1e3 * rep.controller_tick_phase,
+                         "difference_percent": 100 * (rep.e2 - off) / off, "updates": rep.updates,
+                         "missed": rep.missed, "rig_lateness_p99_us": rep.lateness_us["p99"],
+                         "spoiled": rep.spoiled, "log": str(log)})
+            print(f"{strategy:>10}: {rep.line()}", flush=True)
+    return rows
+
+
+def table(rows: list[dict], cfg: Config, plant_name: str) -> str:
+    sc = cfg.scenario
+    head = [f"tip-in, case {sc.case}, seed {sc.seed}, plant {plant_name}, h = {cfg.controller.period * 1e3:g} ms; "
+            "||e||_2 over the bus (service + rig, two processes, udp_multicast) and offline (the same run: "
+            "same code, crank timing, noise and the service's tick phase as the rig measured it)",
+            "", "| strategy | bus ||e||_2 | offline ||e||_2 | difference | updates | missed | rig lateness p99 |",
+            "|---|---|---|---|---|---|---|"]
+    body = [f"| {r['strategy']} | {r['bus_e2']:.4f} | {r['offline_e2']:.4f} | {r['difference_percent']:+.1f} % | "
+            f"{r['updates']} | {r['missed']} | {r['rig_lateness_p99_us']:.0f} us"
+            f"{' (SPOILED)' if r['spoiled'] else ''} |" for r in rows]
+    return "\n".join(head + body)

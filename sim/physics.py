@@ -1,0 +1,97 @@
+"""The rig's side of every run: the true plant, the body encoder, the test sequencer's demand
+and the metric, on one integer grid of 0.1 ms.
+
+The offline closed loop and the simulator on the bus both play the rig through this class
+and the same event schedule, so a number over the bus and a number offline differ only by
+what the bus and the real clock do to the controller.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from service.config import Config
+from service.control.model import XB, ExactStepper, PlantParams, equilibrium
+from service.control.reference import ReferenceModel
+
+from . import scenario
+
+DT = 1e-4  # the plant's grid
+LATE_FROM = 2.5  # s: the residual shuffle after the tip-in
+
+ENCODER, DEMAND, TICK, TRIGGER, LATCH = range(5)  # the order of events at the same instant
+
+
+def schedule(cfg: Config, events: np.ndarray, ideal: bool = False, ticks: bool = True,
+             tick_phase: float = 0.0) -> np.ndarray:
+    """(grid index, kind) rows sorted by time, then kind. With `ideal` the actuator updates at
+    every SDC tick instead of at the crank events; `ticks` adds the controller's own ticks
+    (the offline loop calls them; on the bus the daemon keeps its own clock), the first at
+    `tick_phase`: a service on the bus ticks at whatever phase its start gave it."""
+    n_end = int(round(cfg.scenario.duration / DT))
+
+    def every(period: float, kind: int, start: int = 0) -> np.ndarray:
+        idx = np.arange(start, n_end, max(1, int(round(period / DT))))
+        return np.column_stack([idx, np.full(len(idx), kind)])
+
+    h_idx = every(cfg.controller.period, TICK, int(round(tick_phase / DT)))[:, 0]
+    rows = [every(1.0 / cfg.encoder.rate, ENCODER), every(1.0 / cfg.scenario.demand_rate, DEMAND)]
+    if ticks:
+        rows.append(np.column_stack([h_idx, np.full(len(h_idx), TICK)]))
+    if ideal:
+        trig = latch = h_idx
+    else:
+        trig = np.round(events / DT).astype(int)
+        trig = trig[trig < n_end]
+        latch = trig + int(round(cfg.actuator.latch_delay / DT))
+    rows += [np.column_stack([trig, np.full(len(trig), TRIGGER)]),
+             np.column_stack([latch, np.full(len(latch), LATCH)])]
+    sched = np.vstack(rows).astype(int)
+    sched = sched[sched[:, 0] < n_end]
+    return sched[np.lexsort((sched[:, 1], sched[:, 0]))]
+
+
+def error_norms(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, float]:
+    e = y - r
+    late = t >= LATE_FROM - 1e-9
+    return float(math.sqrt(np.dot(e, e))), float(math.sqrt(np.dot(e[late], e[late])))
+
+
+class RigPhysics:
+    def __init__(self, cfg: Config, plant: PlantParams | None, noise_seed: int, n_samples: int):
+        self.cfg = cfg
+        self.plant = plant or cfg.plant
+        self.stepper = ExactStepper(self.plant, DT)
+        self.rng = np.random.default_rng(noise_seed)
+        f0 = scenario.demand(cfg.scenario, 0.0)
+        self.x = equilibrium(self.plant, f0)
+        self.u = f0  # the force the actuator holds
+        self.target = ReferenceModel(self.plant.K_B, cfg.controller.reference_frequency)
+        self.target.reset(0.0, f0)
+        self.index = 0
+        self.t, self.y, self.r, self.u_log = (np.empty(n_samples) for _ in range(4))
+        self.n = 0
+
+    def advance_to(self, index: int) -> None:
+        if index > self.index:
+            self.x = self.stepper.advance(self.x, self.u, index - self.index)
+            self.index = index
+
+    def demand(self, t: float) -> float:
+        return scenario.demand(self.cfg.scenario, t)
+
+    def encoder(self, t: float) -> float:
+        """Record the metric sample at t and return what the encoder reports: X_B with noise,
+        quantised to its counts."""
+        self.target.demand(t, self.demand(t))
+        i = self.n
+        self.t[i], self.y[i], self.r[i], self.u_log[i] = t, self.x[XB], self.target.at(t), self.u
+        self.n += 1
+        q = self.cfg.encoder.resolution
+        meas = self.x[XB] + self.rng.normal(0.0, self.cfg.encoder.noise)
+        return round(meas / q) * q if q > 0 else meas
+
+    def norms(self) -> tuple[float, float]:
+        n = self.n
+        return error_norms(self.t[:n], self.y[:n], self.r[:n])

@@ -1,0 +1,94 @@
+"""`ptdamp report LOG`: the figures of a run drawn from its bus log alone, decoded through
+the DBC, so any recorded run (from the rig, the demo or the simulator unit) can be looked at.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from drivers.record import read_log
+
+from . import figures
+
+
+@dataclass
+class LogContents:
+    encoder: list = field(default_factory=list)  # (t, X_B measured)
+    triggers: list = field(default_factory=list)  # (t, event, latch delay)
+    commands: list = field(default_factory=list)  # (t, torque, mode, event)
+    ticks: list = field(default_factory=list)  # (t, u_k, u_k1, r)
+    updates: list = field(default_factory=list)  # (t, u_k, u_k1, u_cmd, t_star, r, w1..w6)
+    missed: list = field(default_factory=list)  # trigger times with no command in the latch window
+
+
+def read(path: str, latch_window: float = 0.005) -> LogContents:
+    """Decode a log. The service sends a tick's trace as pages 0, 1 and an update's as pages
+    0, 1, 2, in order, and the n-th update trace belongs to the n-th command."""
+    codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
+    out = LogContents()
+    groups: list[dict] = []
+    for t, fid, data in read_log(path):
+        named = codec.decode_any(fid, data)
+        if named is None:
+            continue
+        name, s = named
+        if name == "BodyEncoder":
+            out.encoder.append((t, s["Position"]))
+        elif name == "CrankTrigger":
+            out.triggers.append((t, int(s["Event"]), s["LatchDelay"]))
+        elif name == "TorqueCommand":
+            out.commands.append((t, s["Torque"], int(s["Mode"]), int(s["Event"])))
+        elif name == "ControllerTrace":
+            if int(s["Page"]) == 0 or not groups:
+                groups.append({"t": t})
+            groups[-1][int(s["Page"])] = s
+    active = iter([c for c in out.commands if c[2] != 0])
+    for g in groups:
+        if 0 not in g or 1 not in g:
+            continue
+        p0, p1 = g[0], g[1]
+        if 2 in g:
+            cmd = next(active, None)
+            t_upd = cmd[0] if cmd else g["t"]
+            out.updates.append((t_upd, p0["UK"], p0["UK1"], p0["UTStar"], p1["TStar"], p1["R"],
+                                *(g[2][f"W{i}"] for i in range(1, 7))))
+        else:
+            out.ticks.append((g["t"], p0["UK"], p0["UK1"], p1["R"]))
+    answered: dict[int, list[float]] = {}
+    for t, _, _, ev in out.commands:
+        answered.setdefault(ev, []).append(t)
+    out.missed = [t for t, ev, _ in out.triggers
+                  if not any(t < tc <= t + latch_window for tc in answered.get(ev, []))]
+    return out
+
+
+def series(log: LogContents, label: str) -> figures.Series:
+    enc = np.array(log.encoder)
+    t0 = enc[0, 0]
+    t = enc[:, 0] - t0
+    ticks = np.array(log.ticks)
+    r = np.interp(enc[:, 0], ticks[:, 0], ticks[:, 3]) if len(ticks) else np.zeros(len(t))
+    cmds = np.array([c for c in log.commands if c[2] != 0])
+    trig = {ev: (tt, d) for tt, ev, d in log.triggers}
+    # the applied force: each command from its trigger's latch instant on
+    latch = np.array([trig[int(ev)][0] + trig[int(ev)][1] if int(ev) in trig else tc
+                      for tc, _, _, ev in cmds]) if len(cmds) else np.zeros(0)
+    order = np.argsort(latch)
+    idx = np.searchsorted(latch[order], enc[:, 0], side="right") - 1
+    u = np.where(idx >= 0, cmds[order][np.clip(idx, 0, None), 1], np.nan) if len(cmds) else np.zeros(len(t))
+    upd = np.array(log.updates).reshape(-1, 12)
+    return figures.Series(label, t, enc[:, 1], r, u, upd[:, 0] - t0, upd[:, 0] - t0 - upd[:, 4], upd[:, 1],
+                          upd[:, 2], upd[:, 3], upd[:, 6:12])
+
+
+def draw(path: str, out: Path, label: str | None = None) -> list[Path]:
+    log = read(path)
+    label = label or Path(path).stem
+    s = series(log, label)
+    title = f"{label} (from the bus log {Path(path).name}; {len(log.missed)} missed updates)"
+    return [figures.response([s], out / f"{label}_response.png", title),
+            figures.rule_weights(s, out / f"{label}_rule_weights.png", title),
+            figures.commands(s, out / f"{label}_commands.png", title)]

@@ -1,0 +1,185 @@
+"""The virtual rig on a bus: the physics of the offline loop, played in real time against
+the controller service.
+
+It paces the shared event schedule with absolute deadlines of the monotonic clock and
+receives between events. The actuator works as the rig's does: at a crank event it sends a
+CrankTrigger, and it latches the newest valid TorqueCommand answering that trigger that has
+arrived by trigger + latch_delay; one that arrives later, but within the latch window, is
+latched on arrival; one later than that misses the update, which is counted, and the force
+is held. With no command latched for command_timeout the force falls to zero.
+
+It measures how late it ran itself, so a result spoiled by an overloaded machine says so.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from drivers.bus import BusPort
+from drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
+from service.config import Config
+from service.control.model import PlantParams
+
+from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
+from .timing import crank_angles, engine_speed_rpm
+
+
+@dataclass
+class RigReport:
+    case: int
+    seed: int
+    plant: str
+    e2: float
+    e2_late: float
+    updates: int
+    missed: int
+    late_latches: int  # latched after trigger + latch_delay, within the window
+    rejected: dict = field(default_factory=dict)
+    zero_force_timeouts: int = 0
+    lateness_us: dict = field(default_factory=dict)  # how late the rig ran its own events
+    controller_tick_phase: float = 0.0  # s after the rig's t = 0 of the service's first SDC tick (mod h)
+    spoiled: bool = False  # the rig ran more than SPOILED_US late too often for the result to hold
+
+    def line(self) -> str:
+        lat = self.lateness_us
+        return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
+                f"missed {self.missed}, late latches {self.late_latches}; rejected frames "
+                f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
+                f"max {lat['max']:.0f} us" + ("; SPOILED: the rig could not keep real time" if self.spoiled else ""))
+
+    def json(self) -> str:
+        return json.dumps(asdict(self), indent=1)
+
+
+SPOILED_US = 1000.0  # a rig event more than 1 ms late falsifies the timing the controller sees
+SPOILED_FRACTION = 0.01
+
+
+class VirtualRig:
+    def __init__(self, cfg: Config, port: BusPort, events: np.ndarray, plant: PlantParams | None = None,
+                 noise_seed: int = 0, plant_name: str = "nominal"):
+        self.cfg = cfg
+        self.port = port
+        self.codec = Codec(RIG_RX, RIG_TX, dbc=cfg.bus.dbc or None)
+        self.events = events
+        self.sched = schedule(cfg, events, ticks=False)
+        self.physics = RigPhysics(cfg, plant, noise_seed, int(np.count_nonzero(self.sched[:, 1] == ENCODER)))
+        self.plant_name = plant_name
+        self.angles = crank_angles(events)
+        self._event_by_index = {int(i): n % 256 for n, i in enumerate(np.round(events / DT).astype(int))}
+        self.waiting: dict[int, float] = {}  # event -> trigger time (rig clock), not yet latched
+        self.answers: dict[int, float] = {}  # event -> commanded force that has arrived in time
+        self.last_latch = 0.0
+        self.updates = self.missed = self.late = self.timeouts = 0
+        self.lateness: list[float] = []
+        self._status_times: list[float] = []  # ControllerStatus arrivals: one per service tick
+        self._status_id = self.codec.frame_id("ControllerStatus")
+
+    def _send(self, name: str, signals: dict) -> None:
+        fid, data = self.codec.encode(name, signals)
+        self.port.send(fid, data)
+
+    def _on_frame(self, now_rig: float, fid: int, data: bytes, ext: bool) -> None:
+        if fid == self._status_id:
+            self._status_times.append(now_rig)
+            return
+        got = self.codec.decode(fid, data, now_rig, ext)
+        if not isinstance(got, CommandSample):
+            return
+        if got.mode == 0:  # the controller signs off: the actuator lets go
+            self.physics.u = 0.0
+            return
+        trig_t = self.waiting.get(got.event)
+        if trig_t is None or now_rig > trig_t + self.cfg.actuator.latch_window:
+            return  # for no open update, or too late: that update is missed
+        self.answers[got.event] = got.torque
+        if now_rig > trig_t + self.cfg.actuator.latch_delay:  # its latch instant has passed: take it now
+            self._latch(got.event, late=True)
+
+    def _latch(self, event: int, late: bool = False) -> None:
+        self.physics.u = self.answers.pop(event)
+        self.waiting.pop(event, None)
+        self.last_latch = self.physics.index * DT
+        self.updates += 1
+        self.late += late
+
+    def _expire(self, now_rig: float) -> None:
+        window = self.cfg.actuator.latch_window
+        for event, trig_t in list(self.waiting.items()):
+            if now_rig > trig_t + window and event not in self.answers:
+                del self.waiting[event]
+                self.missed += 1
+        if now_rig - self.last_latch > self.cfg.actuator.command_timeout and self.physics.u != 0.0:
+            self.physics.u = 0.0  # no command for too long: the actuator lets go
+            self.timeouts += 1
+
+    def run(self) -> RigReport:
+        act = self.cfg.actuator
+        latch_ticks = int(round(act.latch_delay / DT))
+        t0 = time.monotonic()
+        n_trig = 0
+        for index, kind in self.sched:
+            t = index * DT
+            deadline = t0 + t
+            while (left := deadline - time.monotonic()) > 0:
+                frame = self.port.recv(left)
+                if frame is not None:
+                    fid, data, _, ext = frame
+                    now_rig = time.monotonic() - t0
+                    self.physics.advance_to(min(int(now_rig / DT), index))
+                    self._on_frame(now_rig, fid, data, ext)
+            self.lateness.append(time.monotonic() - deadline)
+            self.physics.advance_to(index)
+            self._expire(t)
+            if kind == ENCODER:
+                self._send("BodyEncoder", {"Position": self.physics.encoder(t)})
+            elif kind == DEMAND:
+                self._send("DriverDemand", {"Force": self.physics.demand(t)})
+            elif kind == TRIGGER:
+                event = n_trig % 256
+                interval = self.events[n_trig + 1] - self.events[n_trig] if n_trig + 1 < len(self.events) else \
+                    self.events[n_trig] - self.events[n_trig - 1]
+                self.waiting[event] = t
+                self._send("CrankTrigger", {"CrankAngle": float(self.angles[n_trig]),
+                                            "EngineSpeed": min(engine_speed_rpm(interval), 10000.0),
+                                            "LatchDelay": act.latch_delay, "Event": event})
+                n_trig += 1
+            else:  # the latch instant of the trigger latch_ticks ago
+                event = self._event_by_index[index - latch_ticks]
+                if event in self.answers:
+                    self._latch(event)
+        # drain the last answers' window, then judge
+        end = time.monotonic() + act.latch_window
+        while (left := end - time.monotonic()) > 0:
+            frame = self.port.recv(left)
+            if frame is not None:
+                self._on_frame(time.monotonic() - t0, frame[0], frame[1], frame[3])
+        self._expire(float("inf"))
+        return self.report()
+
+    def report(self) -> RigReport:
+        e2, e2_late = self.physics.norms()
+        lat = np.array(self.lateness) * 1e6
+        lateness = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                    "max": float(lat.max()), "n": int(lat.size)}
+        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION)
+        rejected = {r.value: n for r, n in self.codec.rejected.items()}
+        sc = self.cfg.scenario
+        return RigReport(case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
+                         updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
+                         zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
+                         controller_tick_phase=self.tick_phase())
+
+    def tick_phase(self) -> float:
+        """The service's tick phase, from its ControllerStatus arrivals (a circular mean, as
+        arrivals near a period boundary wrap). The status leaves after the tick's work, so
+        this is late by that work (a few hundred us of a 30 ms period)."""
+        h = self.cfg.controller.period
+        if not self._status_times:
+            return 0.0
+        angles = 2 * np.pi * (np.array(self._status_times) % h) / h
+        mean = np.angle(np.mean(np.exp(1j * angles)))
+        return float((mean % (2 * np.pi)) / (2 * np.pi) * h)
