@@ -73,6 +73,9 @@ class BusPort:
         self.stats = PortStats()
         self.recorder = Recorder(record) if record else None
         self._bus: can.BusABC | None = None
+        # On a CAN bus every ID has one sender, so a frame with an ID this port sends is its own:
+        # udp_multicast loops every datagram back to its sender's socket too.
+        self._own_ids: set[int] = set()
         self._backoff = self.BACKOFF_MIN
         self._next_try = 0.0
 
@@ -126,7 +129,7 @@ class BusPort:
             self.stats.receive_errors += 1
             self._down(f"recv: {exc}")
             return None
-        if msg is None or msg.is_error_frame or msg.is_remote_frame:
+        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in self._own_ids:
             return None
         self.stats.received += 1
         data = bytes(msg.data)
@@ -140,6 +143,7 @@ class BusPort:
             self.stats.send_errors += 1
             return False
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        self._own_ids.add(arbitration_id)
         try:
             self._bus.send(msg, timeout=0.005)
         except can.CanOperationError as exc:

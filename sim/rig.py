@@ -41,6 +41,8 @@ class RigReport:
     zero_force_timeouts: int = 0
     lateness_us: dict = field(default_factory=dict)  # how late the rig ran its own events
     controller_tick_phase: float = 0.0  # s after the rig's t = 0 of the service's first SDC tick (mod h)
+    answer_rtt_us: dict = field(default_factory=dict)  # trigger sent -> its command received
+    missed_at_window: dict = field(default_factory=dict)  # latch window (ms) -> updates it would miss
     spoiled: bool = False  # the rig ran more than SPOILED_US late too often for the result to hold
 
     def line(self) -> str:
@@ -76,6 +78,8 @@ class VirtualRig:
         self.updates = self.missed = self.late = self.timeouts = 0
         self.lateness: list[float] = []
         self._status_times: list[float] = []  # ControllerStatus arrivals: one per service tick
+        self._trigger_sent: dict[int, float] = {}  # event -> monotonic time its trigger left
+        self.rtt: list[float] = []
         self._status_id = self.codec.frame_id("ControllerStatus")
 
     def _send(self, name: str, signals: dict) -> None:
@@ -92,6 +96,9 @@ class VirtualRig:
         if got.mode == 0:  # the controller signs off: the actuator lets go
             self.physics.u = 0.0
             return
+        sent = self._trigger_sent.pop(got.event, None)
+        if sent is not None:
+            self.rtt.append(time.monotonic() - sent)
         trig_t = self.waiting.get(got.event)
         if trig_t is None or now_rig > trig_t + self.cfg.actuator.latch_window:
             return  # for no open update, or too late: that update is missed
@@ -107,11 +114,14 @@ class VirtualRig:
         self.late += late
 
     def _expire(self, now_rig: float) -> None:
+        """Close the latch windows that have passed; their updates are missed."""
         window = self.cfg.actuator.latch_window
         for event, trig_t in list(self.waiting.items()):
             if now_rig > trig_t + window and event not in self.answers:
                 del self.waiting[event]
                 self.missed += 1
+
+    def _command_timeout(self, now_rig: float) -> None:
         if now_rig - self.last_latch > self.cfg.actuator.command_timeout and self.physics.u != 0.0:
             self.physics.u = 0.0  # no command for too long: the actuator lets go
             self.timeouts += 1
@@ -134,6 +144,7 @@ class VirtualRig:
             self.lateness.append(time.monotonic() - deadline)
             self.physics.advance_to(index)
             self._expire(t)
+            self._command_timeout(t)
             if kind == ENCODER:
                 self._send("BodyEncoder", {"Position": self.physics.encoder(t)})
             elif kind == DEMAND:
@@ -143,6 +154,7 @@ class VirtualRig:
                 interval = self.events[n_trig + 1] - self.events[n_trig] if n_trig + 1 < len(self.events) else \
                     self.events[n_trig] - self.events[n_trig - 1]
                 self.waiting[event] = t
+                self._trigger_sent[event] = time.monotonic()
                 self._send("CrankTrigger", {"CrankAngle": float(self.angles[n_trig]),
                                             "EngineSpeed": min(engine_speed_rpm(interval), 10000.0),
                                             "LatchDelay": act.latch_delay, "Event": event})
@@ -168,7 +180,13 @@ class VirtualRig:
         spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION)
         rejected = {r.value: n for r, n in self.codec.rejected.items()}
         sc = self.cfg.scenario
-        return RigReport(case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
+        rtt = np.array(self.rtt or [np.nan]) * 1e6
+        n_trig = len(self.events)
+        rtt_stats = {"p50": float(np.percentile(rtt, 50)), "p99": float(np.percentile(rtt, 99)),
+                     "max": float(np.max(rtt)), "n": len(self.rtt)}
+        # an answer later than the window misses; so does one that never came
+        by_window = {w: int(np.sum(rtt > w * 1e3)) + (n_trig - len(self.rtt)) for w in (1, 2, 5)}
+        return RigReport(answer_rtt_us=rtt_stats, missed_at_window=by_window, case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
                          updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
                          zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
                          controller_tick_phase=self.tick_phase())

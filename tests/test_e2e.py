@@ -1,0 +1,47 @@
+"""The service and the virtual rig as separate processes on a real bus interface
+(udp_multicast): results over the bus against the offline study for the same run."""
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from service.config import Config
+from sim import demo
+
+
+def run_pair(tmp_path: Path, strategy: str, plant: str):
+    """One run over the bus and the same run offline (same code, timing, noise, tick phase).
+    A run the rig itself reports as spoiled (it could not keep real time) is run once more."""
+    cfg = Config()
+    for attempt in range(2):
+        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}-{attempt}.blf", tmp_path)
+        if not rep.spoiled:
+            break
+    assert not rep.spoiled, f"the rig could not keep real time on this machine: {rep.line()}"
+    return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
+
+
+@pytest.mark.parametrize("plant", ["nominal", "all_three"])
+def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_path, plant):
+    rep, offline = run_pair(tmp_path, "six_rule", plant)
+    assert rep.missed == 0, rep.line()
+    assert rep.updates >= 150 and rep.zero_force_timeouts == 0
+    assert sum(rep.rejected.values()) == 0
+    assert abs(rep.e2 - offline) <= 0.10 * offline, (rep.e2, offline, rep.line())
+
+
+def test_report_redraws_the_run_from_its_bus_log(tmp_path):
+    from sim import report
+
+    rep, _ = run_pair(tmp_path, "six_rule", "nominal")
+    log_path = next(tmp_path.glob("six_rule-nominal-*.blf"))
+    log = report.read(str(log_path))
+    assert len(log.triggers) == rep.updates + rep.missed
+    # one command per trigger (the very first may be fallback: it is answered before the first
+    # encoder sample is learnt)
+    assert len([c for c in log.commands if c[2] != 0]) == len(log.triggers)
+    assert len(log.updates) == len(log.triggers)  # one full trace per update
+    assert all(abs(sum(u[6:12]) - 1.0) < 2.0 for u in log.updates)
+    assert 190 <= len(log.ticks) <= 205  # a tick trace every 30 ms over 6 s
+    paths = report.draw(str(log_path), tmp_path / "fig")
+    assert all(p.stat().st_size > 10_000 for p in paths)
