@@ -6,6 +6,7 @@ the simulator or matplotlib in its memory.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
@@ -88,10 +89,7 @@ def cmd_study(args) -> int:
 def cmd_sim(args) -> int:
     from dataclasses import replace
 
-    from drivers.bus import BusPort
     from sim import study
-    from sim.rig import VirtualRig
-    from sim.timing import crank_events
 
     cfg = _config(args)
     sc = replace(cfg.scenario, case=args.case or cfg.scenario.case,
@@ -99,6 +97,21 @@ def cmd_sim(args) -> int:
     cfg = replace(cfg, scenario=sc)
     if args.plant not in study.PLANTS:
         raise SystemExit(f"ptdamp sim: --plant: unknown {args.plant!r}; allowed: {', '.join(study.PLANTS)}")
+
+    def stop(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)  # systemd stops the simulator unit this way
+    try:
+        return _sim_runs(args, cfg)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _sim_runs(args, cfg) -> int:
+    from drivers.bus import BusPort
+    from sim.rig import VirtualRig
+
     runs = 0
     while True:
         record = args.record or cfg.bus.record
@@ -107,11 +120,10 @@ def cmd_sim(args) -> int:
             print(f"ptdamp sim: cannot open {cfg.bus.interface}:{cfg.bus.channel}: {bus.stats.last_error}",
                   file=sys.stderr)
             return 1
-        rig = VirtualRig(cfg, bus, crank_events(sc.case, sc.duration, sc.seed),
-                         cfg.plant.scaled(**study.PLANTS[args.plant]), noise_seed=study.noise_seed(sc.case, sc.seed),
-                         plant_name=args.plant)
-        report = rig.run()
-        bus.close()
+        try:
+            report = VirtualRig.for_scenario(cfg, bus, args.plant).run()
+        finally:
+            bus.close()
         print(report.line(), flush=True)
         if args.json:
             Path(args.json).write_text(report.json())
@@ -196,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
     p.add_argument("--config", default=default_cfg)
     p.add_argument("--cases", type=_csv(int), help="e.g. 1,2,3,4")
-    p.add_argument("--seeds", type=int, help="seeds per random case (3, 4); default 8, quick 2")
+    p.add_argument("--seeds", type=int, help="seeds per case (noise, tick phase, timing of 3-4); default 8, quick 2")
     p.add_argument("--periods", type=_csv(float), help="SDC periods in ms, e.g. 30,40")
     p.add_argument("--plants", type=_csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
     p.add_argument("--strategies", type=_csv(str), help="methods to compare (default all)")

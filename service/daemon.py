@@ -175,7 +175,8 @@ class Daemon:
     def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
         values = {0: {"UK": tr.u_k, "UK1": tr.u_k1, "UTStar": u_cmd},
                   1: {"TStar": tr.t_star, "R": tr.r},
-                  2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)}}
+                  2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)},
+                  3: {"TickTime": int(round(tr.t_k * 1e6)) % 2**32}}
         for page in pages:
             self._outbox.append(self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True))
 
@@ -195,7 +196,7 @@ class Daemon:
         res = self.controller.tick(t_k)
         self.counts.ticks += 1
         last_u = self.controller.applied_force(t_k)
-        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r), last_u, pages=(0, 1))
+        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r), last_u, pages=(0, 1, 3))
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self._status(t_k)
         return res

@@ -19,7 +19,6 @@ from service.config import Config, to_toml
 
 from . import study
 from .rig import RigReport, VirtualRig
-from .timing import crank_events
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,22 +73,20 @@ class ServiceProcess:
         return code
 
 
-def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path) -> RigReport:
-    """One run: the service with `strategy`, the rig with the scenario's case and seed."""
-    port = free_udp_port()
-    cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy),
-                  bus=replace(cfg.bus, interface="udp_multicast", port=port, record=""))
+def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
+                 interface: str = "udp_multicast", channel: str | None = None) -> RigReport:
+    """One run: the service with `strategy`, the rig with the scenario's case and seed, on
+    udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel."""
+    bus_cfg = replace(cfg.bus, interface=interface, record="",
+                      channel=channel or cfg.bus.channel, port=free_udp_port())
+    cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg)
     service = ServiceProcess(cfg, workdir)
     try:
         service.wait_running()
-        bus = BusPort("udp_multicast", cfg.bus.channel, None, port, record=str(record) if record else "")
+        bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
-        sc = cfg.scenario
-        rig = VirtualRig(cfg, bus, crank_events(sc.case, sc.duration, sc.seed),
-                         cfg.plant.scaled(**study.PLANTS[plant_name]), noise_seed=study.noise_seed(sc.case, sc.seed),
-                         plant_name=plant_name)
-        report = rig.run()
+        report = VirtualRig.for_scenario(cfg, bus, plant_name).run()
         bus.close()
     finally:
         service.stop()
@@ -100,7 +97,7 @@ def offline(cfg: Config, strategy: str, plant_name: str, tick_phase: float = 0.0
     """The same run offline: same case, seed, noise, plant and the service's own tick phase."""
     sc = cfg.scenario
     spec = study.RunSpec(strategy, sc.case, sc.seed, cfg.controller.period, plant_name)
-    return study.run_one(cfg, spec, tick_phase=tick_phase).e2
+    return study.run_one(cfg, spec, phase=tick_phase).e2
 
 
 def demo(cfg: Config, strategies: list[str], plant_name: str, out: Path) -> list[dict]:

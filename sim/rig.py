@@ -24,7 +24,7 @@ from service.config import Config
 from service.control.model import PlantParams
 
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
-from .timing import crank_angles, engine_speed_rpm
+from .timing import crank_angles, crank_events, engine_speed_rpm
 
 
 @dataclass
@@ -77,18 +77,31 @@ class VirtualRig:
         self.last_latch = 0.0
         self.updates = self.missed = self.late = self.timeouts = 0
         self.lateness: list[float] = []
-        self._status_times: list[float] = []  # ControllerStatus arrivals: one per service tick
+        self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
         self._trigger_sent: dict[int, float] = {}  # event -> monotonic time its trigger left
         self.rtt: list[float] = []
-        self._status_id = self.codec.frame_id("ControllerStatus")
+        self._trace_id = self.codec.frame_id("ControllerTrace")
+        self.t0_wall = 0.0
+
+    @classmethod
+    def for_scenario(cls, cfg: Config, port: BusPort, plant_name: str = "nominal") -> "VirtualRig":
+        """The rig of the config's scenario: its case and seed give the crank timing and the
+        encoder noise exactly as the study draws them; `plant_name` picks the true plant."""
+        from . import study
+
+        sc = cfg.scenario
+        return cls(cfg, port, crank_events(sc.case, sc.duration, sc.seed), cfg.plant.scaled(**study.PLANTS[plant_name]),
+                   noise_seed=study.noise_seed(sc.case, sc.seed), plant_name=plant_name)
 
     def _send(self, name: str, signals: dict) -> None:
         fid, data = self.codec.encode(name, signals)
         self.port.send(fid, data)
 
     def _on_frame(self, now_rig: float, fid: int, data: bytes, ext: bool) -> None:
-        if fid == self._status_id:
-            self._status_times.append(now_rig)
+        if fid == self._trace_id:
+            named = self.codec.decode_any(fid, data)
+            if named and int(named[1]["Page"]) == 3:
+                self._tick_times.append(int(named[1]["TickTime"]))
             return
         got = self.codec.decode(fid, data, now_rig, ext)
         if not isinstance(got, CommandSample):
@@ -130,6 +143,7 @@ class VirtualRig:
         act = self.cfg.actuator
         latch_ticks = int(round(act.latch_delay / DT))
         t0 = time.monotonic()
+        self.t0_wall = time.time() - (time.monotonic() - t0)  # the rig's t = 0 on the bus clock
         n_trig = 0
         for index, kind in self.sched:
             t = index * DT
@@ -192,12 +206,14 @@ class VirtualRig:
                          controller_tick_phase=self.tick_phase())
 
     def tick_phase(self) -> float:
-        """The service's tick phase, from its ControllerStatus arrivals (a circular mean, as
-        arrivals near a period boundary wrap). The status leaves after the tick's work, so
-        this is late by that work (a few hundred us of a 30 ms period)."""
+        """The service's tick phase against the rig's t = 0, from the t_k it publishes (trace
+        page 3; rig and service share the host's clock). A circular mean, as ticks near a
+        period boundary wrap."""
         h = self.cfg.controller.period
-        if not self._status_times:
+        if not self._tick_times:
             return 0.0
-        angles = 2 * np.pi * (np.array(self._status_times) % h) / h
+        t0_us = int(round(self.t0_wall * 1e6)) % 2**32
+        since = ((np.array(self._tick_times, dtype=np.int64) - t0_us) % 2**32) * 1e-6
+        angles = 2 * np.pi * (since % h) / h
         mean = np.angle(np.mean(np.exp(1j * angles)))
         return float((mean % (2 * np.pi)) / (2 * np.pi) * h)

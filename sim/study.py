@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from statistics import mean, stdev
 
+import numpy as np
 from scipy import stats
 
 from service.config import Config
@@ -31,7 +32,6 @@ PLANTS: dict[str, dict[str, float]] = {
     "delta_x2": {"delta": 2.0},
     "all_three": {"M_B": 1.2, "K_D": 0.8, "delta": 2.0},
 }
-DETERMINISTIC_CASES = (1, 2)  # one realisation each; 3 and 4 are seeded generators
 BASELINE = "six_rule"
 
 
@@ -55,7 +55,7 @@ def specs(cases, seeds: int, periods, plants, methods, robust_period: float | No
     for plant in plants:
         for period in periods if plant == "nominal" else (robust_period,):
             for case in cases:
-                for seed in range(1 if case in DETERMINISTIC_CASES else seeds):
+                for seed in range(seeds):
                     out.extend(RunSpec(m, case, seed, period, plant) for m in methods)
     return out
 
@@ -65,12 +65,24 @@ def noise_seed(case: int, seed: int) -> int:
     return 1000 * case + seed
 
 
-def run_one(cfg: Config, spec: RunSpec, record: bool = False, tick_phase: float = 0.0):
-    """One run of the study; the same encoder noise for every method of a (case, seed)."""
+def tick_phase(spec: RunSpec) -> float:
+    """Where in its period the controller's clock stands when the first crank event comes.
+
+    A service on the bus ticks at whatever phase its start gave it, and one run's result can
+    move by a third with it (sim/demo: six_rule, case 3, seed 0, 0.053-0.076), so every seed
+    draws one, the same for all methods.
+    """
+    return float(np.random.default_rng([spec.case, spec.seed, 7]).uniform(0.0, spec.period))
+
+
+def run_one(cfg: Config, spec: RunSpec, record: bool = False, phase: float | None = None):
+    """One run of the study: for a (case, seed) every method sees the same crank timing, encoder
+    noise and tick phase (the seed's own, unless `phase` is given)."""
     cfg = replace(cfg, controller=replace(cfg.controller, period=spec.period))
     events = crank_events(spec.case, cfg.scenario.duration, spec.seed)
     plant = cfg.plant.scaled(**PLANTS[spec.plant])
-    return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, tick_phase)
+    phase = tick_phase(spec) if phase is None else phase
+    return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, phase)
 
 
 def _row(cfg: Config, spec: RunSpec) -> dict:
@@ -139,9 +151,10 @@ def summarise(rows: list[dict]) -> str:
     out = ["# Offline study", "",
            "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
            "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "
-           "encoder noise for each (case, seed). Paired differences are `method - six_rule` "
-           "(negative: better than six_rule) with a 95 % t-interval over the seeds; "
-           "cases 1 and 2 are single deterministic runs.", ""]
+           "encoder noise and controller tick phase for each (case, seed); the seed draws the noise "
+           "and the phase, and for cases 3-4 also the crank timing (cases 1-2 follow a fixed engine-speed "
+           "profile). Paired differences are `method - six_rule` (negative: better than six_rule) with a "
+           "95 % t-interval over the seeds.", ""]
     out += overview(groups, order)
     for (period, plant), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
         methods = [m for m in METHODS if any(r["method"] == m for r in grp)]

@@ -67,7 +67,7 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     assert len(status) >= 55, (len(status), daemon.log_text()[-500:])  # one per 30 ms period
     assert all(s["Mode"] == 1 and s["RejectedCrc"] == 0 for _, s in status)
     pages = {int(s["Page"]) for _, s in peer.heard.trace}
-    assert pages == {0, 1, 2}
+    assert pages == {0, 1, 2, 3}  # commands, t* and r, weights, the tick instant
 
 
 def test_encoder_dropout_falls_back_and_recovers(rig):
