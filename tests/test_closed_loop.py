@@ -43,3 +43,22 @@ def test_every_update_is_latched_and_nothing_saturates(results, case, cfg):
 def test_runs_are_reproducible(cfg):
     ev = crank_events(3, cfg.scenario.duration, 4)
     assert simulate(cfg, "six_rule", ev, noise_seed=9).e2 == simulate(cfg, "six_rule", ev, noise_seed=9).e2
+
+
+@pytest.mark.parametrize("gap", [0.025, 0.3, 1.0])
+def test_an_encoder_dropout_costs_the_run_almost_nothing(cfg, monkeypatch, gap):
+    """A dropout just past the timeout restarted the filter from a static guess and zeroed the
+    SDC, kicking the settling plant by 1.7 mm (six_rule) and 5.5 mm (none); now the model
+    carries the estimate across gaps up to RESUME_WITHIN, and longer ones start afresh."""
+    from service.control.controller import Controller
+
+    ev = crank_events(3, cfg.scenario.duration, 0)
+    clean = {m: simulate(cfg, m, ev, record=True) for m in ("six_rule", "none")}
+    original = Controller.encoder
+    monkeypatch.setattr(Controller, "encoder",
+                        lambda self, t, x: True if 3.0 <= t < 3.0 + gap else original(self, t, x))
+    for method, ref in clean.items():
+        hit = simulate(cfg, method, ev, record=True)
+        assert hit.e2 <= 1.03 * ref.e2, (method, hit.e2, ref.e2)
+        after = (hit.t > 3.0) & (hit.t < 4.5)
+        assert abs(hit.y - hit.r)[after].max() < 1e-3  # under 1 mm of a 40 mm stroke

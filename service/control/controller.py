@@ -17,6 +17,11 @@ from .reference import ReferenceModel
 from .safety import Fault, Limits, Mode
 from .sdc import H2Weights, NoiseModel, SDCState, design
 
+# After an encoder dropout up to this long, the model carries the estimate across the gap and
+# the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
+# gap kicked the settling plant: -3.7 N in one step for a 25 ms gap at 3 s (sim, `none`).
+RESUME_WITHIN = 0.5  # s
+
 # Strategies the controller can run; `open_loop` sends the demand alone. The study adds
 # `ideal_timing`, which is `none` with the actuator updated at every t_k: a timing, not a law.
 CONTROLLER_STRATEGIES = ("open_loop", *compensation.STRATEGIES)
@@ -120,10 +125,13 @@ class Controller:
         if self._encoder_t is not None and t <= self._encoder_t:
             return False
         stale = not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout)
-        if stale or not self.estimator.initialised:
-            # first sample, or back after a dropout: the old estimate means nothing now
+        if not self.estimator.initialised or (stale and t - self._encoder_t > RESUME_WITHIN):
+            # first sample, or back after a long dropout: the old estimate means nothing now
             self.estimator.reset(t, x_b)
             self.sdc.reset()
+            self._tick_valid = False
+        elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
+            self.estimator.resume(t, x_b, self.applied_force(t))
             self._tick_valid = False
         else:
             self.estimator.step(t, x_b, self.applied_force(t))

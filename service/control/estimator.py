@@ -58,19 +58,28 @@ class SwitchedKalman:
         self.kf.P = _P0.copy()
         self.t = t
 
-    def invalidate(self) -> None:
-        self.t = None
+    def resume(self, t: float, x_b: float, u: float) -> None:
+        """After a dropout short enough for the model to carry the state across it: propagate
+        through the gap with the applied force, then start the covariance afresh, so the
+        filter re-converges quickly from the model's best guess instead of a static one."""
+        self._predict(t, u)
+        self.kf.P = _P0.copy()
+        self.kf.update(np.array([x_b]))
+        self.t = t
 
     def step(self, t: float, x_b: float, u: float) -> None:
         """Propagate to t with the applied force u held, then correct with the sample."""
+        self._predict(t, u)
+        self.kf.update(np.array([x_b]))
+        self.t = t
+
+    def _predict(self, t: float, u: float) -> None:
         n = int(round((t - self.t) / _DT_QUANTUM))
         if n > 0:
             x = self.kf.x
             reg = region(x[XE] - x[XG], self.p.delta)
             phi, gam, q = self._discrete(int(reg != 0), n)
             self.kf.predict(u=np.array([u, self._offset[reg]]), B=gam, F=phi, Q=q)
-        self.kf.update(np.array([x_b]))
-        self.t = t
 
     @property
     def x(self) -> np.ndarray:
