@@ -7,11 +7,8 @@ from the same run with the Controller's methods timed one by one.
 """
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import service  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
 from _report import percentiles, write  # noqa: E402
 

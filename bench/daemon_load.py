@@ -19,7 +19,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
 from _report import percentiles, write  # noqa: E402
 from tests.rig_peer import RigPeer, free_udp_port  # noqa: E402
 

@@ -14,7 +14,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
 from _report import write  # noqa: E402
 from service.config import Config  # noqa: E402
 from sim import demo  # noqa: E402

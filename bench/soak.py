@@ -15,11 +15,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
+from dataclasses import replace  # noqa: E402
+
 from _report import write  # noqa: E402
 from daemon_load import proc_stat  # noqa: E402
 from service.config import Config, to_toml  # noqa: E402
-from dataclasses import replace  # noqa: E402
 from sim.demo import free_udp_port  # noqa: E402
 
 

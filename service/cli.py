@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import time
 from pathlib import Path
 
 import configs
@@ -19,7 +20,7 @@ def _csv(kind):
     return lambda text: [kind(x) for x in text.split(",") if x]
 
 
-def _config(args) -> "Config":  # noqa: F821
+def _config(args):
     return load(args.config)
 
 
@@ -130,6 +131,7 @@ def _sim_runs(args, cfg) -> int:
         runs += 1
         if not args.repeat or (args.repeat > 0 and runs >= args.repeat):
             return 0
+        time.sleep(args.pause)  # a break between test runs, as on the rig
 
 
 def cmd_demo(args) -> int:
@@ -186,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default="", help="write the run's report as JSON here")
     p.add_argument("--repeat", type=int, default=None, nargs="?", const=-1,
                    help="run the scenario N times (no N: forever)")
+    p.add_argument("--pause", type=float, default=1.0,
+                   help="s between repeated runs; longer than the controller's RESUME_WITHIN (0.5 s), so each "
+                        "run starts as a new test would, not as a body that jumped 40 mm")
     p.set_defaults(func=cmd_sim)
 
     p = sub.add_parser("demo", help="service + virtual rig over udp_multicast, several strategies, vs offline")

@@ -17,8 +17,6 @@ from typing import Any
 
 from .control.controller import CONTROLLER_STRATEGIES, ControllerSettings
 from .control.model import PlantParams
-from .control.safety import Limits
-from .control.sdc import H2Weights, NoiseModel
 
 
 class ConfigError(ValueError):

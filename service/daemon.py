@@ -24,7 +24,6 @@ import signal
 from array import array
 import sys
 import time
-from collections import Counter
 from dataclasses import dataclass
 
 from drivers.bus import BusPort

@@ -15,14 +15,9 @@ from pathlib import Path
 
 from drivers.bus import BusPort
 from drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
+from sim.demo import free_udp_port  # noqa: F401  (the tests' too)
 
 GROUP = "239.74.163.2"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("", 0))
-        return s.getsockname()[1]
 
 
 @dataclass

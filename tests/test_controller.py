@@ -127,3 +127,13 @@ def test_retuned_controller_carries_the_running_state(plant):
     new.encoder(0.6, -0.019)
     assert new.update(0.605).mode is Mode.ACTIVE
     assert new.estimator.x[0] == pytest.approx(-0.019, abs=1e-5)
+
+
+def test_after_a_long_outage_the_target_starts_afresh_at_rest(plant):
+    """A new test run after a break: the estimate, the SDC and the target all start at rest."""
+    c = Controller(plant, ControllerSettings())
+    feed(c, 0.0, 0.5, x_b=0.02, force=3.0)  # at rest at +3 N
+    c.demand(1.5, -3.0)  # the sequencer is at the new run's start while the encoder is silent
+    c.encoder(1.5, -0.02)  # the body is back at -3 N: a new run, after 1 s without frames
+    assert c.reference.at(1.5) == pytest.approx(-0.02)
+    assert c.tick(1.5).u_k == pytest.approx(-3.0, abs=0.05)

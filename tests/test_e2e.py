@@ -1,6 +1,5 @@
 """The service and the virtual rig as separate processes on a real bus interface
 (udp_multicast): results over the bus against the offline study for the same run."""
-from dataclasses import replace
 from pathlib import Path
 
 import pytest

@@ -3,7 +3,6 @@
 These run wherever vcan0 exists: inside User-Mode Linux via tests/vcan/run.sh (as CI does),
 on a rig PC, or on a laptop with `ip link add dev vcan0 type vcan`. Elsewhere they skip.
 """
-import os
 import time
 from pathlib import Path
 
