@@ -137,3 +137,17 @@ def test_after_a_long_outage_the_target_starts_afresh_at_rest(plant):
     c.encoder(1.5, -0.02)  # the body is back at -3 N: a new run, after 1 s without frames
     assert c.reference.at(1.5) == pytest.approx(-0.02)
     assert c.tick(1.5).u_k == pytest.approx(-3.0, abs=0.05)
+
+
+def test_a_restart_does_not_depend_on_which_frame_came_first(plant):
+    """After a long outage the target starts where the body rests, whether the new run's first
+    demand frame is learnt before or after its first encoder frame."""
+    for demand_first in (True, False):
+        c = Controller(plant, ControllerSettings())
+        feed(c, 0.0, 0.5, x_b=0.02, force=3.0)
+        if demand_first:
+            c.demand(1.5, -3.0)
+        c.encoder(1.5, -0.02)  # 1 s of silence: the old demand has ramped to zero meanwhile
+        if not demand_first:
+            c.demand(1.5, -3.0)
+        assert c.reference.at(1.5) == pytest.approx(-0.02) and c.reference.at(2.0) == pytest.approx(-0.02)

@@ -126,12 +126,14 @@ class Controller:
             return False
         stale = not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout)
         if not self.estimator.initialised or (stale and t - self._encoder_t > RESUME_WITHIN):
-            # first sample, or back after a long dropout: the old estimate means nothing now;
-            # start the target afresh too, at rest on the demand, as the estimate starts at rest
+            # first sample, or back after a long dropout: the old estimate means nothing now.
+            # Filter and target both start from the body at rest where it is measured
+            # (F = K_B X_B); the target then follows the demand from there. Starting the
+            # target on the demand instead depended on whether the first demand frame had
+            # been learnt yet (a ramped-down 0 N left repeated soak runs 4x worse).
             self.estimator.reset(t, x_b)
             self.sdc.reset()
-            if self._demand_t is not None:
-                self.reference.reset(t, self.demand_at(t))
+            self.reference.reset(t, self.plant.K_B * x_b)
             self._tick_valid = False
         elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
             self.estimator.resume(t, x_b, self.applied_force(t))
