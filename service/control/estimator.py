@@ -18,6 +18,9 @@ from .sdc import NoiseModel, noise_integral
 
 # Intervals are rounded to this before the cache lookup: bus timestamps jitter by microseconds.
 _DT_QUANTUM = 1e-5
+# Only sample-like intervals are cached; the length of an outage is a one-off, and caching each
+# one grew the service by ~0.5 MB in a 10-minute soak of repeated runs.
+_CACHE_UP_TO = 1000  # quanta (10 ms)
 # Initial uncertainty: positions to a few backlash widths, velocities to a few cm/s.
 _P0 = np.diag([1e-8, 1e-5, 1e-5, 1e-4, 1e-3, 1e-3])
 
@@ -78,7 +81,8 @@ class SwitchedKalman:
         if n > 0:
             x = self.kf.x
             reg = region(x[XE] - x[XG], self.p.delta)
-            phi, gam, q = self._discrete(int(reg != 0), n)
+            sw = int(reg != 0)
+            phi, gam, q = self._discrete(sw, n) if n <= _CACHE_UP_TO else self._discretise(sw, n)
             self.kf.predict(u=np.array([u, self._offset[reg]]), B=gam, F=phi, Q=q)
 
     @property
