@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 
@@ -60,7 +60,6 @@ class PortStats:
     reopens: int = 0
     down_since: float | None = None
     last_error: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 class BusPort:

@@ -54,7 +54,6 @@ class BusSpec:
     interface: str = "udp_multicast"  # socketcan | udp_multicast | virtual
     channel: str = "239.74.163.2"
     port: int = 43113  # udp_multicast only: every bus on one port hears every group on it
-    bitrate: int = 500000
     record: str = ""  # python-can log file (.blf, .asc, .log); empty: none
     dbc: str = ""  # empty: the DBC shipped in configs/
 
@@ -112,7 +111,7 @@ RULES: dict[str, dict[str, tuple]] = {
         "seed": (0, 2**32 - 1, ""), "demand_rate": (1.0, 1000.0, "Hz"),
     },
     "bus": {"interface": ("socketcan", "udp_multicast", "virtual"), "channel": None, "port": (1024, 65535, ""),
-            "bitrate": (10000, 1000000, "bit/s"), "record": None, "dbc": None},
+            "record": None, "dbc": None},
     "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
                 "realtime_priority": (0, 99, ""), "cpu": (-1, 1023, ""), "lock_memory": None,
                 "freeze_gc": None},

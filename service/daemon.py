@@ -224,8 +224,10 @@ class Daemon:
         rej = ", ".join(f"{k} {v}" for k, v in self._rejected().items()) or "none"
         s = self.port.stats
         return (f"STATUS=mode {mode}; strategy {self.cfg.controller.strategy}; commands {self.counts.commands}; "
-                f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; bus {'up' if self.port.up else 'down'} "
-                f"(send errors {s.send_errors}, reopens {s.reopens})")
+                f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; "
+                f"reloads {self.counts.reloads} (refused {self.counts.reloads_refused}); bus "
+                f"{'up' if self.port.up else 'down'} (send errors {s.send_errors}, receive errors "
+                f"{s.receive_errors}, reopens {s.reopens})")
 
     # --- the loop -------------------------------------------------------------------------
     def run(self) -> int:
@@ -298,7 +300,10 @@ class Daemon:
                                                         "Event": self._last_event})
         sent = self.port.send(fid, data)
         log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
-        log.info("answer latency: %s", self.latency.summary())
+        log.info("answer latency: %s; frames received %d, sent %d", self.latency.summary(),
+                 self.port.stats.received, self.port.stats.sent)
+        if self.notifier.dropped:
+            log.warning("%d sd_notify messages dropped (the manager read too slowly)", self.notifier.dropped)
         self.port.close()
         return 0
 
