@@ -36,6 +36,7 @@ class RigPeer:
         self.heard = Heard()
         self.event = 0
         self.sent_events: list[int] = []
+        self.good_encoder_times: list[float] = []  # wall clock of every valid encoder frame sent
 
     def send(self, name: str, signals: dict, corrupt: str | None = None) -> None:
         fid, data = self.codec.encode(name, signals)
@@ -80,6 +81,8 @@ class RigPeer:
                     n += 1
                     bad = corrupt if corrupt_every and n % corrupt_every == 0 else None
                     self.send("BodyEncoder", {"Position": x_b}, corrupt=bad)
+                    if bad is None:
+                        self.good_encoder_times.append(time.time())
                 next_enc += 0.001
             if now >= next_dem:
                 self.send("DriverDemand", {"Force": force})
@@ -91,6 +94,13 @@ class RigPeer:
                 self.sent_events.append(self.event)
                 next_trig += trigger_every
             self._listen(min(next_enc, next_dem, next_trig))
+
+    def stalls(self, t_from: float, longer_than: float) -> list[tuple[float, float]]:
+        """(start, end) of the gaps between this peer's valid encoder frames after t_from that
+        were longer than `longer_than`: when the test machine stalls the peer itself past the
+        encoder timeout, the service is right to fall back."""
+        t = [x for x in self.good_encoder_times if x >= t_from]
+        return [(a, b) for a, b in zip(t, t[1:]) if b - a > longer_than]
 
     def answers(self, events) -> dict[int, int]:
         """How many commands answered each of `events`."""

@@ -45,6 +45,15 @@ def _since(items, t0):
     return [x for x in items if x[0] >= t0]
 
 
+def assert_active_unless_the_peer_stalled(peer, t0, timeout=0.02):
+    """Every command after t0 is `active`, except within 0.1 s after the peer itself left a gap
+    of more than the encoder timeout between valid frames (then fallback is the right answer)."""
+    stalls = peer.stalls(t0, timeout * 0.9)
+    excused = lambda t: any(a < t <= b + 0.1 for a, b in stalls)
+    wrong = [(t, c) for t, c in _since(peer.heard.commands, t0) if c.mode != 1 and not excused(t)]
+    assert not wrong, (wrong[:3], stalls)
+
+
 def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     daemon, peer = rig()
     peer.play(1.0)  # the estimator and the SDC settle from their start (about 0.7 s)
@@ -57,7 +66,7 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     answers = peer.answers(events)
     assert set(answers.values()) == {1}, {e: n for e, n in answers.items() if n != 1}  # exactly one each
     assert not peer.heard.bad_commands, peer.heard.bad_commands[:3]  # every command: good counter and CRC
-    assert all(c.mode == 1 for _, c in cmds), [c for _, c in cmds if c.mode != 1][:3]
+    assert_active_unless_the_peer_stalled(peer, t0)
     torques = [c.torque for _, c in cmds]
     assert np.allclose(torques, -3.0, atol=0.01), torques  # at rest on target: the demand
     msgs = daemon.drain()
@@ -81,7 +90,8 @@ def test_encoder_dropout_falls_back_and_recovers(rig):
     after = [c for t, c in peer.heard.commands if t > t_back + 0.1]
     assert during and all(c.mode == 2 for c in during)  # fallback
     assert np.allclose([c.torque for c in during], -3.0, atol=1e-6)  # feed-forward only
-    assert after and all(c.mode == 1 for c in after)
+    assert after
+    assert_active_unless_the_peer_stalled(peer, t_back + 0.1)
     fb_status = [s for t, s in peer.heard.status if t_gap + 0.05 < t < t_back]
     assert fb_status and all(s["Mode"] == 2 and int(s["Faults"]) & 1 for s in fb_status)
     assert "mode fallback" in daemon.log_text() and daemon.log_text().rfind("mode active") > \
@@ -97,7 +107,7 @@ def test_corrupted_stream_is_rejected_and_counted_while_commands_continue(rig, c
     peer.play(1.5, corrupt_every=10, corrupt=corruption)  # 150 bad encoder frames
     peer.play(0.1, trigger_every=10.0)
     assert set(peer.answers(peer.sent_events[sent0:]).values()) == {1}
-    assert all(c.mode == 1 for _, c in _since(peer.heard.commands, t0))  # 9 of 10 good: never a fallback
+    assert_active_unless_the_peer_stalled(peer, t0)  # 9 of 10 good: the corruption never causes a fallback
     last = peer.heard.status[-1][1]
     assert last[reason_signal] >= 100
     msgs = daemon.drain()
@@ -140,7 +150,8 @@ def test_sighup_bad_file_keeps_running_good_file_changes_gains(rig):
     assert after == pytest.approx(-3.0 + dc[1e8] * 1e-3, abs=0.02)
     assert "reloaded" in daemon.log_text()
     cmds = _since(peer.heard.commands, t_good)
-    assert cmds and all(c.mode == 1 for _, c in cmds)  # no fallback across the reload
+    assert cmds
+    assert_active_unless_the_peer_stalled(peer, t_good)  # no fallback across the reload
 
 
 def test_sigterm_sends_off_and_exits_zero_within_a_second(rig):
