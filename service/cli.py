@@ -48,6 +48,7 @@ def cmd_design(args) -> int:
 def cmd_study(args) -> int:
     from sim import figures, study
     from sim.closed_loop import METHODS
+    from sim.timing import CASES
 
     cfg = _config(args)
     if args.quick:
@@ -58,7 +59,7 @@ def cmd_study(args) -> int:
             args.plants or list(study.PLANTS)
     methods = args.strategies or list(METHODS)
     for name, allowed, given in (("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
-                                 ("--cases", (1, 2, 3, 4), cases)):
+                                 ("--cases", CASES, cases)):
         bad = [g for g in given if g not in allowed]
         if bad:
             raise SystemExit(f"ptdamp study: {name}: unknown {bad}; allowed: {', '.join(map(str, allowed))}")
@@ -181,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="the virtual rig (plant, encoder, engine, actuator, sequencer) on the bus")
     p.add_argument("--config", default=default_cfg)
-    p.add_argument("--case", type=int, choices=(1, 2, 3, 4))
+    p.add_argument("--case", type=int, choices=range(1, 8), help="fluctuation case 1-7 (sim/timing.py)")
     p.add_argument("--seed", type=int)
     p.add_argument("--plant", default="nominal", help="the true plant: nominal or a robustness plant of the study")
     p.add_argument("--record", default="", help="python-can log of the whole bus (.blf, .asc, .log)")
@@ -212,7 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
     p.add_argument("--config", default=default_cfg)
-    p.add_argument("--cases", type=_csv(int), help="e.g. 1,2,3,4")
+    p.add_argument("--cases", type=_csv(int), help="default 1,2,3,4 (the paper's); 5-7 are harsher")
     p.add_argument("--seeds", type=int, help="seeds per case (noise, tick phase, timing of 3-4); default 8, quick 2")
     p.add_argument("--periods", type=_csv(float), help="SDC periods in ms, e.g. 30,40")
     p.add_argument("--plants", type=_csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")

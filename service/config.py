@@ -107,7 +107,7 @@ RULES: dict[str, dict[str, tuple]] = {
                  "command_timeout": (0.01, 10.0, "s")},
     "scenario": {
         "force_before": (-1e3, 1e3, "N"), "force_after": (-1e3, 1e3, "N"), "t_step": (0.0, 3600.0, "s"),
-        "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 4, ""),
+        "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 7, ""),
         "seed": (0, 2**32 - 1, ""), "demand_rate": (1.0, 1000.0, "Hz"),
     },
     "bus": {"interface": ("socketcan", "udp_multicast", "virtual"), "channel": None, "port": (1024, 65535, ""),

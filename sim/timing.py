@@ -1,6 +1,8 @@
 """Crank-event instants of the fluctuation cases (parameters.md): when the actuator may update.
 
-Cases 3 and 4 are seeded generators, so a comparison of methods on the same seed is paired.
+Cases 1-4 are the paper's; 5-7 are harsher than the paper's (issue 5): a wider interval
+range, a misfire at the tip-in, and an engine-speed step. Cases 3, 4, 5 and 6 are seeded
+generators, so a comparison of methods on the same seed is paired.
 Each event also carries what an engine ECU would put in its CrankTrigger: the engine speed
 implied by the interval (two firing events per revolution) and the crank angle.
 """
@@ -11,8 +13,10 @@ import math
 import numpy as np
 
 T_MIN, T_MAX = 0.028, 0.050
+WIDE_MIN, WIDE_MAX = 0.020, 0.060  # case 5
+TIP_IN = 2.0  # s: where cases 6 and 7 put their disturbance (the scenario's tip-in)
 EVENTS_PER_REV = 2  # four-stroke, four cylinders: a firing event every 180 deg
-CASES = (1, 2, 3, 4)
+CASES = (1, 2, 3, 4, 5, 6, 7)
 
 
 def _accumulate(duration: float, interval) -> np.ndarray:
@@ -46,6 +50,13 @@ def crank_events(case: int, duration: float, seed: int = 0) -> np.ndarray:
             return state["T"]
 
         return _accumulate(duration, walk)
+    if case == 5:
+        return _accumulate(duration, lambda t, n: rng.uniform(WIDE_MIN, WIDE_MAX))
+    if case == 6:  # one update skipped right after the tip-in: a single interval of twice the normal
+        events = crank_events(3, duration, seed)
+        return np.delete(events, int(np.searchsorted(events, TIP_IN, side="right")))
+    if case == 7:  # the engine speed steps at the tip-in
+        return _accumulate(duration, lambda t, n: T_MAX if t < TIP_IN else T_MIN)
     raise ValueError(f"unknown fluctuation case {case}; one of {CASES}")
 
 

@@ -20,7 +20,7 @@ def test_shipped_rig_config_is_the_defaults():
     ({"controller": {"perod": 0.03}}, "[controller] perod: unknown field"),
     ({"plants": {}}, "[plants]: unknown section"),
     ({"scenario": {"case": 2.5}}, "[scenario] case = 2.5: must be an integer"),
-    ({"scenario": {"case": 7}}, "[scenario] case = 7: allowed range [1, 4]"),
+    ({"scenario": {"case": 8}}, "[scenario] case = 8: allowed range [1, 7]"),
     ({"limits": {"u_min": 5.0}}, "[limits] u_min = 5.0: allowed range"),
     ({"weights": {"q_xb": float("nan")}}, "[weights] q_xb = nan: must be finite"),
     ({"controller": {"period": 0.003, "predict_step": 0.005}}, "predict_step = 0.005: must not exceed period"),

@@ -34,3 +34,18 @@ def test_seeds_are_reproducible_and_distinct():
 def test_trigger_contents():
     assert engine_speed_rpm(0.030) == pytest.approx(1000.0)
     assert list(crank_angles(np.zeros(5))) == [0.0, 180.0, 360.0, 540.0, 0.0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_harsher_cases(seed):
+    from sim.timing import TIP_IN, WIDE_MAX, WIDE_MIN
+
+    d5 = np.diff(crank_events(5, 6.0, seed))
+    assert d5.min() >= WIDE_MIN and d5.max() <= WIDE_MAX and (d5.min() < 0.028 or d5.max() > 0.050)
+    base, misfire = crank_events(3, 6.0, seed), crank_events(6, 6.0, seed)
+    assert len(misfire) == len(base) - 1  # exactly one update skipped...
+    i = int(np.searchsorted(base, TIP_IN, side="right"))
+    assert base[i] not in misfire and base[i - 1] in misfire and base[i + 1] in misfire  # ...the first after the tip-in
+    d7 = np.diff(crank_events(7, 6.0))
+    ev7 = crank_events(7, 6.0)[:-1]
+    assert np.allclose(d7[ev7 < TIP_IN], T_MAX) and np.allclose(d7[ev7 >= TIP_IN], T_MIN)
