@@ -181,7 +181,7 @@ class Daemon:
 
     def learn(self) -> None:
         """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
-        for sample in sorted(self._samples, key=lambda s: s.t) if len(self._samples) > 1 else self._samples:
+        for sample in sorted(self._samples, key=lambda s: s.t):
             if not self.controller.encoder(sample.t, sample.x_b):
                 self.counts.out_of_order += 1
         self._samples.clear()

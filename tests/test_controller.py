@@ -151,3 +151,15 @@ def test_a_restart_does_not_depend_on_which_frame_came_first(plant):
         if not demand_first:
             c.demand(1.5, -3.0)
         assert c.reference.at(1.5) == pytest.approx(-0.02) and c.reference.at(2.0) == pytest.approx(-0.02)
+
+
+def test_asking_about_a_later_instant_does_not_lose_what_an_earlier_sample_needs(plant):
+    """The daemon asks for the applied force at a tick while a sample stamped just before it
+    may still wait to be learnt; that sample must still see the command it was under."""
+    c = Controller(plant, ControllerSettings())
+    feed(c, 0.0, 0.2, x_b=-0.019)  # 1 mm off target: the commands differ from the demand
+    first = c.update(0.195).u
+    assert abs(first - c.demand_at(0.2)) > 0.05
+    c.update(0.2005)  # a second command latches at 0.2005
+    c.applied_force(0.201)  # the tick's question, after both
+    assert c.applied_force(0.200) == first  # a sample at 0.200 was still under the first

@@ -141,6 +141,7 @@ class Controller:
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
         self._encoder_t, self._x_b = t, x_b
+        self._forget_latches_before(t)
         return True
 
     def demand(self, t: float, force: float) -> None:
@@ -154,10 +155,15 @@ class Controller:
     def applied_force(self, t: float) -> float:
         """The force the actuator holds at t, as far as the controller's own commands say."""
         i = bisect_right(self._latch_t, t)
-        if i > 1:  # forget what can no longer matter
-            del self._latch_t[: i - 1], self._latch_u[: i - 1]
-            i = 1
         return self._latch_u[i - 1] if i else self.demand_at(t)
+
+    def _forget_latches_before(self, t: float) -> None:
+        """Drop commands superseded before t. Only the filter's time is safe for this: it never
+        goes back (older samples are refused), while other callers may ask about later instants
+        than a sample still waiting to be learnt."""
+        i = bisect_right(self._latch_t, t)
+        if i > 1:
+            del self._latch_t[: i - 1], self._latch_u[: i - 1]
 
     def mode(self, t: float) -> Mode:
         if not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout):
