@@ -80,8 +80,14 @@ def cmd_study(args) -> int:
                  figures.compensation_map(out / "compensation_map.png")]
         if "six_rule" in runs:
             s6 = figures.Series.from_run("six_rule", runs["six_rule"])
-            paths += [figures.rule_weights(s6, out / "rule_weights.png", f"six_rule degrees of match, {tag}"),
-                      figures.commands(s6, out / "commands_six_rule.png", f"six_rule commands, {tag}")]
+            paths.append(figures.rule_weights(s6, out / "rule_weights.png", f"six_rule degrees of match, {tag}"))
+        for m in ("six_rule", "timing_aware"):
+            if m in runs:
+                paths.append(figures.commands(figures.Series.from_run(m, runs[m]), out / f"commands_{m}.png",
+                                              f"{m} commands, {tag}"))
+        if "timing_aware" in runs:
+            paths.append(figures.hold_prediction("timing_aware", runs["timing_aware"].commands,
+                                                 out / "hold_prediction.png", f"hold prediction, {tag}"))
         print("figures: " + ", ".join(str(p) for p in paths))
     sections = md.read_text().split("\n## ")
     print("\n## " + "\n## ".join(sections[1:3]))  # the overview and the first group

@@ -95,6 +95,8 @@ RULES: dict[str, dict[str, tuple]] = {
         "reference_frequency": (0.05, 20.0, "Hz"),
     },
     "weights": {"q_xb": (0.0, 1e14, ""), "q_vb": (0.0, 1e14, ""), "r_u": (1e-9, 1e9, "")},
+    "timing_aware": {"hold_min": (0.002, 0.5, "s"), "hold_max": (0.002, 0.5, "s"), "grid": (2, 1000, "hold lengths"),
+                     "event_angle": (1.0, 720.0, "deg"), "trust": (0.0, 1.0, "")},
     "noise": _NOISE,  # the H2 design's
     "estimator": _NOISE,  # the predictor's Kalman filter's
     "limits": {
@@ -157,6 +159,9 @@ def _cross_checks(cfg: Config) -> None:
     p = cfg.path
     if c.predict_step > c.period:
         raise ConfigError(f"{p}: [controller] predict_step = {c.predict_step!r}: must not exceed period = {c.period!r}")
+    if c.timing.hold_min >= c.timing.hold_max:
+        raise ConfigError(f"{p}: [timing_aware] hold_min = {c.timing.hold_min!r}: must be below hold_max = "
+                          f"{c.timing.hold_max!r}")
     if lim.u_min >= lim.u_max:
         raise ConfigError(f"{p}: [limits] u_min = {lim.u_min!r}: must be below u_max = {lim.u_max!r}")
     if act.latch_delay >= act.latch_window:
@@ -176,7 +181,8 @@ def from_dict(data: dict, path: str = "<dict>") -> Config:
     get = lambda name, default: _section(path, name, data[name], default) if name in data else default
     controller = get("controller", base.controller)
     controller = replace(controller, weights=get("weights", controller.weights), noise=get("noise", controller.noise),
-                         estimator=get("estimator", controller.estimator), limits=get("limits", controller.limits))
+                         estimator=get("estimator", controller.estimator), limits=get("limits", controller.limits),
+                         timing=get("timing_aware", controller.timing))
     cfg = Config(path=path, plant=get("plant", base.plant), controller=controller, encoder=get("encoder", base.encoder),
                  actuator=get("actuator", base.actuator), scenario=get("scenario", base.scenario),
                  bus=get("bus", base.bus), service=get("service", base.service))
@@ -188,7 +194,7 @@ def sections(cfg: Config) -> dict[str, object]:
     """The file's sections and the settings each one holds."""
     c = cfg.controller
     return {"plant": cfg.plant, "controller": c, "weights": c.weights, "noise": c.noise, "estimator": c.estimator,
-            "limits": c.limits, "encoder": cfg.encoder, "actuator": cfg.actuator, "scenario": cfg.scenario,
+            "limits": c.limits, "timing_aware": c.timing, "encoder": cfg.encoder, "actuator": cfg.actuator, "scenario": cfg.scenario,
             "bus": cfg.bus, "service": cfg.service}
 
 

@@ -94,6 +94,7 @@ class Daemon:
         self._reload = False
         self._ready = False
         self._last_event = 0
+        self._last_hold = 0.0  # the predicted hold of the latest command, for the tick trace
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
         self.latency = LatencyRing()
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
@@ -163,19 +164,20 @@ class Daemon:
         """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches."""
         self.counts.triggers += 1
         self._last_event = trig.event
-        cmd = self.controller.update(trig.t + trig.latch_delay)
+        cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
         fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(cmd.mode), "Event": trig.event})
         if self.port.send(fid, data):
             self.counts.commands += 1
             self.latency.add(self.wall() - trig.t)
-        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
+        self._last_hold = cmd.trace.hold
+        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2, 3))
         return cmd
 
     def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
         values = {0: {"UK": tr.u_k, "UK1": tr.u_k1, "UTStar": u_cmd},
                   1: {"TStar": tr.t_star, "R": tr.r},
                   2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)},
-                  3: {"TickTime": int(round(tr.t_k * 1e6)) % 2**32}}
+                  3: {"TickTime": int(round(tr.t_k * 1e6)) % 2**32, "Hold": tr.hold}}
         for page in pages:
             self._outbox.append(self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True))
 
@@ -195,7 +197,8 @@ class Daemon:
         res = self.controller.tick(t_k)
         self.counts.ticks += 1
         last_u = self.controller.applied_force(t_k)
-        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r), last_u, pages=(0, 1, 3))
+        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r, self._last_hold), last_u,
+                    pages=(0, 1, 3))
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self._status(t_k)
         return res

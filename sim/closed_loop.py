@@ -15,8 +15,9 @@ from service.control.model import PlantParams
 from service.control.safety import Fault
 
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
+from .timing import crank_angles, engine_speeds
 
-METHODS = ("open_loop", "none", "prediction", "linear", "four_rule", "six_rule", "ideal_timing")
+METHODS = ("open_loop", "none", "prediction", "linear", "four_rule", "six_rule", "timing_aware", "ideal_timing")
 
 
 @dataclass
@@ -43,6 +44,9 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
     rig = RigPhysics(cfg, true_plant, noise_seed, int(np.count_nonzero(sched[:, 1] == ENCODER)))
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay
+    # what each CrankTrigger frame carries; the ideal timing has no crank events
+    crank = None if ideal else list(zip(crank_angles(events).tolist(), engine_speeds(events).tolist()))
+    n_trig = 0
     pending: list[Command] = []
     commands: list[Command] = []
     updates = limited = 0
@@ -56,7 +60,9 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
         elif kind == TICK:
             ctrl.tick(t)
         elif kind == TRIGGER:
-            cmd = ctrl.update(round((t + latch_delay) / DT) * DT)
+            angle, speed = crank[n_trig] if crank else (None, None)
+            cmd = ctrl.update(round((t + latch_delay) / DT) * DT, angle, speed)
+            n_trig += 1
             pending.append(cmd)
             limited += bool(cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED))
             if record:

@@ -88,6 +88,24 @@ def commands(s: Series, path: Path, title: str, window: tuple[float, float] = (1
     return _save(fig, path)
 
 
+def hold_prediction(label: str, commands: list, path: Path, title: str) -> Path:
+    """Each command's predicted hold (from its trigger) against the hold it really got."""
+    t = np.array([c.t for c in commands])
+    predicted = np.array([c.trace.hold for c in commands])[:-1] * 1e3
+    actual = np.diff(t) * 1e3
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(actual, predicted, "o", ms=3, alpha=0.6, label=label)
+    lo, hi = min(actual.min(), predicted.min()), max(actual.max(), predicted.max())
+    ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="exact")
+    rms = float(np.sqrt(np.mean((predicted - actual) ** 2)))
+    ax.set_xlabel("hold the command got (ms)")
+    ax.set_ylabel("hold predicted at its trigger (ms)")
+    ax.set_title(f"{title}\nrms prediction error {rms:.1f} ms")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
 def compensation_map(path: Path) -> Path:
     """Where each strategy puts u(t*) between u(k) (0) and u(k+1) (1) over s = t*/h."""
     s = np.linspace(0, 1, 801)

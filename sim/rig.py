@@ -24,7 +24,7 @@ from service.config import Config
 from service.control.model import PlantParams
 
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
-from .timing import crank_angles, crank_events, engine_speed_rpm
+from .timing import crank_angles, crank_events, engine_speeds
 
 
 @dataclass
@@ -71,6 +71,7 @@ class VirtualRig:
         self.physics = RigPhysics(cfg, plant, noise_seed, int(np.count_nonzero(self.sched[:, 1] == ENCODER)))
         self.plant_name = plant_name
         self.angles = crank_angles(events)
+        self.speeds = engine_speeds(events)
         self._event_by_index = {int(i): n % 256 for n, i in enumerate(np.round(events / DT).astype(int))}
         self.waiting: dict[int, float] = {}  # event -> trigger time (rig clock), not yet latched
         self.answers: dict[int, float] = {}  # event -> commanded force that has arrived in time
@@ -165,12 +166,10 @@ class VirtualRig:
                 self._send("DriverDemand", {"Force": self.physics.demand(t)})
             elif kind == TRIGGER:
                 event = n_trig % 256
-                interval = self.events[n_trig + 1] - self.events[n_trig] if n_trig + 1 < len(self.events) else \
-                    self.events[n_trig] - self.events[n_trig - 1]
                 self.waiting[event] = t
                 self._trigger_sent[event] = time.monotonic()
                 self._send("CrankTrigger", {"CrankAngle": float(self.angles[n_trig]),
-                                            "EngineSpeed": min(engine_speed_rpm(interval), 10000.0),
+                                            "EngineSpeed": float(self.speeds[n_trig]),
                                             "LatchDelay": act.latch_delay, "Event": event})
                 n_trig += 1
             else:  # the latch instant of the trigger latch_ticks ago

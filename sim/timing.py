@@ -4,7 +4,7 @@ Cases 1-4 are the paper's; 5-7 are harsher than the paper's (issue 5): a wider i
 range, a misfire at the tip-in, and an engine-speed step. Cases 3, 4, 5 and 6 are seeded
 generators, so a comparison of methods on the same seed is paired.
 Each event also carries what an engine ECU would put in its CrankTrigger: the engine speed
-implied by the interval (two firing events per revolution) and the crank angle.
+measured over the last interval (two firing events per revolution) and the crank angle.
 """
 from __future__ import annotations
 
@@ -62,6 +62,17 @@ def crank_events(case: int, duration: float, seed: int = 0) -> np.ndarray:
 
 def engine_speed_rpm(interval: float) -> float:
     return 60.0 / (EVENTS_PER_REV * interval)
+
+
+def engine_speeds(events: np.ndarray) -> np.ndarray:
+    """The engine speed (rpm) the ECU reports at each event: measured over the interval that has
+    just ended, as an ECU can, never over the one to come (that would hand timing-aware
+    compensation the future). The first event reports the first interval: the engine was
+    turning before t = 0."""
+    intervals = np.diff(events)
+    if intervals.size == 0:
+        return np.full(len(events), engine_speed_rpm(0.5 * (T_MIN + T_MAX)))
+    return np.minimum(engine_speed_rpm(np.concatenate([intervals[:1], intervals])), 10000.0)
 
 
 def crank_angles(events: np.ndarray) -> np.ndarray:

@@ -37,7 +37,8 @@ def test_round_trip_of_status_and_every_trace_page(pair):
                                     "RejectedOther": 250, "MissedDeadlines": 9}),
               ("ControllerTrace", {"Page": 0, "UK": 1.5, "UK1": -2.25, "UTStar": 0.75}),
               ("ControllerTrace", {"Page": 1, "TStar": 0.01234, "R": -0.019876}),
-              ("ControllerTrace", {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0})]
+              ("ControllerTrace", {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}),
+              ("ControllerTrace", {"Page": 3, "TickTime": 4_000_000_000, "Hold": 0.03751})]
     for name, signals in frames:
         fid, data = ctrl.encode(name, signals)
         assert check_profile2_crc(data, data_id(fid))

@@ -20,9 +20,12 @@ def run_pair(tmp_path: Path, strategy: str, plant: str):
     return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
 
 
-@pytest.mark.parametrize("plant", ["nominal", "all_three"])
-def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_path, plant):
-    rep, offline = run_pair(tmp_path, "six_rule", plant)
+@pytest.mark.parametrize("strategy, plant", [("six_rule", "nominal"), ("six_rule", "all_three"),
+                                             ("timing_aware", "nominal")])
+def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_path, strategy, plant):
+    """timing_aware also proves the trigger's EngineSpeed and CrankAngle reach the controller
+    over the bus as they do offline: without them its holds, and its result, would differ."""
+    rep, offline = run_pair(tmp_path, strategy, plant)
     assert rep.missed == 0, rep.line()
     assert rep.updates >= 150 and rep.zero_force_timeouts == 0
     assert sum(rep.rejected.values()) == 0

@@ -16,15 +16,18 @@ from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Limits, Mode
 from .sdc import H2Weights, NoiseModel, SDCState, design
+from .timing_aware import HoldPredictor, TimingAwareLaw, TimingAwareSettings
 
 # After an encoder dropout up to this long, the model carries the estimate across the gap and
 # the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
 # gap kicked the settling plant: -3.7 N in one step for a 25 ms gap at 3 s (sim, `none`).
 RESUME_WITHIN = 0.5  # s
 
-# Strategies the controller can run; `open_loop` sends the demand alone. The study adds
-# `ideal_timing`, which is `none` with the actuator updated at every t_k: a timing, not a law.
-CONTROLLER_STRATEGIES = ("open_loop", *compensation.STRATEGIES)
+# Strategies the controller can run; `open_loop` sends the demand alone; `timing_aware` is
+# state feedback for the hold the crank trigger announces (timing_aware.py), not a blend of
+# u(k) and u(k+1). The study adds `ideal_timing`, which is `none` with the actuator updated
+# at every t_k: a timing, not a law.
+CONTROLLER_STRATEGIES = ("open_loop", *compensation.STRATEGIES, "timing_aware")
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,7 @@ class ControllerSettings:
     # with it u(k+1), is poor; the H2 noise model is a design weight, not a sensor sheet.
     estimator: NoiseModel = field(default_factory=lambda: NoiseModel(0.01, 0.01, 1.2e-11))
     limits: Limits = field(default_factory=Limits)
+    timing: TimingAwareSettings = field(default_factory=TimingAwareSettings)
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,7 @@ class Trace:
     u_k1: float
     u_comp: float  # the strategy's output, before the safety limits
     r: float
+    hold: float = 0.0  # the predicted hold of this command (s); every strategy logs it
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,9 @@ class Controller:
         self.predictor = Predictor(plant, settings.predict_step)
         self.reference = ReferenceModel(plant.K_B, settings.reference_frequency)
         self._strategy = compensation.STRATEGIES.get(settings.strategy)
+        self._timing = TimingAwareLaw(plant, settings.weights, settings.timing) \
+            if settings.strategy == "timing_aware" else None
+        self.holds = HoldPredictor(settings.timing)
         self._encoder_t: float | None = None
         self._x_b = 0.0
         self._demand_t: float | None = None
@@ -117,6 +125,7 @@ class Controller:
         new._demand_t, new._demand = self._demand_t, self._demand
         new._latch_t, new._latch_u = list(self._latch_t), list(self._latch_u)
         new._last_u, new._tick, new._tick_valid = self._last_u, self._tick, self._tick_valid
+        new.holds.mean, new.holds.last_update = self.holds.mean, self.holds.last_update
         return new
 
     # --- inputs -----------------------------------------------------------------------
@@ -157,6 +166,19 @@ class Controller:
         i = bisect_right(self._latch_t, t)
         return self._latch_u[i - 1] if i else self.demand_at(t)
 
+    def predicted_state(self, t: float):
+        """The model's state at t from the filter's estimate, under the forces the actuator held
+        (each latched command from its instant on)."""
+        t_from, x = self.estimator.t, self.estimator.x
+        i = bisect_right(self._latch_t, t_from)
+        u = self._latch_u[i - 1] if i else self.demand_at(t_from)
+        for t_latch, u_next in zip(self._latch_t[i:], self._latch_u[i:]):
+            if t_latch >= t:
+                break
+            x = self.predictor.state(x, u, t_from, t_latch)
+            t_from, u = t_latch, u_next
+        return self.predictor.state(x, u, t_from, t)
+
     def _forget_latches_before(self, t: float) -> None:
         """Drop commands superseded before t. Only the filter's time is safe for this: it never
         goes back (older samples are refused), while other callers may ask about later instants
@@ -196,8 +218,9 @@ class Controller:
         self._tick_valid = True
         return self._tick
 
-    def update(self, t: float) -> Command:
-        """The command for an actuator update that latches at t (t* = t - t_k)."""
+    def update(self, t: float, crank_angle: float | None = None, engine_speed: float | None = None) -> Command:
+        """The command for an actuator update that latches at t (t* = t - t_k). The trigger's
+        crank angle (deg) and engine speed (rpm), when given, say how long it will be held."""
         h = self.settings.period
         mode = self.mode(t)
         tick = self._tick
@@ -205,8 +228,14 @@ class Controller:
         s = min(max((t - t_k) / h, 0.0), 1.0)
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
         weights = compensation.rule_weights(s, v)
-        if self._strategy is None or mode is not Mode.ACTIVE or not self._tick_valid:
+        hold = self.holds.predict(crank_angle, engine_speed)
+        self.holds.observe(t)
+        if mode is not Mode.ACTIVE or not self._tick_valid or (self._strategy is None and self._timing is None):
             u_comp = self.demand_at(t)  # open loop, or fallback: demand feed-forward only
+        elif self._timing is not None:
+            force = self.demand_at(t)
+            r, dr = self.reference.state(t)
+            u_comp = self._timing.command(self.predicted_state(t), force, r, dr, hold)
         else:
             u_comp = self._strategy(tick.u_k, tick.u_k1, s, v)
         u, limited = safety.limit(u_comp, self._last_u, self.settings.limits)
@@ -215,7 +244,7 @@ class Controller:
         self._latch_u.append(u)
         trace = Trace(t_k, t - t_k, s, v, weights,
                       tick.u_k if tick else u_comp, tick.u_k1 if tick else u_comp, u_comp,
-                      self.reference.at(t))
+                      self.reference.at(t), hold)
         return Command(t, u, mode, self.faults(t) | limited, trace)
 
     def off(self, t: float) -> Command:

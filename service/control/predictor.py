@@ -20,6 +20,10 @@ class Predictor:
     def steps(self, t_from: float, t_to: float) -> int:
         return max(0, int(round((t_to - t_from) / self.dt)))
 
+    def state(self, x0: np.ndarray, u: float, t_from: float, t_to: float) -> np.ndarray:
+        """The predicted state at t_to with the force u held from t_from."""
+        return self.model.run(x0, u, self.steps(t_from, t_to))
+
     def body_position(self, x0: np.ndarray, u: float, t_from: float, t_to: float) -> float:
         """Predicted X_B at t_to with the force u held from t_from.
 
@@ -27,4 +31,4 @@ class Predictor:
         that input over the period, so u(k+1) is the command the SDC will compute at
         t_{k+1} for the plant it was designed for.
         """
-        return float(self.model.run(x0, u, self.steps(t_from, t_to))[XB])
+        return float(self.state(x0, u, t_from, t_to)[XB])

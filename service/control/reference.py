@@ -48,3 +48,7 @@ class ReferenceModel:
     def at(self, t: float) -> float:
         """r(t) with the present demand held from its sample on."""
         return self._propagate(t)[0]
+
+    def state(self, t: float) -> tuple[float, float]:
+        """(r, dr/dt) at t, likewise."""
+        return self._propagate(t)

@@ -126,13 +126,23 @@ def kalman_gain(a_d, c, w_d, v) -> np.ndarray:
     return p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
 
 
-def design(p: PlantParams, weights: H2Weights, noise: NoiseModel, h: float) -> SampledH2:
+def held_input_gain(p: PlantParams, weights: H2Weights, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(A_d, B_d, K): the H2-optimal state feedback of the engaged plant for an input held h.
+
+    The SDC uses it at its own period; timing-aware compensation at the hold a command will
+    actually get (compensation_hold.py), so both come from one derivation.
+    """
     a = system_matrix(p, 1)
     b = input_matrix(p)[:, :1]
     a_d, b_d = zoh(a, b, h)
     cz, dz = performance_output(weights)
     q_d, n_d, r_d = cost_integrals(a, b, cz, dz, h)
-    k = lqr_gain(a_d, b_d, q_d, n_d, r_d)
+    return a_d, b_d, lqr_gain(a_d, b_d, q_d, n_d, r_d)
+
+
+def design(p: PlantParams, weights: H2Weights, noise: NoiseModel, h: float) -> SampledH2:
+    a_d, b_d, k = held_input_gain(p, weights, h)
+    a = system_matrix(p, 1)
     w_d = noise_integral(a, noise_matrix(p), noise.intensity, h)
     m = kalman_gain(a_d, OUTPUT, w_d, np.array([[noise.encoder]]))
     # x_c(k) = x_hat(k|k-1); x_hat(k|k) = x_c + M (e - C x_c); u = -K x_hat(k|k)

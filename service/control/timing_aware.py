@@ -1,0 +1,116 @@
+"""Timing-aware compensation: the command that is H2-optimal for the hold it will really get.
+
+The paper's scheme blends u(k) and u(k+1), two commands computed for the SDC's fixed grid,
+because it does not know when the next update comes. The crank trigger does say it: the
+engine speed and the crank angle give the time to the next crank event, which is how long the
+actuator will hold this command. So at an update this strategy (1) predicts the state at the
+latch instant with the model predictor, from the filter's estimate and the forces the actuator
+really held, and (2) applies the state feedback that the same sampled-data H2 derivation as the
+SDC's (ZOH + Van Loan + Riccati, sdc.held_input_gain) gives for an input held over exactly the
+predicted interval. The gains are solved at start-up over a grid of hold lengths and
+interpolated linearly at run time: no Riccati solve on the hot path.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import N_STATES, XB, XE, XG, VB, VE, PlantParams, equilibrium
+from .sdc import H2Weights, held_input_gain
+
+# How fast the running mean of the observed holds follows them (per update).
+MEAN_HOLD_GAIN = 0.1
+
+
+@dataclass(frozen=True)
+class TimingAwareSettings:
+    hold_min: float = 0.020  # s: the grid of hold lengths covers [hold_min, hold_max]
+    hold_max: float = 0.060  # s
+    grid: int = 21  # hold lengths solved at start-up
+    event_angle: float = 180.0  # deg of crank between two update opportunities
+    # Weight of the crank-based prediction against the running mean of the observed holds.
+    # 1 trusts the trigger's engine speed; 0 ignores it (right when the interval is random).
+    trust: float = 1.0
+
+
+def crank_hold(crank_angle: float, engine_speed_rpm: float, event_angle: float) -> float:
+    """Seconds from the trigger to the next crank event at the reported speed: the crank turns
+    from `crank_angle` to the next multiple of `event_angle`."""
+    if not engine_speed_rpm > 0.0:
+        return math.nan
+    passed = crank_angle % event_angle
+    to_go = event_angle - passed if passed > 1e-6 * event_angle else event_angle
+    return to_go / (6.0 * engine_speed_rpm)  # rpm -> deg/s is x 360 / 60
+
+
+class HoldPredictor:
+    """The hold a command will get: the crank's word, blended with what the holds have been."""
+
+    def __init__(self, s: TimingAwareSettings):
+        self.s = s
+        self.mean = 0.5 * (s.hold_min + s.hold_max)
+        self.last_update: float | None = None
+
+    def observe(self, t: float) -> None:
+        """An update latches at t: the previous command was held from the last one until now."""
+        if self.last_update is not None:
+            held = t - self.last_update
+            if self.s.hold_min <= held <= self.s.hold_max:  # an outage is not a hold
+                self.mean += MEAN_HOLD_GAIN * (held - self.mean)
+        self.last_update = t
+
+    def predict(self, crank_angle: float | None, engine_speed_rpm: float | None) -> float:
+        crank = math.nan
+        if crank_angle is not None and engine_speed_rpm is not None:
+            crank = crank_hold(crank_angle, engine_speed_rpm, self.s.event_angle)
+        hold = self.mean if math.isnan(crank) else self.s.trust * crank + (1.0 - self.s.trust) * self.mean
+        return min(max(hold, self.s.hold_min), self.s.hold_max)
+
+
+class HoldGainTable:
+    """K(hold) of sdc.held_input_gain on a grid, linearly interpolated between grid points."""
+
+    def __init__(self, p: PlantParams, weights: H2Weights, s: TimingAwareSettings):
+        self.holds = np.linspace(s.hold_min, s.hold_max, s.grid)
+        self.gains = np.array([held_input_gain(p, weights, h)[2][0] for h in self.holds])
+
+    def gain(self, hold: float) -> np.ndarray:
+        hs = self.holds
+        if hold <= hs[0]:
+            return self.gains[0]
+        if hold >= hs[-1]:
+            return self.gains[-1]
+        i = int(np.searchsorted(hs, hold)) - 1
+        w = (hold - hs[i]) / (hs[i + 1] - hs[i])
+        return (1.0 - w) * self.gains[i] + w * self.gains[i + 1]
+
+
+_POSITIONS = np.zeros(N_STATES)
+_POSITIONS[[XB, XG, XE]] = 1.0
+_VELOCITIES = np.zeros(N_STATES)
+_VELOCITIES[VB:VE + 1] = 1.0
+
+
+def reference_state(p: PlantParams, force: float, r: float, dr: float) -> np.ndarray:
+    """The state the feedback steers to: at rest under the feed-forward `force`, with the whole
+    driveline shifted and moving so that the body is on the target (r, dr).
+
+    Its body row is X_B - r, the SDC's error; the other rows carry what the SDC's output-only
+    design leaves to its observer (shaft and gear loaded by the feed-forward, on its side of
+    the backlash).
+    """
+    return equilibrium(p, force) + (r - force / p.K_B) * _POSITIONS + dr * _VELOCITIES
+
+
+class TimingAwareLaw:
+    """u = F - K(hold) (x(t_latch) - x_ref(t_latch)), the state predicted by the caller."""
+
+    def __init__(self, p: PlantParams, weights: H2Weights, s: TimingAwareSettings):
+        self.p = p
+        self.table = HoldGainTable(p, weights, s)
+
+    def command(self, x: np.ndarray, force: float, r: float, dr: float, hold: float) -> float:
+        dev = x - reference_state(self.p, force, r, dr)
+        return force - float(self.table.gain(hold) @ dev)
