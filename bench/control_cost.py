@@ -3,11 +3,14 @@
     python bench/control_cost.py [--runs N]
 
 Target (issue 2): one run in <= 0.2 s of one core (30x real time). Per-call costs come
-from the same run with the Controller's methods timed one by one.
+from the same run with the Controller's methods timed one by one, for six_rule and for
+timing_aware, whose update (latch-instant prediction + interpolated gain) sits on the
+daemon's answer path (issue 5: it must stay within the service's latency target).
 """
 import argparse
 import statistics
 import time
+from dataclasses import replace
 
 import service  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
 from _report import percentiles, write  # noqa: E402
@@ -48,8 +51,16 @@ def main() -> None:
         setattr(Controller, name, timed(name))
     for seed in range(3):
         simulate(cfg, "six_rule", crank_events(3, cfg.scenario.duration, seed))
+    per_update = {"six_rule": samples["update"]}
+    samples["update"] = []
+    for seed in range(3):
+        simulate(cfg, "timing_aware", crank_events(3, cfg.scenario.duration, seed))
+    per_update["timing_aware"] = samples.pop("update")
     for name, fn in originals.items():
         setattr(Controller, name, fn)
+    t = time.perf_counter()
+    Controller(cfg.plant, replace(cfg.controller, strategy="timing_aware"))
+    startup_timing_aware = time.perf_counter() - t
     # one SDC period of estimator work: the samples that arrive in it plus the tick
     per_period = cfg.controller.period * cfg.encoder.rate
     write("control_cost", {
@@ -58,7 +69,9 @@ def main() -> None:
         "target_run_cpu_s": 0.2,
         "encoder_sample (Kalman step)": percentiles(samples["encoder"]),
         "tick (SDC + predictor)": percentiles(samples["tick"]),
-        "update (compensation + safety)": percentiles(samples["update"]),
+        "update six_rule (compensation + safety)": percentiles(per_update["six_rule"]),
+        "update timing_aware (latch-instant prediction + gain + safety)": percentiles(per_update["timing_aware"]),
+        "timing_aware start-up (controller with its gain grid), s": startup_timing_aware,
         "estimator+predictor+SDC per period, median us":
             statistics.median(samples["encoder"]) * 1e6 * per_period + statistics.median(samples["tick"]) * 1e6,
     })

@@ -1,6 +1,6 @@
 """The daemon under a rig's load, as a real process on udp_multicast.
 
-    python bench/daemon_load.py [--seconds 60] [--triggers 5000]
+    python bench/daemon_load.py [--seconds 60] [--triggers 5000] [--strategy six_rule]
 
 Phase 1 (--seconds): the rig's traffic (1 kHz encoder, 100 Hz demand, a trigger every
 37 ms): the daemon's CPU share and its resident memory after start-up and at the end.
@@ -37,11 +37,12 @@ def main() -> None:
     ap.add_argument("--triggers", type=int, default=5000)
     ap.add_argument("--trigger-every", type=float, default=0.037,
                     help="phase 2 trigger interval (s); the rig's is 28-50 ms, smaller loads the daemon harder")
+    ap.add_argument("--strategy", default="six_rule", help="the daemon's strategy (results: daemon_load_STRATEGY)")
     args = ap.parse_args()
     port = free_udp_port()
     tmp = Path(tempfile.mkdtemp())
     cfg = tmp / "rig.toml"
-    cfg.write_text(f'[bus]\ninterface = "udp_multicast"\nport = {port}\n')
+    cfg.write_text(f'[controller]\nstrategy = "{args.strategy}"\n[bus]\ninterface = "udp_multicast"\nport = {port}\n')
     log = open(tmp / "daemon.log", "w+")
     proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(cfg)],
                             stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
@@ -81,7 +82,8 @@ def main() -> None:
     peer.close()
     text = (tmp / "daemon.log").read_text()
     lat = re.search(r"answer latency: p50 (\d+) us, p99 (\d+) us, p99.9 (\d+) us over (\d+) triggers", text)
-    write("daemon_load", {
+    write("daemon_load" if args.strategy == "six_rule" else f"daemon_load_{args.strategy}", {
+        "strategy": args.strategy,
         "phase1_rig_traffic_s": round(wall, 1),
         "daemon_cpu_share_percent": round(100 * (cpu1 - cpu0) / wall, 1),
         "rss_kB_after_startup": rss_start, "rss_kB_at_end": rss_end, "rss_growth_kB": rss_end - rss_start,

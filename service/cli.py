@@ -46,16 +46,16 @@ def cmd_design(args) -> int:
 
 
 def cmd_study(args) -> int:
-    from sim import figures, study
+    from sim import executors, figures, study
     from sim.closed_loop import METHODS
     from sim.timing import CASES
 
     cfg = _config(args)
     if args.quick:
-        cases, seeds, periods, plants = args.cases or [1, 2, 3, 4], args.seeds or 2, args.periods or [30.0], \
+        cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 2, args.periods or [30.0], \
             args.plants or ["nominal"]
     else:
-        cases, seeds, periods, plants = args.cases or [1, 2, 3, 4], args.seeds or 8, args.periods or [30.0, 40.0], \
+        cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 8, args.periods or [30.0, 40.0], \
             args.plants or list(study.PLANTS)
     methods = args.strategies or list(METHODS)
     for name, allowed, given in (("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
@@ -63,10 +63,18 @@ def cmd_study(args) -> int:
         bad = [g for g in given if g not in allowed]
         if bad:
             raise SystemExit(f"ptdamp study: {name}: unknown {bad}; allowed: {', '.join(map(str, allowed))}")
-    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods)
-    print(f"study: {len(run_specs)} runs ({len(methods)} methods, cases {cases}, {seeds} seeds for cases 3-4, "
+    variants = {}
+    for path in args.tuned or []:  # each tuned file runs its own strategy beside the hand-tuned one
+        tuned = load(path)
+        label = f"{tuned.controller.strategy}@tuned"
+        if label in variants:
+            raise SystemExit(f"ptdamp study: --tuned: two files tune {tuned.controller.strategy}")
+        variants[label] = tuned
+    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods + list(variants))
+    print(f"study: {len(run_specs)} runs ({len(methods) + len(variants)} methods, cases {cases}, {seeds} seeds, "
           f"periods {periods} ms, plants {plants})", flush=True)
-    rows = study.run_study(cfg, run_specs, workers=args.workers)
+    with executors.executor(args.scheduler, args.workers) as pool:
+        rows = study.run_study(cfg, run_specs, pool, variants=variants)
     out = Path(args.out)
     js, md = study.write(rows, out)
     print(f"wrote {js} and {md}")
@@ -91,6 +99,48 @@ def cmd_study(args) -> int:
         print("figures: " + ", ".join(str(p) for p in paths))
     sections = md.read_text().split("\n## ")
     print("\n## " + "\n## ".join(sections[1:3]))  # the overview and the first group
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from sim import executors, study, tune
+    from sim.timing import CASES
+
+    from .config import to_toml
+
+    cfg = load(args.config)
+    strategy = args.strategy or cfg.controller.strategy
+    if strategy not in tune.TUNABLE:
+        raise SystemExit(f"ptdamp tune: --strategy {strategy}: one of {', '.join(tune.TUNABLE)}")
+    knobs = tuple(args.knobs or tune.knobs_for(strategy))
+    bad = [k for k in knobs if k not in tune.KNOBS]
+    if bad:
+        raise SystemExit(f"ptdamp tune: --knobs: unknown {bad}; allowed: {', '.join(tune.KNOBS)}")
+    plants = tuple(args.plants or study.PLANTS)
+    cases = tuple(args.cases or CASES)
+    for name, allowed, given in (("--plants", study.PLANTS, plants), ("--cases", CASES, cases)):
+        if any(g not in allowed for g in given):
+            raise SystemExit(f"ptdamp tune: {name}: allowed: {', '.join(map(str, allowed))}")
+    period = (args.period or cfg.controller.period * 1e3) / 1e3
+    job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds)
+    print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {len(cases) * len(plants) * args.seeds} runs per "
+          f"evaluation, at most {args.maxfev} evaluations, then {2 * len(cases) * len(plants) * args.validate_seeds} "
+          f"validation runs{' on ' + args.scheduler if args.scheduler else ''}", flush=True)
+    with executors.executor(args.scheduler, args.workers) as pool:
+        res = tune.tune(cfg, job, pool)
+    src = Path(args.config)
+    tuned_path = src.with_name(f"{src.stem}.{strategy}.tuned.toml")
+    table_path = src.with_name(f"{src.stem}.{strategy}.tune.md")
+    text = tune.table(res)
+    best = min(res.history, key=lambda e: e.objective)
+    header = (f"tuned by `ptdamp tune --config {src.name} --strategy {strategy}` ({res.wall:.0f} s, {res.runs} runs): "
+              + ", ".join(f"{k} = {v:.6g}" for k, v in best.values.items()) + f"\nsee {table_path.name}")
+    tuned_path.write_text(to_toml(res.after, header))
+    table_path.write_text(text)
+    sim_s = res.runs * cfg.scenario.duration
+    print(text)
+    print(f"wrote {tuned_path} and {table_path}; {res.runs} runs in {res.wall:.0f} s wall: "
+          f"{sim_s / res.wall:.1f} simulated s per s")
     return 0
 
 
@@ -228,7 +278,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="processes (default: all cores)")
     p.add_argument("--quick", action="store_true", help="2 seeds, 30 ms, nominal plant")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--tuned", type=_csv(str), help="tuned config files (ptdamp tune): each runs its strategy "
+                                                    "as STRATEGY@tuned beside the hand-tuned one")
+    p.add_argument("--scheduler", help="run on a Dask cluster at this address (pip install 'ptdamp[dask]')")
     p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser("tune", help="fit v_max, the H2 weights and the strategy's parameters to the study")
+    p.add_argument("--config", required=True, help="the tuned file is written beside it")
+    p.add_argument("--strategy", help="default: the file's")
+    p.add_argument("--knobs", type=_csv(str), help="default: six_rule v_max,q_xb,q_vb; "
+                                                   "timing_aware q_xb,q_vb,trust; others q_xb,q_vb")
+    p.add_argument("--cases", type=_csv(int), help="default all (1-7)")
+    p.add_argument("--plants", type=_csv(str), help="default all five")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per (case, plant)")
+    p.add_argument("--validate-seeds", type=int, default=6, help="fresh seeds for the before/after table")
+    p.add_argument("--period", type=float, help="SDC period in ms (default: the file's)")
+    p.add_argument("--maxfev", type=int, default=30, help="objective evaluations at most")
+    p.add_argument("--workers", type=int, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", help="run on a Dask cluster at this address (pip install 'ptdamp[dask]')")
+    p.set_defaults(func=cmd_tune)
     return parser
 
 

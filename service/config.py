@@ -206,12 +206,17 @@ def _toml_value(v) -> str:
     return repr(v)
 
 
-def to_toml(cfg: Config) -> str:
+def as_dict(cfg: Config) -> dict[str, dict[str, Any]]:
+    """Every field of every section; from_dict(as_dict(cfg)) gives `cfg` back."""
+    return {name: {k: getattr(section, k) for k in RULES[name]} for name, section in sections(cfg).items()}
+
+
+def to_toml(cfg: Config, header: str = "") -> str:
     """A complete configuration file for `cfg`; load(to_toml(cfg)) gives `cfg` back."""
-    out = [f"# written by ptdamp from {cfg.path}"]
-    for name, section in sections(cfg).items():
+    out = [f"# written by ptdamp from {cfg.path}"] + [f"# {line}" for line in header.splitlines()]
+    for name, table in as_dict(cfg).items():
         out.append(f"\n[{name}]")
-        out += [f"{k} = {_toml_value(getattr(section, k))}" for k in RULES[name]]
+        out += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(out) + "\n"
 
 

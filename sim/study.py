@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 from collections import defaultdict
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from statistics import mean, stdev
@@ -21,6 +20,7 @@ from scipy import stats
 
 from service.config import Config
 
+from . import executors
 from .closed_loop import METHODS, simulate
 from .timing import crank_events
 
@@ -42,21 +42,29 @@ class RunSpec:
     seed: int
     period: float
     plant: str
+    variant: str = ""  # a named other configuration (a tuned one), run beside the study's own
 
     @property
     def group(self) -> tuple[float, str]:
         return self.period, self.plant
 
+    @property
+    def label(self) -> str:
+        return f"{self.method}@{self.variant}" if self.variant else self.method
 
-def specs(cases, seeds: int, periods, plants, methods, robust_period: float | None = None) -> list[RunSpec]:
-    """The nominal plant at every period; perturbed plants at `robust_period` (the first period)."""
+
+def specs(cases, seeds: int, periods, plants, methods, robust_period: float | None = None,
+          first_seed: int = 0) -> list[RunSpec]:
+    """The nominal plant at every period; perturbed plants at `robust_period` (the first period).
+    A method given as `method@variant` runs on that variant's configuration."""
     robust_period = periods[0] if robust_period is None else robust_period
+    labels = [m.partition("@")[::2] for m in methods]
     out = []
     for plant in plants:
         for period in periods if plant == "nominal" else (robust_period,):
             for case in cases:
-                for seed in range(seeds):
-                    out.extend(RunSpec(m, case, seed, period, plant) for m in methods)
+                for seed in range(first_seed, first_seed + seeds):
+                    out.extend(RunSpec(m, case, seed, period, plant, v) for m, v in labels)
     return out
 
 
@@ -87,7 +95,7 @@ def run_one(cfg: Config, spec: RunSpec, record: bool = False, phase: float | Non
 
 def _row(cfg: Config, spec: RunSpec) -> dict:
     res = run_one(cfg, spec)
-    return {**asdict(spec), "e2": res.e2, "e2_late": res.e2_late, "updates": res.updates,
+    return {**asdict(spec), "method": spec.label, "e2": res.e2, "e2_late": res.e2_late, "updates": res.updates,
             "missed": res.missed, "limited": res.limited}
 
 
@@ -102,20 +110,29 @@ def _progress(done: int, total: int) -> None:
 
 
 def run_study(cfg: Config, run_specs: list[RunSpec], executor: Executor | None = None,
-              workers: int | None = None) -> list[dict]:
-    """All runs through an executor (a local process pool unless one is given)."""
-    own = executor is None
-    executor = executor or ProcessPoolExecutor(max_workers=workers or os.cpu_count())
-    try:
-        futures = [executor.submit(_row, cfg, s) for s in run_specs]
-        rows = []
-        for i, fut in enumerate(futures, 1):
-            rows.append(fut.result())
+              workers: int | None = None, variants: dict[str, Config] | None = None,
+              progress: bool = True) -> list[dict]:
+    """All runs through an executor (a local process pool unless one is given), in spec order.
+    A spec with a variant runs on the configuration `variants[spec.label]`."""
+    if executor is None:
+        with executors.executor(workers=workers) as pool:
+            return run_study(cfg, run_specs, pool, variants=variants, progress=progress)
+    variants = variants or {}
+    futures = [executor.submit(_row, variants[s.label] if s.variant else cfg, s) for s in run_specs]
+    rows = []
+    for i, fut in enumerate(futures, 1):
+        rows.append(fut.result())
+        if progress:
             _progress(i, len(futures))
-        return rows
-    finally:
-        if own:
-            executor.shutdown()
+    return rows
+
+
+def method_order(labels) -> list[str]:
+    """The study's methods in METHODS order, each variant right after its method."""
+    def key(label: str):
+        method, _, variant = label.partition("@")
+        return (METHODS.index(method) if method in METHODS else len(METHODS), variant)
+    return sorted(set(labels), key=key)
 
 
 # --- statistics -------------------------------------------------------------------------
@@ -157,7 +174,7 @@ def summarise(rows: list[dict]) -> str:
            "95 % t-interval over the seeds.", ""]
     out += overview(groups, order)
     for (period, plant), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
-        methods = [m for m in METHODS if any(r["method"] == m for r in grp)]
+        methods = method_order(r["method"] for r in grp)
         cases = sorted({r["case"] for r in grp})
         out += [f"## period {period * 1e3:.0f} ms, plant {plant}", ""]
         for metric, title in (("e2", "||e||_2, whole run"), ("e2_late", "||e||_2, t >= 2.5 s")):
@@ -199,7 +216,7 @@ def summarise(rows: list[dict]) -> str:
 def overview(groups: dict, order) -> list[str]:
     """One line per (period, plant): each method's ||e||_2 averaged over the cases (each case
     weighted once, its seeds averaged first), and six_rule's share of the gap closed."""
-    methods = [m for m in METHODS if any(r["method"] == m for g in groups.values() for r in g)]
+    methods = method_order(r["method"] for g in groups.values() for r in g)
     head = "| period, plant | " + " | ".join(methods) + (" | six_rule gap closed |" if {
         "none", "ideal_timing", "six_rule"} <= set(methods) else "")
     lines = ["## Overview: ||e||_2 whole run, mean over cases", "", head,

@@ -1,0 +1,210 @@
+"""Automatic tuning: the design parameters the paper leaves to hand, fitted to the study.
+
+The objective is the study's own number: the mean ||e||_2 over timing cases x robustness
+plants (each cell averaged over its seeds first), with a penalty on commands the safety limits
+had to change (clamped or slew-limited; offline no update is ever missed, on a bus a missed one
+is the rig's, not the design's). Every candidate is run on the same seeds, timings and noise
+(common random numbers), so the objective is a deterministic function Nelder-Mead can search.
+Knobs are searched in a unit cube (log-scaled where the range spans decades).
+
+The tuned design is then judged on seeds it was not fitted to, paired against the hand-tuned
+one: the table says what the tuning bought outside its own training set, with its spread.
+"""
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import Executor
+from dataclasses import dataclass, field, replace
+from statistics import mean
+
+import numpy as np
+from scipy.optimize import minimize
+
+from service.config import Config, as_dict, from_dict
+
+from . import study
+
+PENALTY = 10.0  # J = mean ||e||_2 x (1 + PENALTY x fraction of limited commands)
+VALIDATION_FIRST_SEED = 100  # validation seeds start here: never the ones tuned on
+INITIAL_STEP = 0.1  # of the unit cube, for the first simplex
+
+
+@dataclass(frozen=True)
+class Knob:
+    section: str
+    field: str
+    low: float
+    high: float
+    log: bool
+
+    def value(self, z: float) -> float:
+        if z <= 0.0 or z >= 1.0:  # the bounds exactly, not a rounding error past them
+            return self.low if z <= 0.0 else self.high
+        if self.log:
+            return float(math.exp(math.log(self.low) + z * (math.log(self.high) - math.log(self.low))))
+        return float(self.low + z * (self.high - self.low))
+
+    def unit(self, v: float) -> float:
+        if self.log:
+            z = (math.log(v) - math.log(self.low)) / (math.log(self.high) - math.log(self.low))
+        else:
+            z = (v - self.low) / (self.high - self.low)
+        return min(max(z, 0.0), 1.0)
+
+
+# r_u stays at its value: the H2 problem is unchanged by scaling all three weights together.
+KNOBS: dict[str, Knob] = {
+    "v_max": Knob("controller", "v_max", 0.002, 0.5, True),
+    "q_xb": Knob("weights", "q_xb", 1e5, 1e10, True),
+    "q_vb": Knob("weights", "q_vb", 1.0, 1e7, True),
+    "trust": Knob("timing_aware", "trust", 0.0, 1.0, False),
+}
+DEFAULT_KNOBS: dict[str, tuple[str, ...]] = {
+    "six_rule": ("v_max", "q_xb", "q_vb"),
+    "timing_aware": ("q_xb", "q_vb", "trust"),
+}
+TUNABLE = ("none", "prediction", "linear", "four_rule", "six_rule", "timing_aware")
+
+
+def knobs_for(strategy: str) -> tuple[str, ...]:
+    """The strategy's own parameters (v_max for the fuzzy speed input, trust for timing_aware)
+    and the H2 weights every feedback strategy shares."""
+    return DEFAULT_KNOBS.get(strategy, ("q_xb", "q_vb"))
+
+
+@dataclass(frozen=True)
+class TuneJob:
+    strategy: str
+    knobs: tuple[str, ...]
+    cases: tuple[int, ...]
+    seeds: int
+    plants: tuple[str, ...]
+    period: float
+    maxfev: int
+    validate_seeds: int
+
+
+@dataclass
+class Evaluation:
+    values: dict[str, float]
+    objective: float
+    mean_e2: float
+    limited_fraction: float
+
+
+@dataclass
+class TuneResult:
+    job: TuneJob
+    before: Config
+    after: Config
+    history: list[Evaluation] = field(default_factory=list)
+    validation: list[dict] = field(default_factory=list)
+    runs: int = 0
+    wall: float = 0.0  # s, the search and the validation
+
+
+def with_values(cfg: Config, values: dict[str, float]) -> Config:
+    """`cfg` with knob values set, validated like a file (a value out of range is an error)."""
+    data = as_dict(cfg)
+    for name, v in values.items():
+        knob = KNOBS[name]
+        data[knob.section][knob.field] = v
+    return from_dict(data, cfg.path)
+
+
+def current(cfg: Config, name: str) -> float:
+    knob = KNOBS[name]
+    return float(as_dict(cfg)[knob.section][knob.field])
+
+
+def objective(rows: list[dict]) -> tuple[float, float, float]:
+    """(J, mean ||e||_2 over the (plant, case) cells, fraction of limited commands)."""
+    cells: dict[tuple, list[float]] = {}
+    for r in rows:
+        cells.setdefault((r["plant"], r["period"], r["case"]), []).append(r["e2"])
+    e2 = mean(mean(v) for v in cells.values())
+    updates = sum(r["updates"] for r in rows)
+    frac = (sum(r["limited"] for r in rows) + sum(r["missed"] for r in rows)) / max(updates, 1)
+    return e2 * (1.0 + PENALTY * frac), e2, frac
+
+
+def _specs(job: TuneJob, seeds: int, first_seed: int, methods) -> list[study.RunSpec]:
+    return study.specs(job.cases, seeds, [job.period], job.plants, methods, first_seed=first_seed)
+
+
+def tune(cfg: Config, job: TuneJob, executor: Executor, log=print) -> TuneResult:
+    started = time.perf_counter()
+    before = replace(cfg, controller=replace(cfg.controller, strategy=job.strategy, period=job.period))
+    train = _specs(job, job.seeds, 0, [job.strategy])
+    result = TuneResult(job, before, before)
+    cache: dict[tuple, float] = {}
+
+    def f(z: np.ndarray) -> float:
+        values = {k: KNOBS[k].value(float(zi)) for k, zi in zip(job.knobs, z)}
+        key = tuple(round(v, 12) for v in values.values())
+        if key not in cache:
+            rows = study.run_study(with_values(before, values), train, executor, progress=False)
+            result.runs += len(rows)
+            j, e2, frac = objective(rows)
+            cache[key] = j
+            result.history.append(Evaluation(values, j, e2, frac))
+            log(f"  {len(result.history):3d}  J {j:.5f}  mean ||e||_2 {e2:.5f}  limited {100 * frac:.2f} %  " +
+                "  ".join(f"{k} {v:.4g}" for k, v in values.items()))
+        return cache[key]
+
+    z0 = np.array([KNOBS[k].unit(current(before, k)) for k in job.knobs])
+    simplex = [z0] + [np.clip(z0 + INITIAL_STEP * (1 if z0[i] <= 0.5 else -1) * np.eye(len(z0))[i], 0, 1)
+                      for i in range(len(z0))]
+    minimize(f, z0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(z0),
+             options={"maxfev": job.maxfev, "initial_simplex": np.array(simplex), "xatol": 0.005, "fatol": 1e-6})
+    best = min(result.history, key=lambda e: e.objective)
+    result.after = with_values(before, best.values)
+    if job.validate_seeds:
+        check = _specs(job, job.validate_seeds, VALIDATION_FIRST_SEED, [job.strategy, f"{job.strategy}@tuned"])
+        result.validation = study.run_study(before, check, executor, variants={f"{job.strategy}@tuned": result.after},
+                                            progress=False)
+        result.runs += len(result.validation)
+    result.wall = time.perf_counter() - started
+    return result
+
+
+def table(res: TuneResult) -> str:
+    """Before/after on the validation seeds, per (plant, case), with the paired spread."""
+    job, s = res.job, res.job.strategy
+    tuned = f"{s}@tuned"
+    first, last = res.history[0], min(res.history, key=lambda e: e.objective)
+    out = [f"# Tuning {s}", "",
+           f"Knobs {', '.join(job.knobs)}; objective J = mean ||e||_2 over cases {list(job.cases)} x plants "
+           f"{list(job.plants)} ({job.seeds} seeds each, seeds 0-{job.seeds - 1}) x (1 + {PENALTY:g} x fraction "
+           f"of limited commands); period {job.period * 1e3:g} ms; Nelder-Mead, {len(res.history)} evaluations, "
+           f"{res.runs} runs, {res.wall:.0f} s wall.", "",
+           "| | " + " | ".join(job.knobs) + " | J (training seeds) | limited |",
+           "|---|" + "---|" * (len(job.knobs) + 2),
+           "| hand-tuned | " + " | ".join(f"{first.values[k]:.4g}" for k in job.knobs) +
+           f" | {first.objective:.5f} | {100 * first.limited_fraction:.2f} % |",
+           "| tuned | " + " | ".join(f"{last.values[k]:.4g}" for k in job.knobs) +
+           f" | {last.objective:.5f} | {100 * last.limited_fraction:.2f} % |", ""]
+    if not res.validation:
+        return "\n".join(out)
+    rows = res.validation
+    n = job.validate_seeds
+    out += [f"## Validation on {n} seeds never tuned on (seeds {VALIDATION_FIRST_SEED}-"
+            f"{VALIDATION_FIRST_SEED + n - 1})", "",
+            "||e||_2 whole run, mean over the seeds; difference tuned - hand-tuned with its 95 % t-interval "
+            "(negative: the tuning helped).", "",
+            "| plant | case | hand-tuned | tuned | difference |", "|---|---|---|---|---|"]
+    for plant in job.plants:
+        for case in job.cases:
+            cell = [r for r in rows if r["plant"] == plant and r["case"] == case]
+            a = mean(r["e2"] for r in cell if r["method"] == s)
+            b = mean(r["e2"] for r in cell if r["method"] == tuned)
+            d, hw, _ = study.paired(cell, tuned, s)
+            out.append(f"| {plant} | {case} | {a:.4f} | {b:.4f} | {d:+.4f}" +
+                       ("" if math.isnan(hw) else f" ± {hw:.4f}") + " |")
+    j_before = objective([r for r in rows if r["method"] == s])
+    j_after = objective([r for r in rows if r["method"] == tuned])
+    out += ["", f"Objective on the validation seeds: hand-tuned J {j_before[0]:.5f} (mean ||e||_2 "
+            f"{j_before[1]:.5f}), tuned J {j_after[0]:.5f} (mean ||e||_2 {j_after[1]:.5f}): "
+            f"{100 * (j_after[0] / j_before[0] - 1):+.1f} %.", ""]
+    return "\n".join(out)

@@ -1,0 +1,49 @@
+"""The study's bookkeeping: specs and variants, the paired statistics against an independent
+computation, the method order, and variants running on their own configuration."""
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from service.config import Config
+from sim import study, tune
+
+
+def test_specs_pair_every_method_on_the_same_case_and_seed():
+    sp = study.specs([3, 7], 2, [0.03, 0.04], ["nominal", "all_three"], ["none", "six_rule@tuned"], first_seed=5)
+    assert {s.seed for s in sp} == {5, 6}
+    assert {(s.period, s.plant) for s in sp} == {(0.03, "nominal"), (0.04, "nominal"), (0.03, "all_three")}
+    tuned = [s for s in sp if s.variant]
+    assert tuned and all(s.method == "six_rule" and s.label == "six_rule@tuned" for s in tuned)
+    assert len(sp) == 2 * 2 * 3 * 2
+
+
+def test_paired_difference_and_interval_match_scipy():
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(0.06, 0.01, 8), rng.normal(0.065, 0.01, 8)
+    rows = [{"case": 3, "seed": i, "method": "x", "e2": v} for i, v in enumerate(a)] + \
+           [{"case": 3, "seed": i, "method": "y", "e2": v} for i, v in enumerate(b)]
+    d, hw, n = study.paired(rows, "x", "y")
+    ci = stats.ttest_rel(a, b).confidence_interval(0.95)
+    assert n == 8 and d == pytest.approx(np.mean(a - b))
+    assert (d - hw, d + hw) == (pytest.approx(ci.low), pytest.approx(ci.high))
+
+
+def test_method_order_puts_each_variant_after_its_method():
+    got = study.method_order(["ideal_timing", "six_rule@tuned", "timing_aware", "none", "six_rule",
+                              "timing_aware@tuned"])
+    assert got == ["none", "six_rule", "six_rule@tuned", "timing_aware", "timing_aware@tuned", "ideal_timing"]
+
+
+def test_a_variant_runs_on_its_own_configuration_through_any_executor():
+    cfg = Config()
+    other = tune.with_values(cfg, {"q_xb": 1e8})
+    sp = study.specs([7], 1, [0.03], ["nominal"], ["six_rule", "six_rule@tuned"])
+    with ThreadPoolExecutor(2) as pool:
+        rows = study.run_study(cfg, sp, pool, variants={"six_rule@tuned": other}, progress=False)
+    by = {r["method"]: r["e2"] for r in rows}
+    assert by["six_rule"] == study.run_one(cfg, sp[0]).e2
+    assert by["six_rule@tuned"] == study.run_one(other, sp[1]).e2 != by["six_rule"]
+    md = study.summarise(rows)
+    assert "| six_rule@tuned |" in md and "| six_rule |" in md

@@ -1,0 +1,91 @@
+"""Automatic tuning: the knob scales, the objective, a search that must find a better design,
+the command line, and the same job on a Dask cluster giving the local result."""
+import math
+from dataclasses import replace
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from service.config import Config, ConfigError, load
+from sim import executors, tune
+
+
+@given(name=st.sampled_from(sorted(tune.KNOBS)), z=st.floats(0.0, 1.0))
+def test_knob_scale_round_trips_and_stays_in_range(name, z):
+    knob = tune.KNOBS[name]
+    v = knob.value(z)
+    assert knob.low * (1 - 1e-12) <= v <= knob.high * (1 + 1e-12)
+    assert knob.unit(v) == pytest.approx(z, abs=1e-9)
+
+
+def test_knob_scales_are_log_where_the_range_spans_decades():
+    q = tune.KNOBS["q_xb"]
+    assert q.value(0.5) == pytest.approx(math.sqrt(q.low * q.high))
+    assert tune.KNOBS["trust"].value(0.25) == pytest.approx(0.25)
+    assert q.value(-1.0) == q.low and q.value(2.0) == q.high  # the search may step outside: clipped
+
+
+def test_with_values_sets_the_fields_and_validates_like_a_file():
+    cfg = tune.with_values(Config(), {"q_xb": 3e7, "v_max": 0.1, "trust": 0.5})
+    assert (cfg.controller.weights.q_xb, cfg.controller.v_max, cfg.controller.timing.trust) == (3e7, 0.1, 0.5)
+    assert cfg.controller.weights.q_vb == Config().controller.weights.q_vb
+    with pytest.raises(ConfigError, match=r"\[timing_aware\] trust = 3: allowed range"):
+        tune.with_values(Config(), {"trust": 3})
+
+
+def test_objective_averages_cells_then_penalises_limited_commands():
+    rows = [{"plant": "nominal", "period": 0.03, "case": 1, "e2": 0.1, "updates": 100, "limited": 0, "missed": 0},
+            {"plant": "nominal", "period": 0.03, "case": 1, "e2": 0.3, "updates": 100, "limited": 0, "missed": 0},
+            {"plant": "all_three", "period": 0.03, "case": 1, "e2": 0.4, "updates": 100, "limited": 6, "missed": 2}]
+    j, e2, frac = tune.objective(rows)
+    assert e2 == pytest.approx(0.3)  # cells (0.2, 0.4), each once
+    assert frac == pytest.approx(8 / 300)
+    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 8 / 300))
+
+
+def _job(**kw):
+    base = dict(strategy="six_rule", knobs=("q_xb",), cases=(7,), seeds=1, plants=("nominal",), period=0.03,
+                maxfev=4, validate_seeds=1)
+    return tune.TuneJob(**{**base, **kw})
+
+
+def test_a_weak_design_is_tuned_to_a_clearly_better_one():
+    """Starting from a feedback 100x too weak on X_B, the search must cut the objective by a fifth."""
+    cfg = tune.with_values(Config(), {"q_xb": 1e5})
+    with executors.executor(workers=2) as pool:
+        res = tune.tune(cfg, _job(maxfev=8, validate_seeds=0), pool, log=lambda line: None)
+    first, best = res.history[0], min(res.history, key=lambda e: e.objective)
+    assert best.objective < 0.8 * first.objective, [(e.values, e.objective) for e in res.history]
+    assert res.after.controller.weights.q_xb == pytest.approx(best.values["q_xb"])
+    assert res.runs == len(res.history)
+
+
+def test_cli_writes_a_loadable_tuned_config_and_a_table_beside_the_input(tmp_path, capsys):
+    from service.cli import main
+
+    src = tmp_path / "bench.toml"
+    src.write_text('[controller]\nstrategy = "timing_aware"\n')
+    assert main(["tune", "--config", str(src), "--knobs", "trust", "--cases", "7", "--plants", "nominal",
+                 "--seeds", "1", "--maxfev", "3", "--validate-seeds", "2", "--workers", "2"]) == 0
+    tuned = load(tmp_path / "bench.timing_aware.tuned.toml")
+    table = (tmp_path / "bench.timing_aware.tune.md").read_text()
+    assert tuned.controller.strategy == "timing_aware"
+    assert f"| tuned | {tuned.controller.timing.trust:.4g} |" in table
+    assert "| nominal | 7 |" in table and "(n=" not in table.split("## Validation")[0]
+    assert "simulated s per s" in capsys.readouterr().out
+
+
+def test_the_same_job_on_a_dask_cluster_gives_the_local_result():
+    distributed = pytest.importorskip("distributed")
+    cfg = Config()
+    job = _job(knobs=("q_xb", "v_max"), maxfev=4)
+    with executors.executor(workers=2) as pool:
+        local = tune.tune(cfg, job, pool, log=lambda line: None)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=None, processes=True) as cluster:
+        with executors.executor(cluster.scheduler_address) as pool:
+            remote = tune.tune(cfg, job, pool, log=lambda line: None)
+    assert [(e.values, e.objective) for e in remote.history] == [(e.values, e.objective) for e in local.history]
+    assert remote.after == local.after
+    assert [(r["method"], r["e2"]) for r in remote.validation] == [(r["method"], r["e2"]) for r in local.validation]
