@@ -149,6 +149,24 @@ def paired(rows: list[dict], method: str, baseline: str, metric: str = "e2"):
     return mean(diffs), stats.t.ppf(0.975, len(diffs) - 1) * stdev(diffs) / math.sqrt(len(diffs)), len(diffs)
 
 
+GOAL = 0.9  # issue 5: the best strategy should close 90 % of the none -> ideal_timing gap
+
+
+def goal_margin(rows: list[dict], method: str, goal: float = GOAL):
+    """Paired test of "closes at least `goal` of the gap": per (case, seed) the margin
+    d = e(method) - [(1 - goal) e(none) + goal e(ideal_timing)], which is <= 0 exactly when that
+    seed's result is at or below the goal line. Returns (mean d, 95 % half-width, n): a mean
+    below zero by more than the half-width says the goal is met beyond the luck of the seeds."""
+    by = defaultdict(dict)
+    for r in rows:
+        by[(r["case"], r["seed"])][r["method"]] = r["e2"]
+    d = [v[method] - (1 - goal) * v["none"] - goal * v["ideal_timing"] for v in by.values()
+         if {method, "none", "ideal_timing"} <= v.keys()]
+    if len(d) < 2:
+        return (d[0] if d else math.nan), math.nan, len(d)
+    return mean(d), stats.t.ppf(0.975, len(d) - 1) * stdev(d) / math.sqrt(len(d)), len(d)
+
+
 def gap_closed(means: dict[str, float], method: str) -> float:
     """Fraction of the none -> ideal_timing gap that `method` closes."""
     gap = means["none"] - means["ideal_timing"]
@@ -169,7 +187,7 @@ def summarise(rows: list[dict]) -> str:
            "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
            "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "
            "encoder noise and controller tick phase for each (case, seed); the seed draws the noise "
-           "and the phase, and for cases 3-4 also the crank timing (cases 1-2 follow a fixed engine-speed "
+           "and the phase, and for cases 3-6 also the crank timing (cases 1, 2 and 7 follow a fixed engine-speed "
            "profile). Paired differences are `method - six_rule` (negative: better than six_rule) with a "
            "95 % t-interval over the seeds.", ""]
     out += overview(groups, order)
@@ -210,15 +228,30 @@ def summarise(rows: list[dict]) -> str:
                     cells.append(f"{100 * gap_closed(means, m):.0f} %")
                 out.append(f"| {m} | " + " | ".join(cells) + " |")
             out.append("")
+            out += [f"### margin to the {100 * GOAL:.0f} % goal (paired, mean ± 95 % half-width; negative: "
+                    "goal met)", "",
+                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
+            for m in methods:
+                if m in ("none", "ideal_timing", "open_loop"):
+                    continue
+                cells = []
+                for c in cases:
+                    d, hw, _ = goal_margin([r for r in grp if r["case"] == c], m)
+                    met = "" if math.isnan(hw) else (" ✓" if d + hw < 0 else (" ✗" if d - hw > 0 else " ?"))
+                    cells.append(f"{d:+.4f}" + ("" if math.isnan(hw) else f" ± {hw:.4f}") + met)
+                out.append(f"| {m} | " + " | ".join(cells) + " |")
+            out += ["", "✓ met beyond the seeds' spread, ✗ missed beyond it, ? the spread cannot tell.", ""]
     return "\n".join(out)
 
 
 def overview(groups: dict, order) -> list[str]:
     """One line per (period, plant): each method's ||e||_2 averaged over the cases (each case
-    weighted once, its seeds averaged first), and six_rule's share of the gap closed."""
+    weighted once, its seeds averaged first), and the share of the gap the paper's method and
+    the timing-aware one close (tuned or not)."""
     methods = method_order(r["method"] for g in groups.values() for r in g)
-    head = "| period, plant | " + " | ".join(methods) + (" | six_rule gap closed |" if {
-        "none", "ideal_timing", "six_rule"} <= set(methods) else "")
+    gap_of = [m for m in methods if m.partition("@")[0] in ("six_rule", "timing_aware")] \
+        if {"none", "ideal_timing"} <= set(methods) else []
+    head = "| period, plant | " + " | ".join(methods) + " |" + "".join(f" {m} gap closed |" for m in gap_of)
     lines = ["## Overview: ||e||_2 whole run, mean over cases", "", head,
              "|---|" + "---|" * (head.count("|") - 2)]
     for key in sorted(groups, key=order):
@@ -226,9 +259,7 @@ def overview(groups: dict, order) -> list[str]:
         cases = sorted({r["case"] for r in grp})
         means = {m: mean(mean(r["e2"] for r in grp if r["method"] == m and r["case"] == c) for c in cases)
                  for m in methods}
-        cells = [_fmt(means[m]) for m in methods]
-        if head.endswith("closed |"):
-            cells.append(f"{100 * gap_closed(means, 'six_rule'):.0f} %")
+        cells = [_fmt(means[m]) for m in methods] + [f"{100 * gap_closed(means, m):.0f} %" for m in gap_of]
         lines.append(f"| {key[0] * 1e3:.0f} ms, {key[1]} | " + " | ".join(cells) + " |")
     return lines + [""]
 

@@ -47,3 +47,21 @@ def test_a_variant_runs_on_its_own_configuration_through_any_executor():
     assert by["six_rule@tuned"] == study.run_one(other, sp[1]).e2 != by["six_rule"]
     md = study.summarise(rows)
     assert "| six_rule@tuned |" in md and "| six_rule |" in md
+
+
+def test_goal_margin_is_zero_on_the_goal_line_and_signs_each_side():
+    rows = []
+    for seed in range(6):
+        none, ideal = 0.07 + 0.001 * seed, 0.045 + 0.0005 * seed
+        line = 0.1 * none + 0.9 * ideal
+        rows += [{"case": 3, "seed": seed, "method": "none", "e2": none},
+                 {"case": 3, "seed": seed, "method": "ideal_timing", "e2": ideal},
+                 {"case": 3, "seed": seed, "method": "on", "e2": line},
+                 {"case": 3, "seed": seed, "method": "better", "e2": line - 0.002 - 0.0001 * seed}]
+    d, hw, n = study.goal_margin(rows, "on")
+    assert n == 6 and d == pytest.approx(0.0, abs=1e-15) and hw == pytest.approx(0.0, abs=1e-12)
+    d, hw, _ = study.goal_margin(rows, "better")
+    assert d + hw < 0
+    # closing exactly 90 % from the means agrees with the margin's zero
+    means = {m: np.mean([r["e2"] for r in rows if r["method"] == m]) for m in ("none", "ideal_timing", "on")}
+    assert study.gap_closed(means, "on") == pytest.approx(0.9)
