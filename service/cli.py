@@ -252,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="service + virtual rig over udp_multicast, several strategies, vs offline")
     p.add_argument("--config", default=default_cfg)
-    p.add_argument("--strategies", type=_csv(str), default=["six_rule", "none", "open_loop"])
+    p.add_argument("--strategies", type=_csv(str), default=["timing_aware", "six_rule", "none", "open_loop"])
     p.add_argument("--plant", default="nominal")
     p.add_argument("--out", default="out/demo")
     p.set_defaults(func=cmd_demo)

@@ -142,7 +142,7 @@ def tune(cfg: Config, job: TuneJob, executor: Executor, log=print) -> TuneResult
 
     def f(z: np.ndarray) -> float:
         values = {k: KNOBS[k].value(float(zi)) for k, zi in zip(job.knobs, z)}
-        key = tuple(round(v, 12) for v in values.values())
+        key = tuple(round(min(max(float(zi), 0.0), 1.0), 9) for zi in z)  # a point Nelder-Mead revisits
         if key not in cache:
             rows = study.run_study(with_values(before, values), train, executor, progress=False)
             result.runs += len(rows)
