@@ -3,7 +3,7 @@
 The objective is the study's own number: the mean ||e||_2 over timing cases x robustness
 plants (each cell averaged over its seeds first), with a penalty on commands the safety limits
 had to change (clamped or slew-limited; offline no update is ever missed, on a bus a missed one
-is the rig's, not the design's). Every candidate is run on the same seeds, timings and noise
+is the rig's, not the design's) and a far heavier one on runs that ran away into the limits. Every candidate is run on the same seeds, timings and noise
 (common random numbers), so the objective is a deterministic function Nelder-Mead can search.
 Knobs are searched in a unit cube (log-scaled where the range spans decades).
 
@@ -25,9 +25,18 @@ from service.config import Config, as_dict, from_dict
 
 from . import study
 
-PENALTY = 10.0  # J = mean ||e||_2 x (1 + PENALTY x fraction of limited commands)
+PENALTY = 10.0  # J = mean ||e||_2 x (1 + PENALTY x fraction of limited commands) ...
+RUNAWAY_PENALTY = 100.0  # ... x (1 + RUNAWAY_PENALTY x fraction of runs that ran away)
 VALIDATION_FIRST_SEED = 100  # validation seeds start here: never the ones tuned on
 INITIAL_STEP = 0.1  # of the unit cube, for the first simplex
+# A run with this share of its commands clamped or slew-limited has left linear control. The
+# objective punishes it hard and the validation table names it: a tuned timing_aware that sat on
+# this edge ran away in 10 of 336 study runs on seeds the search had not seen (README).
+RUNAWAY_LIMITED = 0.1
+
+
+def ran_away(row: dict) -> bool:
+    return row["limited"] >= RUNAWAY_LIMITED * max(row["updates"], 1)
 
 
 @dataclass(frozen=True)
@@ -126,7 +135,8 @@ def objective(rows: list[dict]) -> tuple[float, float, float]:
     e2 = mean(mean(v) for v in cells.values())
     updates = sum(r["updates"] for r in rows)
     frac = (sum(r["limited"] for r in rows) + sum(r["missed"] for r in rows)) / max(updates, 1)
-    return e2 * (1.0 + PENALTY * frac), e2, frac
+    runaway = sum(map(ran_away, rows)) / len(rows)
+    return e2 * (1.0 + PENALTY * frac) * (1.0 + RUNAWAY_PENALTY * runaway), e2, frac
 
 
 def _specs(job: TuneJob, seeds: int, first_seed: int, methods) -> list[study.RunSpec]:
@@ -177,7 +187,8 @@ def table(res: TuneResult) -> str:
     out = [f"# Tuning {s}", "",
            f"Knobs {', '.join(job.knobs)}; objective J = mean ||e||_2 over cases {list(job.cases)} x plants "
            f"{list(job.plants)} ({job.seeds} seeds each, seeds 0-{job.seeds - 1}) x (1 + {PENALTY:g} x fraction "
-           f"of limited commands); period {job.period * 1e3:g} ms; Nelder-Mead, {len(res.history)} evaluations, "
+           f"of limited commands) x (1 + {RUNAWAY_PENALTY:g} x fraction of runs with >= {100 * RUNAWAY_LIMITED:.0f} % "
+           f"limited); period {job.period * 1e3:g} ms; Nelder-Mead, {len(res.history)} evaluations, "
            f"{res.runs} runs, {res.wall:.0f} s wall.", "",
            "| | " + " | ".join(job.knobs) + " | J (training seeds) | limited |",
            "|---|" + "---|" * (len(job.knobs) + 2),
@@ -202,6 +213,12 @@ def table(res: TuneResult) -> str:
             d, hw, _ = study.paired(cell, tuned, s)
             out.append(f"| {plant} | {case} | {a:.4f} | {b:.4f} | {d:+.4f}" +
                        ("" if math.isnan(hw) else f" ± {hw:.4f}") + " |")
+    for label, m in (("hand-tuned", s), ("tuned", tuned)):
+        runaway = [r for r in rows if r["method"] == m and ran_away(r)]
+        if runaway:
+            out += ["", f"**{label}: {len(runaway)} run(s) ran away** (≥ {100 * RUNAWAY_LIMITED:.0f} % of the "
+                    "commands limited): " + ", ".join(f"{r['plant']} case {r['case']} seed {r['seed']} "
+                                                    f"(||e||_2 {r['e2']:.3f})" for r in runaway)]
     j_before = objective([r for r in rows if r["method"] == s])
     j_after = objective([r for r in rows if r["method"] == tuned])
     out += ["", f"Objective on the validation seeds: hand-tuned J {j_before[0]:.5f} (mean ||e||_2 "

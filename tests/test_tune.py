@@ -42,6 +42,9 @@ def test_objective_averages_cells_then_penalises_limited_commands():
     assert e2 == pytest.approx(0.3)  # cells (0.2, 0.4), each once
     assert frac == pytest.approx(8 / 300)
     assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 8 / 300))
+    rows[2]["limited"] = 40  # 40 of 100 commands limited: that run ran away
+    j, _, frac = tune.objective(rows)
+    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 42 / 300) * (1 + tune.RUNAWAY_PENALTY / 3))
 
 
 def _job(**kw):
@@ -89,3 +92,14 @@ def test_the_same_job_on_a_dask_cluster_gives_the_local_result():
     assert [(e.values, e.objective) for e in remote.history] == [(e.values, e.objective) for e in local.history]
     assert remote.after == local.after
     assert [(r["method"], r["e2"]) for r in remote.validation] == [(r["method"], r["e2"]) for r in local.validation]
+
+
+def test_the_validation_table_names_a_run_that_ran_away():
+    job = _job(validate_seeds=1)
+    res = tune.TuneResult(job, Config(), Config(), history=[tune.Evaluation({"q_xb": 1e7}, 0.05, 0.05, 0.0)])
+    row = {"plant": "nominal", "case": 7, "seed": 100, "period": 0.03, "updates": 150, "missed": 0}
+    res.validation = [{**row, "method": "six_rule", "e2": 0.05, "limited": 0},
+                      {**row, "method": "six_rule@tuned", "e2": 2.1, "limited": 88}]
+    text = tune.table(res)
+    assert "**tuned: 1 run(s) ran away**" in text and "nominal case 7 seed 100 (||e||_2 2.100)" in text
+    assert "hand-tuned: " not in text.split("## Validation")[1]
