@@ -194,54 +194,40 @@ def summarise(rows: list[dict]) -> str:
     for (period, plant), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
         methods = method_order(r["method"] for r in grp)
         cases = sorted({r["case"] for r in grp})
+        by_case = {c: [r for r in grp if r["case"] == c] for c in cases}
+        compared = [m for m in methods if m not in ("none", "ideal_timing", "open_loop")]
         out += [f"## period {period * 1e3:.0f} ms, plant {plant}", ""]
         for metric, title in (("e2", "||e||_2, whole run"), ("e2_late", "||e||_2, t >= 2.5 s")):
-            out += [f"### {title} (mean over seeds)", "",
-                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |",
-                    "|---|" + "---|" * len(cases)]
-            for m in methods:
-                vals = [mean(r[metric] for r in grp if r["method"] == m and r["case"] == c) for c in cases]
-                out.append(f"| {m} | " + " | ".join(_fmt(v) for v in vals) + " |")
-            out.append("")
+            out += _table(f"{title} (mean over seeds)", methods, cases,
+                          lambda m, c, k=metric: _fmt(mean(r[k] for r in by_case[c] if r["method"] == m)))
         if BASELINE in methods:
-            out += ["### paired difference against six_rule, whole run (mean ± 95 % half-width, n)", "",
-                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
-            for m in methods:
-                if m == BASELINE:
-                    continue
-                cells = []
-                for c in cases:
-                    d, hw, n = paired([r for r in grp if r["case"] == c], m, BASELINE)
-                    cells.append(f"{d:+.4f}" + ("" if math.isnan(hw) else f" ± {hw:.4f}") + f" (n={n})")
-                out.append(f"| {m} | " + " | ".join(cells) + " |")
-            out.append("")
+            def vs_baseline(m, c):
+                d, hw, n = paired(by_case[c], m, BASELINE)
+                return f"{d:+.4f}" + ("" if math.isnan(hw) else f" ± {hw:.4f}") + f" (n={n})"
+            out += _table("paired difference against six_rule, whole run (mean ± 95 % half-width, n)",
+                          [m for m in methods if m != BASELINE], cases, vs_baseline)
         if {"none", "ideal_timing"} <= set(methods):
-            out += ["### fraction of the none -> ideal_timing gap closed (from the means)", "",
-                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
-            for m in methods:
-                if m in ("none", "ideal_timing", "open_loop"):
-                    continue
-                cells = []
-                for c in cases:
-                    means = {k: mean(r["e2"] for r in grp if r["method"] == k and r["case"] == c)
-                             for k in ("none", "ideal_timing", m)}
-                    cells.append(f"{100 * gap_closed(means, m):.0f} %")
-                out.append(f"| {m} | " + " | ".join(cells) + " |")
-            out.append("")
-            out += [f"### margin to the {100 * GOAL:.0f} % goal (paired, mean ± 95 % half-width; negative: "
-                    "goal met)", "",
-                    "| method | " + " | ".join(f"case {c}" for c in cases) + " |", "|---|" + "---|" * len(cases)]
-            for m in methods:
-                if m in ("none", "ideal_timing", "open_loop"):
-                    continue
-                cells = []
-                for c in cases:
-                    d, hw, _ = goal_margin([r for r in grp if r["case"] == c], m)
-                    met = "" if math.isnan(hw) else (" ✓" if d + hw < 0 else (" ✗" if d - hw > 0 else " ?"))
-                    cells.append(f"{d:+.4f}" + ("" if math.isnan(hw) else f" ± {hw:.4f}") + met)
-                out.append(f"| {m} | " + " | ".join(cells) + " |")
-            out += ["", "✓ met beyond the seeds' spread, ✗ missed beyond it, ? the spread cannot tell.", ""]
+            def closed(m, c):
+                means = {k: mean(r["e2"] for r in by_case[c] if r["method"] == k) for k in ("none", "ideal_timing", m)}
+                return f"{100 * gap_closed(means, m):.0f} %"
+
+            def margin(m, c):
+                d, hw, _ = goal_margin(by_case[c], m)
+                if math.isnan(hw):
+                    return f"{d:+.4f}"
+                return f"{d:+.4f} ± {hw:.4f}" + (" ✓" if d + hw < 0 else (" ✗" if d - hw > 0 else " ?"))
+            out += _table("fraction of the none -> ideal_timing gap closed (from the means)", compared, cases, closed)
+            out += _table(f"margin to the {100 * GOAL:.0f} % goal (paired, mean ± 95 % half-width; negative: goal met)",
+                          compared, cases, margin)
+            out += ["✓ met beyond the seeds' spread, ✗ missed beyond it, ? the spread cannot tell.", ""]
     return "\n".join(out)
+
+
+def _table(title: str, methods: list[str], cases: list[int], cell) -> list[str]:
+    """A method x case table under a heading; cell(method, case) -> text."""
+    return [f"### {title}", "", "| method | " + " | ".join(f"case {c}" for c in cases) + " |",
+            "|---|" + "---|" * len(cases), *(f"| {m} | " + " | ".join(cell(m, c) for c in cases) + " |"
+                                              for m in methods), ""]
 
 
 def overview(groups: dict, order) -> list[str]:
