@@ -103,3 +103,18 @@ def test_the_validation_table_names_a_run_that_ran_away():
     text = tune.table(res)
     assert "**tuned: 1 run(s) ran away**" in text and "nominal case 7 seed 100 (||e||_2 2.100)" in text
     assert "hand-tuned: " not in text.split("## Validation")[1]
+
+
+def test_the_shipped_tuned_six_rule_beats_the_hand_tuned_one_on_fresh_seeds():
+    """configs/rig.six_rule.tuned.toml (ptdamp tune on rig.toml): on seeds it was neither tuned
+    nor validated on, cases 3 and 7, it must be better with no command limited."""
+    import configs
+    from sim import study
+
+    hand, tuned = load(configs.path("rig.toml")), load(configs.path("rig.six_rule.tuned.toml"))
+    assert tuned.plant == hand.plant and tuned.controller.strategy == "six_rule"
+    runs = {name: [study.run_one(cfg, study.RunSpec("six_rule", case, seed, 0.03, "nominal"))
+                   for case in (3, 7) for seed in (200, 201)] for name, cfg in (("hand", hand), ("tuned", tuned))}
+    e2 = {name: sum(r.e2 for r in rs) / len(rs) for name, rs in runs.items()}
+    assert e2["tuned"] < 0.95 * e2["hand"], e2
+    assert all(r.limited == 0 for r in runs["tuned"])
