@@ -20,6 +20,14 @@ def _csv(kind):
     return lambda text: [kind(x) for x in text.split(",") if x]
 
 
+def _check_choices(command: str, *checks) -> None:
+    """(option, allowed, given) triples: the first unknown value ends the command, naming it."""
+    for option, allowed, given in checks:
+        bad = [g for g in given if g not in allowed]
+        if bad:
+            raise SystemExit(f"ptdamp {command}: {option}: unknown {bad}; allowed: {', '.join(map(str, allowed))}")
+
+
 def _config(args):
     return load(args.config)
 
@@ -58,11 +66,8 @@ def cmd_study(args) -> int:
         cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 8, args.periods or [30.0, 40.0], \
             args.plants or list(study.PLANTS)
     methods = args.strategies or list(METHODS)
-    for name, allowed, given in (("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
-                                 ("--cases", CASES, cases)):
-        bad = [g for g in given if g not in allowed]
-        if bad:
-            raise SystemExit(f"ptdamp study: {name}: unknown {bad}; allowed: {', '.join(map(str, allowed))}")
+    _check_choices("study", ("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
+                   ("--cases", CASES, cases))
     variants = {}
     for path in args.tuned or []:  # each tuned file runs its own strategy beside the hand-tuned one
         tuned = load(path)
@@ -110,17 +115,11 @@ def cmd_tune(args) -> int:
 
     cfg = load(args.config)
     strategy = args.strategy or cfg.controller.strategy
-    if strategy not in tune.TUNABLE:
-        raise SystemExit(f"ptdamp tune: --strategy {strategy}: one of {', '.join(tune.TUNABLE)}")
     knobs = tuple(args.knobs or tune.knobs_for(strategy))
-    bad = [k for k in knobs if k not in tune.KNOBS]
-    if bad:
-        raise SystemExit(f"ptdamp tune: --knobs: unknown {bad}; allowed: {', '.join(tune.KNOBS)}")
     plants = tuple(args.plants or study.PLANTS)
     cases = tuple(args.cases or CASES)
-    for name, allowed, given in (("--plants", study.PLANTS, plants), ("--cases", CASES, cases)):
-        if any(g not in allowed for g in given):
-            raise SystemExit(f"ptdamp tune: {name}: allowed: {', '.join(map(str, allowed))}")
+    _check_choices("tune", ("--strategy", tune.TUNABLE, [strategy]), ("--knobs", tune.KNOBS, knobs),
+                   ("--plants", study.PLANTS, plants), ("--cases", CASES, cases))
     period = (args.period or cfg.controller.period * 1e3) / 1e3
     job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds)
     print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {len(cases) * len(plants) * args.seeds} runs per "
