@@ -170,7 +170,7 @@ class Daemon:
             self.counts.commands += 1
             self.latency.add(self.wall() - trig.t)
         self._last_hold = cmd.trace.hold
-        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2, 3))
+        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
         return cmd
 
     def _trace(self, tr: Trace, u_cmd: float, pages) -> None:

@@ -26,7 +26,7 @@ class LogContents:
 
 def read(path: str, latch_window: float = 0.005) -> LogContents:
     """Decode a log. The service sends a tick's trace as pages 0, 1, 3 and an update's as pages
-    0, 1, 2, 3, in order, and the n-th update trace belongs to the n-th command."""
+    0, 1, 2, in order, and the n-th update trace belongs to the n-th command."""
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
     out = LogContents()
     groups: list[dict] = []

@@ -8,12 +8,12 @@ from service.config import Config
 from sim import demo
 
 
-def run_pair(tmp_path: Path, strategy: str, plant: str):
+def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = ""):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
     A run the rig itself reports as spoiled (it could not keep real time) is run once more."""
     cfg = Config()
     for attempt in range(2):
-        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}-{attempt}.blf", tmp_path)
+        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
         if not rep.spoiled:
             break
     assert not rep.spoiled, f"the rig could not keep real time on this machine: {rep.line()}"
@@ -24,12 +24,18 @@ def run_pair(tmp_path: Path, strategy: str, plant: str):
                                              ("timing_aware", "nominal")])
 def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_path, strategy, plant):
     """timing_aware also proves the trigger's EngineSpeed and CrankAngle reach the controller
-    over the bus as they do offline: without them its holds, and its result, would differ."""
-    rep, offline = run_pair(tmp_path, strategy, plant)
-    assert rep.missed == 0, rep.line()
-    assert rep.updates >= 150 and rep.zero_force_timeouts == 0
-    assert sum(rep.rejected.values()) == 0
-    assert abs(rep.e2 - offline) <= 0.10 * offline, (rep.e2, offline, rep.line())
+    over the bus as they do offline: without them its holds, and its result, would differ.
+
+    Two runs, compared in sum: one run's bus/offline difference scatters by about 4 % rms on the
+    all_three plant (8 runs: -6.8 % to +2.5 %; once +15 % in CI), from the bus's timing jitter
+    around triggers that fall near a tick, so a single run put the 10 % line ~2.5 sigma out."""
+    pairs = [run_pair(tmp_path, strategy, plant, tag=f"-{k}") for k in range(2)]
+    for rep, _ in pairs:
+        assert rep.missed == 0, rep.line()
+        assert rep.updates >= 150 and rep.zero_force_timeouts == 0
+        assert sum(rep.rejected.values()) == 0
+    bus, offline = sum(rep.e2 for rep, _ in pairs), sum(off for _, off in pairs)
+    assert abs(bus - offline) <= 0.10 * offline, [(rep.e2, off, rep.line()) for rep, off in pairs]
 
 
 def test_report_redraws_the_run_from_its_bus_log(tmp_path):
