@@ -12,13 +12,13 @@ import statistics
 import time
 from dataclasses import replace
 
-import service  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
+import ptdamp  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
 from _report import percentiles, write  # noqa: E402
 
-from service.config import Config  # noqa: E402
-from service.control.controller import Controller  # noqa: E402
-from sim.closed_loop import simulate  # noqa: E402
-from sim.timing import crank_events  # noqa: E402
+from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.service.control.controller import Controller  # noqa: E402
+from ptdamp.sim.closed_loop import simulate  # noqa: E402
+from ptdamp.sim.timing import crank_events  # noqa: E402
 
 
 def main() -> None:

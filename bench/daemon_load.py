@@ -44,7 +44,7 @@ def main() -> None:
     cfg = tmp / "rig.toml"
     cfg.write_text(f'[controller]\nstrategy = "{args.strategy}"\n[bus]\ninterface = "udp_multicast"\nport = {port}\n')
     log = open(tmp / "daemon.log", "w+")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(cfg)],
+    proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(cfg)],
                             stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
     peer = RigPeer(port)
     deadline = time.monotonic() + 20

@@ -15,8 +15,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from _report import write  # noqa: E402
-from service.config import Config  # noqa: E402
-from sim import demo  # noqa: E402
+from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.sim import demo  # noqa: E402
 
 
 def main() -> None:

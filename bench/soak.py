@@ -19,8 +19,8 @@ from dataclasses import replace  # noqa: E402
 
 from _report import write  # noqa: E402
 from daemon_load import proc_stat  # noqa: E402
-from service.config import Config, to_toml  # noqa: E402
-from sim.demo import free_udp_port  # noqa: E402
+from ptdamp.service.config import Config, to_toml  # noqa: E402
+from ptdamp.sim.demo import free_udp_port  # noqa: E402
 
 
 def main() -> None:
@@ -32,10 +32,10 @@ def main() -> None:
     cfg = replace(cfg, bus=replace(cfg.bus, port=free_udp_port()))
     (tmp / "rig.toml").write_text(to_toml(cfg))
     dlog, slog = open(tmp / "daemon.log", "w+"), open(tmp / "sim.log", "w+")
-    daemon = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(tmp / "rig.toml")],
+    daemon = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(tmp / "rig.toml")],
                               stdout=dlog, stderr=subprocess.STDOUT, cwd=ROOT)
     time.sleep(3.0)
-    sim = subprocess.Popen([sys.executable, "-m", "service.cli", "sim", "--config", str(tmp / "rig.toml"),
+    sim = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "sim", "--config", str(tmp / "rig.toml"),
                             "--repeat"], stdout=slog, stderr=subprocess.STDOUT, cwd=ROOT)
     time.sleep(8.0)  # both past start-up and one scenario
     start = {"daemon": proc_stat(daemon.pid)[1], "sim": proc_stat(sim.pid)[1]}

@@ -12,11 +12,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import service  # noqa: F401,E402  (single-threaded BLAS before numpy)
+import ptdamp  # noqa: F401,E402  (single-threaded BLAS before numpy)
 from _report import write  # noqa: E402
 
-from service.config import Config  # noqa: E402
-from sim import executors, tune  # noqa: E402
+from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.sim import executors, tune  # noqa: E402
 
 
 def timed(cfg, job, scheduler=None, workers=None) -> tuple[tune.TuneResult, float]:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
-import configs
+from ptdamp import configs
 
 
 class Reason(str, Enum):

@@ -1,12 +1,2 @@
-"""ptdamp: the controller service and its pure control core.
-
-The control core works on 6x6 matrices. A threaded BLAS gains nothing there, and its
-worker threads spin on the second core that the simulator, the daemon or another study
-worker needs (measured: one 6 s run cost 0.50 s of CPU for 0.28 s of wall time).
-So unless the environment says otherwise, BLAS gets one thread. This has to happen
-before numpy is first imported, which is why it lives here.
-"""
-import os
-
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+"""The controller service: the daemon, its configuration and the pure control core
+(`control/`), as installed on a rig PC (docs/operation.md)."""

@@ -26,8 +26,8 @@ import sys
 import time
 from dataclasses import dataclass
 
-from drivers.bus import BusPort
-from drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection, Trigger
+from ptdamp.drivers.bus import BusPort
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection, Trigger
 
 from . import realtime
 from .config import Config, ConfigError, load

@@ -9,10 +9,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from service.config import Config
-from service.control.controller import Command, Controller
-from service.control.model import PlantParams
-from service.control.safety import Fault
+from ptdamp.service.config import Config
+from ptdamp.service.control.controller import Command, Controller
+from ptdamp.service.control.model import PlantParams
+from ptdamp.service.control.safety import Fault
 
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, engine_speeds

@@ -14,8 +14,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from drivers.bus import BusPort
-from service.config import Config, to_toml
+from ptdamp.drivers.bus import BusPort
+from ptdamp.service.config import Config, to_toml
 
 from . import study
 from .rig import RigReport, VirtualRig
@@ -45,7 +45,7 @@ class ServiceProcess:
         self._log = open(self.log_path, "w")
         env = {**os.environ, "NOTIFY_SOCKET": self.notify_path}
         env.pop("WATCHDOG_USEC", None)
-        self.proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(path)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(path)],
                                      env=env, stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT)
 
     def wait_running(self, timeout: float = 30.0) -> None:

@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from service.control import compensation  # noqa: E402
+from ptdamp.service.control import compensation  # noqa: E402
 
 
 @dataclass

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 
-from service.config import Config
-from service.control.model import XB, ExactStepper, PlantParams, equilibrium
-from service.control.reference import ReferenceModel
+from ptdamp.service.config import Config
+from ptdamp.service.control.model import XB, ExactStepper, PlantParams, equilibrium
+from ptdamp.service.control.reference import ReferenceModel
 
 from . import scenario
 

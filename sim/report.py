@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
-from drivers.record import read_log
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from ptdamp.drivers.record import read_log
 
 from . import figures
 

@@ -18,10 +18,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drivers.bus import BusPort
-from drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
-from service.config import Config
-from service.control.model import PlantParams
+from ptdamp.drivers.bus import BusPort
+from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
+from ptdamp.service.config import Config
+from ptdamp.service.control.model import PlantParams
 
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, crank_events, engine_speeds

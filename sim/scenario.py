@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from service.config import ScenarioSpec
+from ptdamp.service.config import ScenarioSpec
 
 
 def demand(spec: ScenarioSpec, t: float) -> float:

@@ -18,7 +18,7 @@ from statistics import mean, stdev
 import numpy as np
 from scipy import stats
 
-from service.config import Config
+from ptdamp.service.config import Config
 
 from . import executors
 from .closed_loop import METHODS, simulate

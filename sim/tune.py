@@ -21,7 +21,7 @@ from statistics import mean
 import numpy as np
 from scipy.optimize import minimize
 
-from service.config import Config, as_dict, from_dict
+from ptdamp.service.config import Config, as_dict, from_dict
 
 from . import study
 

@@ -1,8 +1,8 @@
 """Shared fixtures: the nominal plant and the default configuration."""
 import pytest
 
-from service.config import Config
-from service.control.model import PlantParams
+from ptdamp.service.config import Config
+from ptdamp.service.control.model import PlantParams
 
 
 @pytest.fixture(scope="session")

@@ -13,9 +13,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from drivers.bus import BusPort
-from drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
-from sim.demo import free_udp_port  # noqa: F401  (the tests' too)
+from ptdamp.drivers.bus import BusPort
+from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
+from ptdamp.sim.demo import free_udp_port  # noqa: F401  (the tests' too)
 
 GROUP = "239.74.163.2"
 
@@ -129,7 +129,7 @@ class DaemonProcess:
         self.log = open(tmp / "daemon.log", "w+")
         env = {**os.environ, "NOTIFY_SOCKET": self.notify_path, "WATCHDOG_USEC": str(watchdog_usec)}
         env.pop("WATCHDOG_PID", None)
-        self.proc = subprocess.Popen([sys.executable, "-m", "service.cli", "run", "--config", str(self.config)],
+        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(self.config)],
                                      env=env, stdout=self.log, stderr=subprocess.STDOUT,
                                      cwd=Path(__file__).resolve().parents[1])
         self._reader.start()

@@ -2,8 +2,8 @@
 import can
 import pytest
 
-import drivers.bus as busmod
-from drivers.bus import BusPort
+import ptdamp.drivers.bus as busmod
+from ptdamp.drivers.bus import BusPort
 
 
 class FlakyBus(can.BusABC):

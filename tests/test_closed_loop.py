@@ -1,8 +1,8 @@
 """Closed-loop results of the shipped controller on the simulated rig, with margins."""
 import pytest
 
-from sim.closed_loop import METHODS, simulate
-from sim.timing import crank_events
+from ptdamp.sim.closed_loop import METHODS, simulate
+from ptdamp.sim.timing import crank_events
 
 CLOSED_LOOP = [m for m in METHODS if m != "open_loop"]
 
@@ -50,7 +50,7 @@ def test_an_encoder_dropout_costs_the_run_almost_nothing(cfg, monkeypatch, gap):
     """A dropout just past the timeout restarted the filter from a static guess and zeroed the
     SDC, kicking the settling plant by 1.7 mm (six_rule) and 5.5 mm (none); now the model
     carries the estimate across gaps up to RESUME_WITHIN, and longer ones start afresh."""
-    from service.control.controller import Controller
+    from ptdamp.service.control.controller import Controller
 
     ev = crank_events(3, cfg.scenario.duration, 0)
     clean = {m: simulate(cfg, m, ev, record=True) for m in ("six_rule", "none")}

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
+from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
                            DemandSample, EncoderSample, Reason, Rejection, Trigger, data_id)
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from service.control.compensation import (STRATEGIES, _six_consequents, _tsukamoto, four_rule, linear, none,
+from ptdamp.service.control.compensation import (STRATEGIES, _six_consequents, _tsukamoto, four_rule, linear, none,
                                           prediction, rule_weights, six_rule)
 
 FUZZY = (six_rule, four_rule)

@@ -4,8 +4,8 @@ import sys
 
 import pytest
 
-import configs
-from service.config import Config, ConfigError, from_dict, load
+from ptdamp import configs
+from ptdamp.service.config import Config, ConfigError, from_dict, load
 
 
 def test_shipped_rig_config_is_the_defaults():
@@ -46,7 +46,7 @@ def test_check_config_command(tmp_path):
     good.write_text("[controller]\nperiod = 0.04\n")
     bad.write_text("[controller]\nv_max = -1\n")
     broken.write_text("[controller\n")
-    run = lambda f: subprocess.run([sys.executable, "-m", "service.cli", "check-config", str(f)],
+    run = lambda f: subprocess.run([sys.executable, "-m", "ptdamp.cli", "check-config", str(f)],
                                    capture_output=True, text=True)
     assert run(good).returncode == 0
     r = run(bad)
@@ -61,7 +61,7 @@ def test_to_toml_round_trips(tmp_path):
     import tomllib
     from dataclasses import replace
 
-    from service.config import to_toml
+    from ptdamp.service.config import to_toml
     cfg = from_dict({"controller": {"strategy": "linear", "period": 0.04}, "weights": {"q_xb": 3.5e7},
                      "bus": {"interface": "virtual", "channel": "x\"y"}, "service": {"lock_memory": True}}, "a.toml")
     text = to_toml(cfg)

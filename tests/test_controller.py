@@ -4,8 +4,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from service.control.controller import Controller, ControllerSettings
-from service.control.safety import Fault, Limits, Mode, effective_demand, limit
+from ptdamp.service.control.controller import Controller, ControllerSettings
+from ptdamp.service.control.safety import Fault, Limits, Mode, effective_demand, limit
 
 
 def feed(ctrl, t0, t1, x_b=-0.02, force=-3.0, h=0.03, encoder=True, demand=True):

@@ -6,9 +6,9 @@ import time
 import numpy as np
 import pytest
 
-from drivers.codec import Reason
-from service.control.model import PlantParams
-from service.control.sdc import H2Weights, NoiseModel, design
+from ptdamp.drivers.codec import Reason
+from ptdamp.service.control.model import PlantParams
+from ptdamp.service.control.sdc import H2Weights, NoiseModel, design
 from tests.rig_peer import DaemonProcess, RigPeer, free_udp_port
 
 CONFIG = """

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from service.config import Config
-from sim import demo
+from ptdamp.service.config import Config
+from ptdamp.sim import demo
 
 
 def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = ""):
@@ -39,7 +39,7 @@ def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_
 
 
 def test_report_redraws_the_run_from_its_bus_log(tmp_path):
-    from sim import report
+    from ptdamp.sim import report
 
     rep, _ = run_pair(tmp_path, "six_rule", "nominal")
     log_path = next(tmp_path.glob("six_rule-nominal-*.blf"))

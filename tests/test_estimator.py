@@ -1,9 +1,9 @@
 """The switched Kalman filter tracks the true plant through a backlash crossing."""
 import numpy as np
 
-from service.control.estimator import SwitchedKalman
-from service.control.model import VB, XE, XG, ExactStepper, equilibrium
-from service.control.sdc import NoiseModel
+from ptdamp.service.control.estimator import SwitchedKalman
+from ptdamp.service.control.model import VB, XE, XG, ExactStepper, equilibrium
+from ptdamp.service.control.sdc import NoiseModel
 
 
 def run_filter(plant, noise, n=600, seed=0):

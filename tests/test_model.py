@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from service.control.model import (XB, XE, XG, EulerModel, ExactStepper, backlash_offset, derivative, equilibrium,
+from ptdamp.service.control.model import (XB, XE, XG, EulerModel, ExactStepper, backlash_offset, derivative, equilibrium,
                                    input_matrix, modes, region, system_matrix)
 
 

@@ -2,7 +2,7 @@
 import socket
 import threading
 
-from service.notify import Notifier
+from ptdamp.service.notify import Notifier
 
 
 def test_datagrams_reach_the_socket(tmp_path):

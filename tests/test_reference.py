@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from service.control.reference import ReferenceModel
+from ptdamp.service.control.reference import ReferenceModel
 
 
 def test_closed_form_matches_integration_over_demand_changes():

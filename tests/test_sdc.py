@@ -5,8 +5,8 @@ import pytest
 from scipy.integrate import quad_vec
 from scipy.linalg import expm
 
-from service.control.model import OUTPUT, input_matrix, noise_matrix, system_matrix, zoh
-from service.control.sdc import (H2Weights, NoiseModel, SDCState, cost_integrals, design, kalman_gain, lqr_gain,
+from ptdamp.service.control.model import OUTPUT, input_matrix, noise_matrix, system_matrix, zoh
+from ptdamp.service.control.sdc import (H2Weights, NoiseModel, SDCState, cost_integrals, design, kalman_gain, lqr_gain,
                                  noise_integral, performance_output)
 
 

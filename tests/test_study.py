@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from service.config import Config
-from sim import study, tune
+from ptdamp.service.config import Config
+from ptdamp.sim import study, tune
 
 
 def test_specs_pair_every_method_on_the_same_case_and_seed():

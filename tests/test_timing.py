@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sim.timing import T_MAX, T_MIN, crank_angles, crank_events, engine_speed_rpm
+from ptdamp.sim.timing import T_MAX, T_MIN, crank_angles, crank_events, engine_speed_rpm
 
 
 @pytest.mark.parametrize("case", [1, 2, 3, 4])
@@ -38,7 +38,7 @@ def test_trigger_contents():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_harsher_cases(seed):
-    from sim.timing import TIP_IN, WIDE_MAX, WIDE_MIN
+    from ptdamp.sim.timing import TIP_IN, WIDE_MAX, WIDE_MIN
 
     d5 = np.diff(crank_events(5, 6.0, seed))
     assert d5.min() >= WIDE_MIN and d5.max() <= WIDE_MAX and (d5.min() < 0.028 or d5.max() > 0.050)

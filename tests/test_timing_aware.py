@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from service.config import Config
-from service.control.controller import Controller, ControllerSettings
-from service.control.model import EulerModel, derivative, equilibrium
-from service.control.sdc import H2Weights, design, held_input_gain
-from service.control.timing_aware import (HoldGainTable, HoldPredictor, TimingAwareLaw, TimingAwareSettings,
+from ptdamp.service.config import Config
+from ptdamp.service.control.controller import Controller, ControllerSettings
+from ptdamp.service.control.model import EulerModel, derivative, equilibrium
+from ptdamp.service.control.sdc import H2Weights, design, held_input_gain
+from ptdamp.service.control.timing_aware import (HoldGainTable, HoldPredictor, TimingAwareLaw, TimingAwareSettings,
                                           crank_hold, reference_state)
-from sim.study import RunSpec, run_one
-from sim.timing import crank_angles, crank_events, engine_speeds
+from ptdamp.sim.study import RunSpec, run_one
+from ptdamp.sim.timing import crank_angles, crank_events, engine_speeds
 
 
 def test_crank_hold_closed_form():
@@ -134,7 +134,7 @@ def test_timing_aware_closes_the_gap_to_ideal_timing_in_closed_loop():
 
 
 def test_config_section_round_trips_and_refuses_an_empty_range(tmp_path):
-    from service.config import ConfigError, from_dict, load, to_toml
+    from ptdamp.service.config import ConfigError, from_dict, load, to_toml
 
     cfg = from_dict({"controller": {"strategy": "timing_aware"}, "timing_aware": {"trust": 0.25, "grid": 9}})
     path = tmp_path / "t.toml"

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from service.config import Config, ConfigError, load
-from sim import executors, tune
+from ptdamp.service.config import Config, ConfigError, load
+from ptdamp.sim import executors, tune
 
 
 @given(name=st.sampled_from(sorted(tune.KNOBS)), z=st.floats(0.0, 1.0))
@@ -65,7 +65,7 @@ def test_a_weak_design_is_tuned_to_a_clearly_better_one():
 
 
 def test_cli_writes_a_loadable_tuned_config_and_a_table_beside_the_input(tmp_path, capsys):
-    from service.cli import main
+    from ptdamp.cli import main
 
     src = tmp_path / "bench.toml"
     src.write_text('[controller]\nstrategy = "timing_aware"\n')
@@ -108,8 +108,8 @@ def test_the_validation_table_names_a_run_that_ran_away():
 def test_the_shipped_tuned_six_rule_beats_the_hand_tuned_one_on_fresh_seeds():
     """configs/rig.six_rule.tuned.toml (ptdamp tune on rig.toml): on seeds it was neither tuned
     nor validated on, cases 3 and 7, it must be better with no command limited."""
-    import configs
-    from sim import study
+    from ptdamp import configs
+    from ptdamp.sim import study
 
     hand, tuned = load(configs.path("rig.toml")), load(configs.path("rig.six_rule.tuned.toml"))
     assert tuned.plant == hand.plant and tuned.controller.strategy == "six_rule"

@@ -14,7 +14,7 @@ pytestmark = [pytest.mark.vcan,
 
 
 def test_kernel_receive_timestamps_are_on_the_wall_clock():
-    from drivers.bus import BusPort
+    from ptdamp.drivers.bus import BusPort
 
     a, b = BusPort("socketcan", "vcan0"), BusPort("socketcan", "vcan0")
     assert a.open() and b.open()
@@ -28,8 +28,8 @@ def test_kernel_receive_timestamps_are_on_the_wall_clock():
 
 @pytest.mark.parametrize("plant", ["nominal", "all_three"])
 def test_service_and_rig_on_vcan0(tmp_path, plant):
-    from service.config import Config
-    from sim import demo
+    from ptdamp.service.config import Config
+    from ptdamp.sim import demo
 
     cfg = Config()
     rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / "run.blf", tmp_path,

@@ -1,0 +1,241 @@
+"""The lab commands of `ptdamp`: `sim`, `demo`, `study`, `tune` and `report`.
+
+They play the rig, run the offline studies and draw the figures; none of them is needed on a
+rig PC. The rig-PC commands live in service/cli.py; ptdamp/cli.py composes both into one
+`ptdamp`. Each command imports what it needs when it runs.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+
+from ptdamp.options import add_config, add_executor, check_choices, csv
+from ptdamp.service.config import load
+
+
+def cmd_study(args) -> int:
+    from . import executors, figures, study
+    from .closed_loop import METHODS
+    from .timing import CASES
+
+    cfg = load(args.config)
+    if args.quick:
+        cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 2, args.periods or [30.0], \
+            args.plants or ["nominal"]
+    else:
+        cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 8, args.periods or [30.0, 40.0], \
+            args.plants or list(study.PLANTS)
+    methods = args.strategies or list(METHODS)
+    check_choices("study", ("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
+                   ("--cases", CASES, cases))
+    variants = {}
+    for path in args.tuned or []:  # each tuned file runs its own strategy beside the hand-tuned one
+        tuned = load(path)
+        label = f"{tuned.controller.strategy}@tuned"
+        if label in variants:
+            raise SystemExit(f"ptdamp study: --tuned: two files tune {tuned.controller.strategy}")
+        variants[label] = tuned
+    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods + list(variants))
+    print(f"study: {len(run_specs)} runs ({len(methods) + len(variants)} methods, cases {cases}, {seeds} seeds, "
+          f"periods {periods} ms, plants {plants})", flush=True)
+    with executors.executor(args.scheduler, args.workers) as pool:
+        rows = study.run_study(cfg, run_specs, pool, variants=variants)
+    out = Path(args.out)
+    js, md = study.write(rows, out)
+    print(f"wrote {js} and {md}")
+    if not args.no_figures:
+        spec_case, spec_seed, period = cfg.scenario.case, cfg.scenario.seed, periods[0] / 1e3
+        runs = {m: study.run_one(cfg, study.RunSpec(m, spec_case, spec_seed, period, "nominal"), record=True)
+                for m in methods}
+        series = [figures.Series.from_run(m, r) for m, r in runs.items()]
+        tag = f"case {spec_case}, seed {spec_seed}, h = {period * 1e3:g} ms"
+        paths = [figures.response(series, out / "response.png", f"tip-in, {tag}"),
+                 figures.compensation_map(out / "compensation_map.png")]
+        if "six_rule" in runs:
+            s6 = figures.Series.from_run("six_rule", runs["six_rule"])
+            paths.append(figures.rule_weights(s6, out / "rule_weights.png", f"six_rule degrees of match, {tag}"))
+        for m in ("six_rule", "timing_aware"):
+            if m in runs:
+                paths.append(figures.commands(figures.Series.from_run(m, runs[m]), out / f"commands_{m}.png",
+                                              f"{m} commands, {tag}"))
+        if "timing_aware" in runs:
+            paths.append(figures.hold_prediction("timing_aware", runs["timing_aware"].commands,
+                                                 out / "hold_prediction.png", f"hold prediction, {tag}"))
+        print("figures: " + ", ".join(str(p) for p in paths))
+    sections = md.read_text().split("\n## ")
+    print("\n## " + "\n## ".join(sections[1:3]))  # the overview and the first group
+    return 0
+
+
+def cmd_tune(args) -> int:
+    from . import executors, study, tune
+    from .timing import CASES
+
+    from ptdamp.service.config import to_toml
+
+    cfg = load(args.config)
+    strategy = args.strategy or cfg.controller.strategy
+    knobs = tuple(args.knobs or tune.knobs_for(strategy))
+    plants = tuple(args.plants or study.PLANTS)
+    cases = tuple(args.cases or CASES)
+    check_choices("tune", ("--strategy", tune.TUNABLE, [strategy]), ("--knobs", tune.KNOBS, knobs),
+                   ("--plants", study.PLANTS, plants), ("--cases", CASES, cases))
+    period = (args.period or cfg.controller.period * 1e3) / 1e3
+    job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds)
+    print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {len(cases) * len(plants) * args.seeds} runs per "
+          f"evaluation, at most {args.maxfev} evaluations, then {2 * len(cases) * len(plants) * args.validate_seeds} "
+          f"validation runs{' on ' + args.scheduler if args.scheduler else ''}", flush=True)
+    with executors.executor(args.scheduler, args.workers) as pool:
+        res = tune.tune(cfg, job, pool)
+    src = Path(args.config)
+    tuned_path = src.with_name(f"{src.stem}.{strategy}.tuned.toml")
+    table_path = src.with_name(f"{src.stem}.{strategy}.tune.md")
+    text = tune.table(res)
+    best = min(res.history, key=lambda e: e.objective)
+    header = (f"tuned by `ptdamp tune --config {src.name} --strategy {strategy}` ({res.wall:.0f} s, {res.runs} runs): "
+              + ", ".join(f"{k} = {v:.6g}" for k, v in best.values.items()) + f"\nsee {table_path.name}")
+    tuned_path.write_text(to_toml(res.after, header))
+    table_path.write_text(text)
+    sim_s = res.runs * cfg.scenario.duration
+    print(text)
+    print(f"wrote {tuned_path} and {table_path}; {res.runs} runs in {res.wall:.0f} s wall: "
+          f"{sim_s / res.wall:.1f} simulated s per s")
+    return 0
+
+
+def cmd_sim(args) -> int:
+    from dataclasses import replace
+
+    from . import study
+
+    cfg = load(args.config)
+    sc = replace(cfg.scenario, case=args.case or cfg.scenario.case,
+                 seed=cfg.scenario.seed if args.seed is None else args.seed)
+    cfg = replace(cfg, scenario=sc)
+    if args.plant not in study.PLANTS:
+        raise SystemExit(f"ptdamp sim: --plant: unknown {args.plant!r}; allowed: {', '.join(study.PLANTS)}")
+
+    def stop(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)  # systemd stops the simulator unit this way
+    try:
+        return _sim_runs(args, cfg)
+    except KeyboardInterrupt:
+        return 0
+
+
+def _sim_runs(args, cfg) -> int:
+    from ptdamp.drivers.bus import BusPort
+    from .rig import VirtualRig
+
+    runs = 0
+    while True:
+        record = args.record or cfg.bus.record
+        bus = BusPort(cfg.bus.interface, cfg.bus.channel, None, cfg.bus.port, record=record)
+        if not bus.open():
+            print(f"ptdamp sim: cannot open {cfg.bus.interface}:{cfg.bus.channel}: {bus.stats.last_error}",
+                  file=sys.stderr)
+            return 1
+        try:
+            report = VirtualRig.for_scenario(cfg, bus, args.plant).run()
+        finally:
+            bus.close()
+        print(report.line(), flush=True)
+        if args.json:
+            Path(args.json).write_text(report.json())
+        runs += 1
+        if not args.repeat or (args.repeat > 0 and runs >= args.repeat):
+            return 0
+        time.sleep(args.pause)  # a break between test runs, as on the rig
+
+
+def cmd_demo(args) -> int:
+    import json
+
+    from . import demo, report
+
+    cfg = load(args.config)
+    out = Path(args.out)
+    print(f"demo: the controller service and the virtual rig as two processes on udp_multicast; "
+          f"case {cfg.scenario.case}, seed {cfg.scenario.seed}, strategies {', '.join(args.strategies)}", flush=True)
+    rows = demo.demo(cfg, args.strategies, args.plant, out)
+    text = demo.table(rows, cfg, args.plant)
+    (out / "demo.md").write_text(text + "\n")
+    (out / "demo.json").write_text(json.dumps(rows, indent=1))
+    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"])
+    print()
+    print(text)
+    print(f"\nbus logs: {', '.join(r['log'] for r in rows)}")
+    print("figures from the bus log: " + ", ".join(map(str, paths)))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from . import report
+
+    paths = report.draw(args.log, Path(args.out))
+    log = report.read(args.log)
+    print(f"{args.log}: {len(log.encoder)} encoder frames, {len(log.triggers)} triggers, "
+          f"{len([c for c in log.commands if c[2] != 0])} commands, {len(log.missed)} missed updates")
+    print("figures: " + ", ".join(map(str, paths)))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim", help="the virtual rig (plant, encoder, engine, actuator, sequencer) on the bus")
+    add_config(p)
+    p.add_argument("--case", type=int, choices=range(1, 8), help="fluctuation case 1-7 (sim/timing.py)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--plant", default="nominal", help="the true plant: nominal or a robustness plant of the study")
+    p.add_argument("--record", default="", help="python-can log of the whole bus (.blf, .asc, .log)")
+    p.add_argument("--json", default="", help="write the run's report as JSON here")
+    p.add_argument("--repeat", type=int, default=None, nargs="?", const=-1,
+                   help="run the scenario N times (no N: forever)")
+    p.add_argument("--pause", type=float, default=1.0,
+                   help="s between repeated runs; longer than the controller's RESUME_WITHIN (0.5 s), so each "
+                        "run starts as a new test would, not as a body that jumped 40 mm")
+    p.set_defaults(func=cmd_sim)
+
+    p = sub.add_parser("demo", help="service + virtual rig over udp_multicast, several strategies, vs offline")
+    add_config(p)
+    p.add_argument("--strategies", type=csv(str), default=["timing_aware", "six_rule", "none", "open_loop"])
+    p.add_argument("--plant", default="nominal")
+    p.add_argument("--out", default="out/demo")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("report", help="figures of a run from its bus log")
+    p.add_argument("log")
+    p.add_argument("--out", default="out/report")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
+    add_config(p)
+    p.add_argument("--cases", type=csv(int), help="default 1,2,3,4 (the paper's); 5-7 are harsher")
+    p.add_argument("--seeds", type=int, help="seeds per case (noise, tick phase, timing of 3-4); default 8, quick 2")
+    p.add_argument("--periods", type=csv(float), help="SDC periods in ms, e.g. 30,40")
+    p.add_argument("--plants", type=csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
+    p.add_argument("--strategies", type=csv(str), help="methods to compare (default all)")
+    p.add_argument("--out", default="out/study")
+    p.add_argument("--quick", action="store_true", help="2 seeds, 30 ms, nominal plant")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--tuned", type=csv(str), help="tuned config files (ptdamp tune): each runs its strategy "
+                                                    "as STRATEGY@tuned beside the hand-tuned one")
+    add_executor(p)
+    p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser("tune", help="fit v_max, the H2 weights and the strategy's parameters to the study")
+    add_config(p, required=True, help="the tuned file is written beside it")
+    p.add_argument("--strategy", help="default: the file's")
+    p.add_argument("--knobs", type=csv(str), help="default: six_rule v_max,q_xb,q_vb; "
+                                                   "timing_aware q_xb,q_vb,trust; others q_xb,q_vb")
+    p.add_argument("--cases", type=csv(int), help="default all (1-7)")
+    p.add_argument("--plants", type=csv(str), help="default all five")
+    p.add_argument("--seeds", type=int, default=3, help="training seeds per (case, plant)")
+    p.add_argument("--validate-seeds", type=int, default=6, help="fresh seeds for the before/after table")
+    p.add_argument("--period", type=float, help="SDC period in ms (default: the file's)")
+    p.add_argument("--maxfev", type=int, default=30, help="objective evaluations at most")
+    add_executor(p)
+    p.set_defaults(func=cmd_tune)
