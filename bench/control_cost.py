@@ -59,7 +59,7 @@ def main() -> None:
     for name, fn in originals.items():
         setattr(Controller, name, fn)
     t = time.perf_counter()
-    Controller(cfg.plant, replace(cfg.controller, strategy="timing_aware"))
+    Controller.from_settings(cfg.plant, replace(cfg.controller, strategy="timing_aware"))
     startup_timing_aware = time.perf_counter() - t
     # one SDC period of estimator work: the samples that arrive in it plus the tick
     per_period = cfg.controller.period * cfg.encoder.rate

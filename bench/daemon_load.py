@@ -10,8 +10,6 @@ trigger's receive timestamp to the command handed to the bus, as the daemon meas
 """
 import argparse
 import re
-import signal
-import subprocess
 import sys
 import tempfile
 import time
@@ -20,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from _report import percentiles, write  # noqa: E402
-from tests.rig_peer import RigPeer, free_udp_port  # noqa: E402
+from tests.rig_peer import RigPeer, ServiceProcess, free_udp_port  # noqa: E402
 
 
 def proc_stat(pid: int) -> tuple[float, int]:
@@ -41,15 +39,10 @@ def main() -> None:
     args = ap.parse_args()
     port = free_udp_port()
     tmp = Path(tempfile.mkdtemp())
-    cfg = tmp / "rig.toml"
-    cfg.write_text(f'[controller]\nstrategy = "{args.strategy}"\n[bus]\ninterface = "udp_multicast"\nport = {port}\n')
-    log = open(tmp / "daemon.log", "w+")
-    proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(cfg)],
-                            stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+    proc = ServiceProcess(tmp, f'[controller]\nstrategy = "{args.strategy}"\n[bus]\ninterface = "udp_multicast"\n'
+                               f'port = {port}\n', name="rig")
     peer = RigPeer(port)
-    deadline = time.monotonic() + 20
-    while "ready" not in (tmp / "daemon.log").read_text() and time.monotonic() < deadline:
-        peer.play(0.1)
+    proc.wait_for("READY=1", 20.0, while_doing=lambda: peer.play(0.1))
     peer.play(2.0)
     cpu0, rss_start = proc_stat(proc.pid)
     t0 = time.monotonic()
@@ -77,10 +70,9 @@ def main() -> None:
         rtt += [t - peer._trigger_sent for t, _ in peer.heard.commands[n:]][-1:]  # the last one is unambiguous
     answered = len(peer.heard.commands) - heard0
     sent = len(peer.sent_events) - sent0
-    proc.send_signal(signal.SIGTERM)
-    proc.wait(10)
+    proc.stop(10.0)
     peer.close()
-    text = (tmp / "daemon.log").read_text()
+    text = proc.log_path.read_text()
     lat = re.search(r"answer latency: p50 (\d+) us, p99 (\d+) us, p99.9 (\d+) us over (\d+) triggers", text)
     write("daemon_load" if args.strategy == "six_rule" else f"daemon_load_{args.strategy}", {
         "strategy": args.strategy,

@@ -19,8 +19,9 @@ from dataclasses import replace  # noqa: E402
 
 from _report import write  # noqa: E402
 from daemon_load import proc_stat  # noqa: E402
-from ptdamp.service.config import Config, to_toml  # noqa: E402
+from ptdamp.service.config import Config  # noqa: E402
 from ptdamp.sim.demo import free_udp_port  # noqa: E402
+from ptdamp.sim.service_process import ServiceProcess  # noqa: E402
 
 
 def main() -> None:
@@ -30,12 +31,10 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp())
     cfg = Config()
     cfg = replace(cfg, bus=replace(cfg.bus, port=free_udp_port()))
-    (tmp / "rig.toml").write_text(to_toml(cfg))
-    dlog, slog = open(tmp / "daemon.log", "w+"), open(tmp / "sim.log", "w+")
-    daemon = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(tmp / "rig.toml")],
-                              stdout=dlog, stderr=subprocess.STDOUT, cwd=ROOT)
-    time.sleep(3.0)
-    sim = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "sim", "--config", str(tmp / "rig.toml"),
+    daemon = ServiceProcess(tmp, cfg, name="rig")
+    daemon.wait_running()
+    slog = open(tmp / "sim.log", "w+")
+    sim = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "sim", "--config", str(daemon.config),
                             "--repeat"], stdout=slog, stderr=subprocess.STDOUT, cwd=ROOT)
     time.sleep(8.0)  # both past start-up and one scenario
     start = {"daemon": proc_stat(daemon.pid)[1], "sim": proc_stat(sim.pid)[1]}
@@ -43,10 +42,9 @@ def main() -> None:
     end = {"daemon": proc_stat(daemon.pid)[1], "sim": proc_stat(sim.pid)[1]}
     sim.send_signal(signal.SIGINT)
     sim.wait(20)
-    daemon.send_signal(signal.SIGTERM)
-    daemon.wait(10)
+    daemon.stop(10.0)
+    dtext = daemon.log_path.read_text()
     runs = [line for line in (tmp / "sim.log").read_text().splitlines() if line.startswith("||e||_2")]
-    dtext = (tmp / "daemon.log").read_text()
     num = lambda pattern, text: [int(x) for x in re.findall(pattern, text)]
     last = dtext.strip().splitlines()
     stop_line = next((line for line in reversed(last) if "stopping:" in line), "")

@@ -1,7 +1,7 @@
 """python-can buses from the configuration, behind a port that survives a lost interface.
 
-The daemon and the simulator talk to a `BusPort`: it receives and sends plain
-(id, payload, timestamp) values, records both directions when asked, counts send errors,
+The daemon and the simulator talk to a `BusPort`: it receives and sends `Frame`s (frame.py),
+records both directions when asked, counts send errors,
 and when the interface vanishes it closes it and reopens it with exponential back-off,
 so the control loop keeps its cadence and its fallback while the bus is away.
 """
@@ -13,11 +13,12 @@ from dataclasses import dataclass
 
 import can
 
+from .frame import Frame
+from .interfaces import INTERFACES
 from .record import Recorder
 
 log = logging.getLogger("ptdamp.bus")
 
-INTERFACES = ("socketcan", "udp_multicast", "virtual")
 RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: give it room
 
 
@@ -117,8 +118,8 @@ class BusPort:
             self.open()
         return self._bus is not None
 
-    def recv(self, timeout: float):
-        """(id, payload, timestamp, is_extended) or None; never raises for a bus fault."""
+    def recv(self, timeout: float) -> Frame | None:
+        """The next data frame from another sender, or None; never raises for a bus fault."""
         if not self._ensure():
             time.sleep(max(0.0, min(timeout, self._next_try - self.clock())))
             return None
@@ -131,18 +132,23 @@ class BusPort:
         if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in self._own_ids:
             return None
         self.stats.received += 1
-        data = bytes(msg.data)
+        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)
         if self.recorder:
-            self.recorder.write(msg.arbitration_id, data, msg.timestamp, rx=True)
-        return msg.arbitration_id, data, msg.timestamp, msg.is_extended_id
+            self.recorder.write(frame, rx=True)
+        return frame
 
-    def send(self, arbitration_id: int, data: bytes, t: float | None = None) -> bool:
-        """Send one frame; a failure is counted and, if the interface is gone, it is reopened later."""
+    def send(self, frame: Frame) -> bool:
+        """Send one frame; a failure is counted and, if the interface is gone, it is reopened later.
+
+        A recorded frame is stamped with the last instant known to be before it went out
+        (docs/bus.md, "Timestamps"): a stamp taken after send() returns can fall after the
+        peer's answer to it, and a log would then show the answer before the question."""
         if not self._ensure():
             self.stats.send_errors += 1
             return False
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-        self._own_ids.add(arbitration_id)
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id)
+        self._own_ids.add(frame.arbitration_id)
+        before = time.time()
         try:
             self._bus.send(msg, timeout=0.005)
         except can.CanOperationError as exc:
@@ -157,7 +163,7 @@ class BusPort:
             return False
         self.stats.sent += 1
         if self.recorder:
-            self.recorder.write(arbitration_id, data, time.time() if t is None else t, rx=False)
+            self.recorder.write(Frame(frame.arbitration_id, frame.data, before, frame.is_extended_id), rx=False)
         return True
 
     def close(self) -> None:

@@ -1,10 +1,11 @@
-"""Frames <-> typed samples, through the DBC and AUTOSAR E2E profile 2 (cantools).
+"""Frames <-> typed values, through the DBC and AUTOSAR E2E profile 2 (cantools).
 
 A received frame becomes a typed sample, or a Rejection with its reason, or None for an
-ID this side does not consume. Nothing unvalidated reaches the controller. What can be
-worked out once (message objects, data IDs, signal ranges, the sample builders) is worked
-out when the codec is made, so decoding a frame is a dictionary lookup, a CRC and a
-cantools decode.
+ID this side does not consume. Nothing unvalidated reaches the controller. A typed outgoing
+message becomes a frame with its counter and CRC: the daemon hands over values, never signal
+names, and the DBC's names live here alone (docs/bus.md). What can be worked out once
+(message objects, data IDs, signal ranges, the sample builders) is worked out when the codec
+is made, so decoding a frame is a dictionary lookup, a CRC and a cantools decode.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 from ptdamp import configs
+
+from .frame import Frame
 
 
 class Reason(str, Enum):
@@ -67,7 +70,66 @@ class CommandSample:
     event: int
 
 
-# message name -> builder from (timestamp, decoded signals); the contract's names
+# --- outgoing: what the controller service sends ------------------------------------------
+@dataclass(frozen=True)
+class TorqueOut:
+    torque: float  # N
+    mode: int  # 0 off, 1 active, 2 fallback
+    event: int  # the answered trigger's Event
+
+
+@dataclass(frozen=True)
+class StatusOut:
+    mode: int
+    faults: int  # the Fault bits
+    rejected_crc: int  # running counts; the frame carries them modulo 256
+    rejected_counter: int
+    rejected_other: int
+    missed_deadlines: int
+
+
+@dataclass(frozen=True)
+class TraceCommandsOut:  # ControllerTrace page 0
+    u_k: float
+    u_k1: float
+    u_cmd: float
+
+
+@dataclass(frozen=True)
+class TraceTimingOut:  # page 1
+    t_star: float  # s into the period
+    r: float  # m
+
+
+@dataclass(frozen=True)
+class TraceWeightsOut:  # page 2
+    weights: tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class TraceTickOut:  # page 3
+    t_k: float  # s on the bus clock; the frame carries microseconds modulo 2^32
+    hold: float  # s
+
+
+# outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
+# in a diagnostic beats a lost frame; a command or a status out of range is an error
+OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool]] = {
+    TorqueOut: ("TorqueCommand", lambda m: {"Torque": m.torque, "Mode": m.mode, "Event": m.event}, False),
+    StatusOut: ("ControllerStatus", lambda m: {
+        "Mode": m.mode, "Faults": m.faults, "RejectedCrc": m.rejected_crc % 256,
+        "RejectedCounter": m.rejected_counter % 256, "RejectedOther": m.rejected_other % 256,
+        "MissedDeadlines": m.missed_deadlines % 256}, False),
+    TraceCommandsOut: ("ControllerTrace", lambda m: {"Page": 0, "UK": m.u_k, "UK1": m.u_k1, "UTStar": m.u_cmd}, True),
+    TraceTimingOut: ("ControllerTrace", lambda m: {"Page": 1, "TStar": m.t_star, "R": m.r}, True),
+    TraceWeightsOut: ("ControllerTrace", lambda m: {"Page": 2, **{f"W{i + 1}": w for i, w in enumerate(m.weights)}},
+                      True),
+    TraceTickOut: ("ControllerTrace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32,
+                                                 "Hold": m.hold}, True),
+}
+
+
+# --- incoming: message name -> builder from (timestamp, decoded signals); the contract's names
 BUILDERS: dict[str, Callable[[float, dict], Any]] = {
     "BodyEncoder": lambda t, s: EncoderSample(t, s["Position"]),
     "CrankTrigger": lambda t, s: Trigger(t, s["CrankAngle"], s["EngineSpeed"], s["LatchDelay"], int(s["Event"])),
@@ -150,11 +212,12 @@ class Codec:
         """python-can receive filters for exactly the consumed IDs."""
         return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in self._rx]
 
-    def decode(self, arbitration_id: int, data: bytes, t: float, is_extended: bool = False):
+    def decode(self, frame: Frame):
         """A typed sample, a Rejection (counted), or None for an ID not consumed here."""
-        rx = None if is_extended else self._rx.get(arbitration_id)
+        rx = None if frame.is_extended_id else self._rx.get(frame.arbitration_id)
         if rx is None:
             return None
+        data, t = frame.data, frame.timestamp
         if len(data) != rx.msg.length:
             return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.msg.length}")
         if not check_profile2_crc(data, rx.data_id):
@@ -183,8 +246,13 @@ class Codec:
         s = m.get_signal_by_name(signal)
         return s.minimum, s.maximum
 
-    def encode(self, name: str, signals: dict, saturate: bool = False) -> tuple[int, bytes]:
-        """(frame id, payload) with the next alive counter and the CRC applied.
+    def pack(self, message) -> Frame:
+        """The frame for a typed outgoing message (OUTGOING), with its counter and CRC."""
+        name, signals, saturate = OUTGOING[type(message)]
+        return self.encode(name, signals(message), saturate)
+
+    def encode(self, name: str, signals: dict, saturate: bool = False) -> Frame:
+        """The frame of message `name` with these signals, the next alive counter and the CRC.
 
         `saturate` clips values to the DBC ranges (for diagnostics such as the trace, where a
         pinned value beats a lost frame); without it a value out of range raises.
@@ -206,15 +274,15 @@ class Codec:
         # ranges are checked above against the same DBC numbers; cantools' strict check would
         # only repeat that work, a quarter of the cost of an encode on the answer path
         payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=False)
-        return msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id)))
+        return Frame(msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id))))
 
-    def decode_any(self, arbitration_id: int, data: bytes) -> tuple[str, dict] | None:
+    def decode_any(self, frame: Frame) -> tuple[str, dict] | None:
         """Every DBC message, for analysis of a log: (name, signals), or None if unknown."""
         try:
-            m = self.db.get_message_by_frame_id(arbitration_id)
+            m = self.db.get_message_by_frame_id(frame.arbitration_id)
         except KeyError:
             return None
         try:
-            return m.name, m.decode(data, decode_choices=False)
+            return m.name, m.decode(frame.data, decode_choices=False)
         except Exception:
             return None

@@ -9,6 +9,8 @@ from typing import Iterator
 
 import can
 
+from .frame import Frame
+
 
 class Recorder:
     """Both directions of one bus into one log."""
@@ -17,17 +19,18 @@ class Recorder:
         self.path = path
         self._writer = can.Logger(path)
 
-    def write(self, arbitration_id: int, data: bytes, t: float, rx: bool) -> None:
-        self._writer.on_message_received(can.Message(arbitration_id=arbitration_id, data=data, timestamp=t,
-                                                     is_extended_id=False, is_rx=rx))
+    def write(self, frame: Frame, rx: bool) -> None:
+        self._writer.on_message_received(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                                                     timestamp=frame.timestamp, is_extended_id=frame.is_extended_id,
+                                                     is_rx=rx))
 
     def close(self) -> None:
         self._writer.stop()
 
 
-def read_log(path: str) -> Iterator[tuple[float, int, bytes]]:
-    """(timestamp, id, payload) of every data frame in a log."""
+def read_log(path: str) -> Iterator[Frame]:
+    """Every data frame in a log, in its order."""
     with can.LogReader(path) as reader:
         for msg in reader:
             if not (msg.is_error_frame or msg.is_remote_frame):
-                yield msg.timestamp, msg.arbitration_id, bytes(msg.data)
+                yield Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)

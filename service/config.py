@@ -15,7 +15,10 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .control.controller import CONTROLLER_STRATEGIES, ControllerSettings
+from ptdamp.drivers.interfaces import INTERFACES
+
+from .control import strategies
+from .control.controller import ControllerSettings
 from .control.model import PlantParams
 
 
@@ -91,7 +94,7 @@ RULES: dict[str, dict[str, tuple]] = {
     },
     "controller": {
         "period": (0.002, 0.2, "s"), "predict_step": (1e-4, 0.01, "s"),
-        "strategy": CONTROLLER_STRATEGIES, "v_max": (1e-4, 10.0, "m/s"),
+        "strategy": strategies.NAMES, "v_max": (1e-4, 10.0, "m/s"),
         "reference_frequency": (0.05, 20.0, "Hz"),
     },
     "weights": {"q_xb": (0.0, 1e14, ""), "q_vb": (0.0, 1e14, ""), "r_u": (1e-9, 1e9, "")},
@@ -112,7 +115,7 @@ RULES: dict[str, dict[str, tuple]] = {
         "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 7, ""),
         "seed": (0, 2**32 - 1, ""), "demand_rate": (1.0, 1000.0, "Hz"),
     },
-    "bus": {"interface": ("socketcan", "udp_multicast", "virtual"), "channel": None, "port": (1024, 65535, ""),
+    "bus": {"interface": INTERFACES, "channel": None, "port": (1024, 65535, ""),
             "record": None, "dbc": None},
     "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
                 "realtime_priority": (0, 99, ""), "cpu": (-1, 1023, ""), "lock_memory": None,
@@ -172,30 +175,44 @@ def _cross_checks(cfg: Config) -> None:
                           f"encoder samples at [encoder] rate = {cfg.encoder.rate!r}")
 
 
+# section -> where its settings sit in a Config: an attribute, or one inside `controller`. The
+# file's sections, their order in a written file, and how a file is read are all this table.
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "plant": ("plant",), "controller": ("controller",), "weights": ("controller", "weights"),
+    "noise": ("controller", "noise"), "estimator": ("controller", "estimator"), "limits": ("controller", "limits"),
+    # a strategy's own section (strategies.py) holds its settings in the controller's
+    **{spec.section: ("controller", spec.settings_field) for spec in strategies.STRATEGIES.values() if spec.section},
+    "encoder": ("encoder",), "actuator": ("actuator",), "scenario": ("scenario",), "bus": ("bus",),
+    "service": ("service",),
+}
+assert SECTIONS.keys() == RULES.keys(), "every section has its rules, and every rule its section"
+
+
+def _get(cfg: Config, where: tuple[str, ...]):
+    obj = cfg
+    for name in where:
+        obj = getattr(obj, name)
+    return obj
+
+
 def from_dict(data: dict, path: str = "<dict>") -> Config:
-    base = Config(path=path)
-    sections = set(RULES)
-    unknown = sorted(set(data) - sections)
+    unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
-        raise ConfigError(f"{path}: [{unknown[0]}]: unknown section; known: {', '.join(sorted(sections))}")
-    get = lambda name, default: _section(path, name, data[name], default) if name in data else default
-    controller = get("controller", base.controller)
-    controller = replace(controller, weights=get("weights", controller.weights), noise=get("noise", controller.noise),
-                         estimator=get("estimator", controller.estimator), limits=get("limits", controller.limits),
-                         timing=get("timing_aware", controller.timing))
-    cfg = Config(path=path, plant=get("plant", base.plant), controller=controller, encoder=get("encoder", base.encoder),
-                 actuator=get("actuator", base.actuator), scenario=get("scenario", base.scenario),
-                 bus=get("bus", base.bus), service=get("service", base.service))
+        raise ConfigError(f"{path}: [{unknown[0]}]: unknown section; known: {', '.join(sorted(SECTIONS))}")
+    base = Config(path=path)
+    read = {name: _section(path, name, data[name], _get(base, where)) if name in data else _get(base, where)
+            for name, where in SECTIONS.items()}
+    inner = {where[1]: read[name] for name, where in SECTIONS.items() if len(where) == 2}
+    top = {where[0]: read[name] for name, where in SECTIONS.items() if len(where) == 1}
+    top["controller"] = replace(top["controller"], **inner)
+    cfg = Config(path=path, **top)
     _cross_checks(cfg)
     return cfg
 
 
 def sections(cfg: Config) -> dict[str, object]:
     """The file's sections and the settings each one holds."""
-    c = cfg.controller
-    return {"plant": cfg.plant, "controller": c, "weights": c.weights, "noise": c.noise, "estimator": c.estimator,
-            "limits": c.limits, "timing_aware": c.timing, "encoder": cfg.encoder, "actuator": cfg.actuator, "scenario": cfg.scenario,
-            "bus": cfg.bus, "service": cfg.service}
+    return {name: _get(cfg, where) for name, where in SECTIONS.items()}
 
 
 def _toml_value(v) -> str:

@@ -27,18 +27,19 @@ import time
 from dataclasses import dataclass
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection, Trigger
+from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection,
+                                  StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
+                                  TraceWeightsOut, Trigger)
+from ptdamp.drivers.frame import Frame
 
 from . import realtime
 from .config import Config, ConfigError, load
-from .control.controller import Command, Controller, TickResult, Trace
-from .control.safety import Mode
+from .control.controller import Command, Controller, ControllerDesign, TickResult, Trace
+from .control.safety import Fault, Mode
 from .notify import Notifier
 
 log = logging.getLogger("ptdamp.daemon")
 
-FAULT_BUS = 16  # a send failed or the interface was down since the last status
-FAULT_OVERRUN = 32  # a deadline was missed by a whole period since the last status
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
 
 
@@ -86,8 +87,14 @@ class Counts:
 
 
 class Daemon:
-    def __init__(self, cfg: Config, notifier: Notifier | None = None, mono=time.monotonic, wall=time.time):
+    """The codec and the port are handed in (a BusPort on the configured bus, or a fake port in
+    a test); the daemon opens, uses and closes the port but never builds one, so a reload
+    cannot change the bus or its DBC."""
+
+    def __init__(self, cfg: Config, codec: Codec, port: BusPort, notifier: Notifier | None = None,
+                 mono=time.monotonic, wall=time.time):
         self.mono, self.wall = mono, wall
+        self.codec, self.port = codec, port
         self.notifier = notifier or Notifier()
         self.counts = Counts()
         self._stop = False
@@ -98,25 +105,26 @@ class Daemon:
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
         self.latency = LatencyRing()
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
-        self._outbox: list[tuple[int, bytes]] = []  # trace frames waiting for a quiet moment
-        self._apply(cfg, first=True)
+        self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
+        check_against_dbc(cfg, self.codec)
+        self.controller = Controller(ControllerDesign.solve(cfg.plant, cfg.controller))
+        self._configured(cfg)
 
     # --- configuration ------------------------------------------------------------------
-    def _apply(self, cfg: Config, first: bool = False) -> None:
-        """Build everything the new configuration needs, then switch: a failure leaves all as it was."""
-        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
-        check_against_dbc(cfg, codec)
-        controller = (Controller(cfg.plant, cfg.controller) if first
-                      else self.controller.retuned(cfg.plant, cfg.controller))
-        if first or self.cfg.bus != cfg.bus:
-            if not first:
-                self.port.close()
-            self.codec = codec
-            self.port = BusPort(cfg.bus.interface, cfg.bus.channel, codec.filters(), cfg.bus.port, cfg.bus.record,
-                                clock=self.mono)
-        self.controller = controller
+    def _configured(self, cfg: Config) -> None:
         logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
         self.cfg = cfg
+
+    def _apply(self, cfg: Config) -> None:
+        """Solve everything the new configuration needs, then switch: a failure leaves all as it
+        was. The running state carries over (the estimate, the SDC state, the target)."""
+        if cfg.bus != self.cfg.bus:
+            raise ConfigError(f"{cfg.path}: [bus] differs from the running configuration; a bus change needs "
+                              f"a restart (systemctl restart ptdamp), not a reload")
+        check_against_dbc(cfg, self.codec)
+        design = ControllerDesign.solve(cfg.plant, cfg.controller)
+        self.controller = Controller(design, self.controller.state())
+        self._configured(cfg)
 
     def request_reload(self, *_):
         self._reload = True
@@ -129,7 +137,7 @@ class Daemon:
         self._reload = False
         self.notifier.send("RELOADING=1", f"MONOTONIC_USEC={int(time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6)}")
         path = self.cfg.path
-        old_k = self.controller.sdc_design.k.ravel()
+        old_k = self.controller.design.sdc.k.ravel()
         try:
             new = load(path)
             self._apply(new)
@@ -141,14 +149,14 @@ class Daemon:
             log.error("reload refused, running configuration kept: %s: %s", path, exc)
         else:
             self.counts.reloads += 1
-            k = self.controller.sdc_design.k.ravel()
+            k = self.controller.design.sdc.k.ravel()
             log.info("reloaded %s: strategy %s, period %g ms, K[X_B] %.4g -> %.4g", path,
                      new.controller.strategy, new.controller.period * 1e3, old_k[0], k[0])
         self.notifier.send("READY=1", self._status_line())
 
     # --- frames ---------------------------------------------------------------------------
-    def on_frame(self, arbitration_id: int, data: bytes, t: float, is_extended: bool) -> None:
-        sample = self.codec.decode(arbitration_id, data, t, is_extended)
+    def on_frame(self, frame: Frame) -> None:
+        sample = self.codec.decode(frame)
         if sample is None:
             return
         if isinstance(sample, Rejection):
@@ -165,8 +173,7 @@ class Daemon:
         self.counts.triggers += 1
         self._last_event = trig.event
         cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
-        fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(cmd.mode), "Event": trig.event})
-        if self.port.send(fid, data):
+        if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
             self.latency.add(self.wall() - trig.t)
         self._last_hold = cmd.trace.hold
@@ -174,12 +181,9 @@ class Daemon:
         return cmd
 
     def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
-        values = {0: {"UK": tr.u_k, "UK1": tr.u_k1, "UTStar": u_cmd},
-                  1: {"TStar": tr.t_star, "R": tr.r},
-                  2: {f"W{i + 1}": w for i, w in enumerate(tr.weights)},
-                  3: {"TickTime": int(round(tr.t_k * 1e6)) % 2**32, "Hold": tr.hold}}
-        for page in pages:
-            self._outbox.append(self.codec.encode("ControllerTrace", {"Page": page, **values[page]}, saturate=True))
+        page = {0: lambda: TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), 1: lambda: TraceTimingOut(tr.t_star, tr.r),
+                2: lambda: TraceWeightsOut(tr.weights), 3: lambda: TraceTickOut(tr.t_k, tr.hold)}
+        self._outbox.extend(self.codec.pack(page[n]()) for n in pages)
 
     def learn(self) -> None:
         """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
@@ -187,8 +191,8 @@ class Daemon:
             if not self.controller.encoder(sample.t, sample.x_b):
                 self.counts.out_of_order += 1
         self._samples.clear()
-        for fid, data in self._outbox:
-            self.port.send(fid, data)
+        for frame in self._outbox:
+            self.port.send(frame)
         self._outbox.clear()
 
     # --- the period -----------------------------------------------------------------------
@@ -208,19 +212,16 @@ class Daemon:
 
     def _status(self, t: float) -> None:
         rej = self.codec.rejected
-        faults = int(self.controller.faults(t))
+        faults = self.controller.faults(t)
         seen_now = (self.port.stats.send_errors, self.counts.overruns)
         if seen_now[0] != self._status_seen[0] or not self.port.up:
-            faults |= FAULT_BUS
+            faults |= Fault.BUS
         if seen_now[1] != self._status_seen[1]:
-            faults |= FAULT_OVERRUN
+            faults |= Fault.OVERRUN
         self._status_seen = seen_now
         other = sum(rej[r] for r in Reason if r not in (Reason.CRC, Reason.COUNTER)) + self.counts.out_of_order
-        fid, data = self.codec.encode("ControllerStatus", {
-            "Mode": int(self.controller.mode(t)), "Faults": faults, "RejectedCrc": rej[Reason.CRC] % 256,
-            "RejectedCounter": rej[Reason.COUNTER] % 256, "RejectedOther": other % 256,
-            "MissedDeadlines": self.counts.overruns % 256})
-        self.port.send(fid, data)
+        self.port.send(self.codec.pack(StatusOut(int(self.controller.mode(t)), int(faults), rej[Reason.CRC],
+                                                 rej[Reason.COUNTER], other, self.counts.overruns)))
 
     def _status_line(self) -> str:
         mode = self.controller.mode(self.wall()).name.lower()
@@ -275,7 +276,7 @@ class Daemon:
                 continue
             frame = self.port.recv(next_deadline - now)
             while frame is not None:  # drain what is queued: answers first
-                self._guarded(self.on_frame, *frame)
+                self._guarded(self.on_frame, frame)
                 frame = self.port.recv(0.0)
             self._guarded(self.learn)
             if not self._ready and self.controller.mode(self.wall()) is Mode.ACTIVE:
@@ -299,9 +300,7 @@ class Daemon:
         self.notifier.send("STOPPING=1")
         self.learn()
         cmd = self.controller.off(self.wall())
-        fid, data = self.codec.encode("TorqueCommand", {"Torque": cmd.u, "Mode": int(Mode.OFF),
-                                                        "Event": self._last_event})
-        sent = self.port.send(fid, data)
+        sent = self.port.send(self.codec.pack(TorqueOut(cmd.u, int(Mode.OFF), self._last_event)))
         log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
         log.info("answer latency: %s; frames received %d, sent %d", self.latency.summary(),
                  self.port.stats.received, self.port.stats.sent)
@@ -315,7 +314,9 @@ def main(config_path: str) -> int:
     logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
     try:
         cfg = load(config_path)
-        daemon = Daemon(cfg)
+        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
+        b = cfg.bus
+        daemon = Daemon(cfg, codec, BusPort(b.interface, b.channel, codec.filters(), b.port, b.record))
     except ConfigError as exc:
         log.error("%s", exc)
         return 1

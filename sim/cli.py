@@ -77,10 +77,11 @@ def cmd_tune(args) -> int:
 
     cfg = load(args.config)
     strategy = args.strategy or cfg.controller.strategy
+    check_choices("tune", ("--strategy", tune.TUNABLE, [strategy]))
     knobs = tuple(args.knobs or tune.knobs_for(strategy))
     plants = tuple(args.plants or study.PLANTS)
     cases = tuple(args.cases or CASES)
-    check_choices("tune", ("--strategy", tune.TUNABLE, [strategy]), ("--knobs", tune.KNOBS, knobs),
+    check_choices("tune", ("--knobs", tune.KNOBS, knobs),
                    ("--plants", study.PLANTS, plants), ("--cases", CASES, cases))
     period = (args.period or cfg.controller.period * 1e3) / 1e3
     job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds)

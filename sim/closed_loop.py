@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ptdamp.service.config import Config
+from ptdamp.service.control import strategies
 from ptdamp.service.control.controller import Command, Controller
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
@@ -17,7 +18,9 @@ from ptdamp.service.control.safety import Fault
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, engine_speeds
 
-METHODS = ("open_loop", "none", "prediction", "linear", "four_rule", "six_rule", "timing_aware", "ideal_timing")
+# every strategy of the controller, and `ideal_timing`: `none` with the actuator updated at every
+# t_k, a timing rather than a law (the paper's reference)
+METHODS = (*strategies.NAMES, "ideal_timing")
 
 
 @dataclass
@@ -40,7 +43,7 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
              noise_seed: int = 0, record: bool = False, tick_phase: float = 0.0) -> RunResult:
     """Run `method` (a controller strategy or `ideal_timing`) on the crank `events`."""
     ideal = method == "ideal_timing"
-    ctrl = Controller(cfg.plant, replace(cfg.controller, strategy="none" if ideal else method))
+    ctrl = Controller.from_settings(cfg.plant, replace(cfg.controller, strategy="none" if ideal else method))
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
     rig = RigPhysics(cfg, true_plant, noise_seed, int(np.count_nonzero(sched[:, 1] == ENCODER)))
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay

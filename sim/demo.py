@@ -4,73 +4,23 @@ the same case and seed, compared with the offline study's numbers for the same r
 """
 from __future__ import annotations
 
-import os
-import signal
 import socket
-import subprocess
-import sys
 import tempfile
-import time
 from dataclasses import replace
 from pathlib import Path
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.service.config import Config, to_toml
+from ptdamp.service.config import Config
 
 from . import study
 from .rig import RigReport, VirtualRig
-
-ROOT = Path(__file__).resolve().parents[1]
+from .service_process import ServiceProcess
 
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("", 0))
         return s.getsockname()[1]
-
-
-class ServiceProcess:
-    """`ptdamp run` in a child process, with a notify socket to know when its loop is running."""
-
-    def __init__(self, cfg: Config, workdir: Path):
-        self.workdir = workdir
-        path = workdir / f"{cfg.controller.strategy}.toml"
-        path.write_text(to_toml(cfg))
-        self.notify_path = str(workdir / f"{cfg.controller.strategy}.notify")
-        if os.path.exists(self.notify_path):
-            os.unlink(self.notify_path)
-        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.notify.bind(self.notify_path)
-        self.log_path = workdir / f"{cfg.controller.strategy}.daemon.log"
-        self._log = open(self.log_path, "w")
-        env = {**os.environ, "NOTIFY_SOCKET": self.notify_path}
-        env.pop("WATCHDOG_USEC", None)
-        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(path)],
-                                     env=env, stdout=self._log, stderr=subprocess.STDOUT, cwd=ROOT)
-
-    def wait_running(self, timeout: float = 30.0) -> None:
-        """Its loop sends STATUS= from the first tick on (READY needs the rig's encoder)."""
-        self.notify.settimeout(0.2)
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            try:
-                if b"STATUS=" in self.notify.recv(4096):
-                    return
-            except socket.timeout:
-                if self.proc.poll() is not None:
-                    break
-        raise RuntimeError(f"the controller service did not start; see {self.log_path}")
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            code = self.proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            code = self.proc.wait()
-        self.notify.close()
-        self._log.close()
-        return code
 
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
@@ -80,7 +30,7 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
     bus_cfg = replace(cfg.bus, interface=interface, record="",
                       channel=channel or cfg.bus.channel, port=free_udp_port())
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg)
-    service = ServiceProcess(cfg, workdir)
+    service = ServiceProcess(workdir, cfg, name=strategy)
     try:
         service.wait_running()
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")

@@ -110,7 +110,7 @@ def compensation_map(path: Path) -> Path:
     """Where each strategy puts u(t*) between u(k) (0) and u(k+1) (1) over s = t*/h."""
     s = np.linspace(0, 1, 801)
     fig, ax = plt.subplots(figsize=(8, 5))
-    for name, f in compensation.STRATEGIES.items():
+    for name, f in compensation.BLENDS.items():
         speeds = (0.0, 0.5, 1.0) if name == "six_rule" else (0.0,)
         for v in speeds:
             label = f"{name}" + (f" v={v}" if name == "six_rule" else "")

@@ -30,10 +30,11 @@ def read(path: str, latch_window: float = 0.005) -> LogContents:
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
     out = LogContents()
     groups: list[dict] = []
-    for t, fid, data in read_log(path):
-        named = codec.decode_any(fid, data)
+    for frame in read_log(path):
+        named = codec.decode_any(frame)
         if named is None:
             continue
+        t = frame.timestamp
         name, s = named
         if name == "BodyEncoder":
             out.encoder.append((t, s["Position"]))

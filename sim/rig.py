@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
+from ptdamp.drivers.frame import Frame
 from ptdamp.service.config import Config
 from ptdamp.service.control.model import PlantParams
 
@@ -95,16 +96,15 @@ class VirtualRig:
                    noise_seed=study.noise_seed(sc.case, sc.seed), plant_name=plant_name)
 
     def _send(self, name: str, signals: dict) -> None:
-        fid, data = self.codec.encode(name, signals)
-        self.port.send(fid, data)
+        self.port.send(self.codec.encode(name, signals))
 
-    def _on_frame(self, now_rig: float, fid: int, data: bytes, ext: bool) -> None:
-        if fid == self._trace_id:
-            named = self.codec.decode_any(fid, data)
+    def _on_frame(self, now_rig: float, frame: Frame) -> None:
+        if frame.arbitration_id == self._trace_id:
+            named = self.codec.decode_any(frame)
             if named and int(named[1]["Page"]) == 3:
                 self._tick_times.append(int(named[1]["TickTime"]))
             return
-        got = self.codec.decode(fid, data, now_rig, ext)
+        got = self.codec.decode(replace(frame, timestamp=now_rig))
         if not isinstance(got, CommandSample):
             return
         if got.mode == 0:  # the controller signs off: the actuator lets go
@@ -152,10 +152,9 @@ class VirtualRig:
             while (left := deadline - time.monotonic()) > 0:
                 frame = self.port.recv(left)
                 if frame is not None:
-                    fid, data, _, ext = frame
                     now_rig = time.monotonic() - t0
                     self.physics.advance_to(min(int(now_rig / DT), index))
-                    self._on_frame(now_rig, fid, data, ext)
+                    self._on_frame(now_rig, frame)
             self.lateness.append(time.monotonic() - deadline)
             self.physics.advance_to(index)
             self._expire(t)
@@ -181,7 +180,7 @@ class VirtualRig:
         while (left := end - time.monotonic()) > 0:
             frame = self.port.recv(left)
             if frame is not None:
-                self._on_frame(time.monotonic() - t0, frame[0], frame[1], frame[3])
+                self._on_frame(time.monotonic() - t0, frame)
         self._expire(float("inf"))
         return self.report()
 

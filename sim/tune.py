@@ -22,6 +22,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ptdamp.service.config import Config, as_dict, from_dict
+from ptdamp.service.control import strategies
 
 from . import study
 
@@ -69,17 +70,14 @@ KNOBS: dict[str, Knob] = {
     "q_vb": Knob("weights", "q_vb", 1.0, 1e7, True),
     "trust": Knob("timing_aware", "trust", 0.0, 1.0, False),
 }
-DEFAULT_KNOBS: dict[str, tuple[str, ...]] = {
-    "six_rule": ("v_max", "q_xb", "q_vb"),
-    "timing_aware": ("q_xb", "q_vb", "trust"),
-}
-TUNABLE = ("none", "prediction", "linear", "four_rule", "six_rule", "timing_aware")
+TUNABLE = strategies.TUNABLE
+assert {k for s in TUNABLE for k in strategies.spec(s).knobs} <= KNOBS.keys(), "every strategy knob is a KNOB"
 
 
 def knobs_for(strategy: str) -> tuple[str, ...]:
     """The strategy's own parameters (v_max for the fuzzy speed input, trust for timing_aware)
-    and the H2 weights every feedback strategy shares."""
-    return DEFAULT_KNOBS.get(strategy, ("q_xb", "q_vb"))
+    and the H2 weights every feedback strategy shares, as the strategy table says."""
+    return strategies.spec(strategy).knobs
 
 
 @dataclass(frozen=True)

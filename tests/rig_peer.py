@@ -1,21 +1,16 @@
 """The rig's side of the bus for daemon tests: a paced encoder stream, demand, crank triggers,
-and a record of everything the controller sends. Plus the daemon as a real subprocess with
-its own NOTIFY_SOCKET."""
+and a record of everything the controller sends. The daemon itself runs as a real subprocess
+through sim/service_process.py."""
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
-import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
+from ptdamp.drivers.frame import Frame
 from ptdamp.sim.demo import free_udp_port  # noqa: F401  (the tests' too)
+from ptdamp.sim.service_process import ServiceProcess  # noqa: F401  (the tests' too)
 
 GROUP = "239.74.163.2"
 
@@ -39,30 +34,30 @@ class RigPeer:
         self.good_encoder_times: list[float] = []  # wall clock of every valid encoder frame sent
 
     def send(self, name: str, signals: dict, corrupt: str | None = None) -> None:
-        fid, data = self.codec.encode(name, signals)
-        data = bytearray(data)
+        frame = self.codec.encode(name, signals)
+        data = bytearray(frame.data)
         if corrupt == "crc":
             data[0] ^= 0x5A
         elif corrupt == "length":
             data = data[:6]
         elif corrupt == "counter":  # a repeated frame: same counter as the one before
             self.codec._tx_counter[name] = (self.codec._tx_counter[name] - 2) % 16
-            fid, data = self.codec.encode(name, signals)
-        self.bus.send(fid, bytes(data))
+            data = self.codec.encode(name, signals).data
+        self.bus.send(Frame(frame.arbitration_id, bytes(data)))
 
     def _listen(self, until: float) -> None:
         while (left := until - time.monotonic()) > 0:
             frame = self.bus.recv(left)
             if frame is None:
                 continue
-            fid, data, t, ext = frame
-            got = self.codec.decode(fid, data, t, ext)
+            t = frame.timestamp
+            got = self.codec.decode(frame)
             if isinstance(got, CommandSample):
                 self.heard.commands.append((t, got))
             elif isinstance(got, Rejection):
                 self.heard.bad_commands.append(got)
             else:
-                named = self.codec.decode_any(fid, data)
+                named = self.codec.decode_any(frame)
                 if named and named[0] == "ControllerStatus":
                     self.heard.status.append((t, named[1]))
                 elif named and named[0] == "ControllerTrace":
@@ -109,65 +104,3 @@ class RigPeer:
 
     def close(self) -> None:
         self.bus.close()
-
-
-class DaemonProcess:
-    """`ptdamp run` as a subprocess, with a unix datagram socket standing in for systemd."""
-
-    def __init__(self, tmp: Path, config_text: str, watchdog_usec: int = 200000):
-        self.tmp = tmp
-        self.config = tmp / "rig.toml"
-        self.config.write_text(config_text)
-        self.notify_path = str(tmp / "notify.sock")
-        self.notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self.notify.bind(self.notify_path)
-        self.notify.settimeout(0.1)
-        self.messages: list[tuple[float, str]] = []
-        # read all the time, as systemd does: the queue holds only ten datagrams
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._closing = False
-        self.log = open(tmp / "daemon.log", "w+")
-        env = {**os.environ, "NOTIFY_SOCKET": self.notify_path, "WATCHDOG_USEC": str(watchdog_usec)}
-        env.pop("WATCHDOG_PID", None)
-        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(self.config)],
-                                     env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     cwd=Path(__file__).resolve().parents[1])
-        self._reader.start()
-
-    def _read(self) -> None:
-        while not self._closing:
-            try:
-                data = self.notify.recv(4096)
-            except (socket.timeout, OSError):
-                continue
-            self.messages.append((time.monotonic(), data.decode()))
-
-    def drain(self) -> list[str]:
-        return [m for _, m in list(self.messages)]
-
-    def wait_for(self, needle: str, timeout: float, while_doing=None) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if while_doing:
-                while_doing()
-            if any(needle in m for m in self.drain()):
-                return True
-            if self.proc.poll() is not None:
-                return False
-        return False
-
-    def signal(self, sig: int) -> None:
-        self.proc.send_signal(sig)
-
-    def log_text(self) -> str:
-        self.log.flush()
-        return (self.tmp / "daemon.log").read_text()
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-            self.proc.wait()
-        self._closing = True
-        self._reader.join()
-        self.notify.close()
-        self.log.close()

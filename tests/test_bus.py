@@ -1,8 +1,11 @@
 """The bus port survives a lost interface; the recorder writes logs python-can reads back."""
+import time
+
 import can
 import pytest
 
 import ptdamp.drivers.bus as busmod
+from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.bus import BusPort
 
 
@@ -43,20 +46,20 @@ def flaky(monkeypatch):
 
 def test_send_errors_are_counted_and_the_interface_reopened_with_backoff(flaky):
     port, clock = flaky
-    assert port.open() and port.send(0x140, bytes(8))
+    assert port.open() and port.send(Frame(0x140, bytes(8)))
     FlakyBus.gone = True
-    assert not port.send(0x140, bytes(8))
+    assert not port.send(Frame(0x140, bytes(8)))
     assert not port.up and port.stats.send_errors == 1
     tries = FlakyBus.opened
     for step in range(40):  # 2 s of a loop that keeps sending while the interface is away
         clock["t"] += 0.05
-        port.send(0x140, bytes(8))
+        port.send(Frame(0x140, bytes(8)))
         port.recv(0.0)
     assert FlakyBus.opened == tries  # it never opened while the device was gone
     assert port.stats.send_errors == 1 + 40
     FlakyBus.gone = False
     clock["t"] += 2.0  # past the largest back-off
-    assert port.send(0x140, bytes(8))
+    assert port.send(Frame(0x140, bytes(8)))
     assert port.up and port.stats.reopens == 1 and port.stats.down_since is None
 
 
@@ -86,9 +89,11 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     a = BusPort("virtual", "rec-test", record=str(path))
     b = BusPort("virtual", "rec-test")
     a.open(), b.open()
+    returned = []
     for i in range(20):
-        a.send(0x140, bytes([i] * 8), t=100.0 + i * 0.01)
-        b.send(0x110, bytes([0xFF - i] * 8), t=100.005 + i * 0.01)
+        a.send(Frame(0x140, bytes([i] * 8)))
+        returned.append(time.time())
+        b.send(Frame(0x110, bytes([0xFF - i] * 8)))
     received = [a.recv(1.0) for _ in range(20)]
     a.close(), b.close()
     assert all(r is not None for r in received)
@@ -96,3 +101,6 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     assert len(back) == 40
     assert [bytes(m.data) for m in back if m.arbitration_id == 0x140] == [bytes([i] * 8) for i in range(20)]
     assert sum(1 for m in back if m.arbitration_id == 0x110 and m.is_rx) == 20
+    # a sent frame is stamped no later than send() returned: never after a peer's answer to it
+    sent_stamps = [m.timestamp for m in back if m.arbitration_id == 0x140]
+    assert all(stamp <= after for stamp, after in zip(sent_stamps, returned))

@@ -5,9 +5,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dataclasses import replace
+
 from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
-                           DemandSample, EncoderSample, Reason, Rejection, Trigger, data_id)
+                                  DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut,
+                                  TraceCommandsOut, TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger, data_id)
+from ptdamp.drivers.frame import Frame
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+
+def at(frame: Frame, t: float, **changes) -> Frame:
+    """`frame` as received at t (with any other field changed)."""
+    return replace(frame, timestamp=t, **changes)
 
 
 @pytest.fixture
@@ -23,11 +32,11 @@ def test_round_trip_of_the_frames_each_side_consumes(pair):
               Trigger(1.0, 540.0, 812.5, 0.0021, 77)),
              ("DriverDemand", {"Force": 2.345}, DemandSample(1.0, 2.345))]
     for name, signals, expected in cases:
-        got = ctrl.decode(*rig.encode(name, signals), 1.0)
+        got = ctrl.decode(at(rig.encode(name, signals), 1.0))
         assert type(got) is type(expected)
         for f in expected.__dataclass_fields__:
             assert getattr(got, f) == pytest.approx(getattr(expected, f), abs=1e-9)
-    got = rig.decode(*ctrl.encode("TorqueCommand", {"Torque": -12.346, "Mode": 2, "Event": 200}), 2.0)
+    got = rig.decode(at(ctrl.encode("TorqueCommand", {"Torque": -12.346, "Mode": 2, "Event": 200}), 2.0))
     assert got == CommandSample(2.0, pytest.approx(-12.346), 2, 200)
 
 
@@ -40,17 +49,40 @@ def test_round_trip_of_status_and_every_trace_page(pair):
               ("ControllerTrace", {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}),
               ("ControllerTrace", {"Page": 3, "TickTime": 4_000_000_000, "Hold": 0.03751})]
     for name, signals in frames:
-        fid, data = ctrl.encode(name, signals)
-        assert check_profile2_crc(data, data_id(fid))
-        got_name, got = rig.decode_any(fid, data)
+        frame = ctrl.encode(name, signals)
+        assert check_profile2_crc(frame.data, data_id(frame.arbitration_id))
+        got_name, got = rig.decode_any(frame)
         assert got_name == name
         for k, v in signals.items():
             assert got[k] == pytest.approx(v, abs=0.0021)
 
 
+def test_typed_messages_carry_their_values_to_the_wire(pair):
+    """The daemon hands the codec values only; each typed message lands on its DBC signals."""
+    ctrl, rig = pair
+    got = rig.decode(at(ctrl.pack(TorqueOut(-12.346, 2, 200)), 2.0))
+    assert got == CommandSample(2.0, pytest.approx(-12.346), 2, 200)
+    cases = [(StatusOut(1, 5 | 16, 259, 4, 250, 300),
+              {"Mode": 1, "Faults": 21, "RejectedCrc": 3, "RejectedCounter": 4, "RejectedOther": 250,
+               "MissedDeadlines": 44}),  # running counts go out modulo 256
+             (TraceCommandsOut(1.5, -2.25, 0.75), {"Page": 0, "UK": 1.5, "UK1": -2.25, "UTStar": 0.75}),
+             (TraceTimingOut(0.01234, -0.019876), {"Page": 1, "TStar": 0.01234, "R": -0.019876}),
+             (TraceWeightsOut((0.2, 0.8, 0.0, 0.4, 0.0, 1.0)),
+              {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}),
+             (TraceTickOut(4295.0 + 1.25e-3, 0.03751), {"Page": 3, "TickTime": 1250 + 4295000000 - 2**32,
+                                                       "Hold": 0.03751}),
+             (TraceCommandsOut(500.0, -500.0, 0.0), {"Page": 0, "UK": 65.0, "UK1": -65.0, "UTStar": 0.0})]
+    for message, signals in cases:
+        name, got = rig.decode_any(ctrl.pack(message))
+        assert name == ("ControllerStatus" if isinstance(message, StatusOut) else "ControllerTrace")
+        assert {k: got[k] for k in signals} == pytest.approx(signals, abs=0.0021), message
+    with pytest.raises(ValueError, match="outside the DBC range"):
+        ctrl.pack(TorqueOut(100.0, 1, 0))  # a command is never pinned
+
+
 def test_counter_runs_0_to_15_and_wraps(pair):
     ctrl, _ = pair
-    counters = [ctrl.encode("TorqueCommand", {"Torque": 0.0, "Mode": 1, "Event": 0})[1][1] & 0x0F for _ in range(34)]
+    counters = [ctrl.encode("TorqueCommand", {"Torque": 0.0, "Mode": 1, "Event": 0}).data[1] & 0x0F for _ in range(34)]
     assert counters[:17] == list(range(16)) + [0]
 
 
@@ -60,24 +92,25 @@ def _encoder_frame(rig, position=-0.02):
 
 def test_every_rejection_reason(pair):
     ctrl, rig = pair
-    fid, good = _encoder_frame(rig)
-    assert isinstance(ctrl.decode(fid, good, 0.0), EncoderSample)
-    bad_crc = bytearray(_encoder_frame(rig)[1])
+    good = _encoder_frame(rig)
+    fid = good.arbitration_id
+    assert isinstance(ctrl.decode(good), EncoderSample)
+    bad_crc = bytearray(_encoder_frame(rig).data)
     bad_crc[3] ^= 0x01  # one bit of the position flipped in transit
-    assert ctrl.decode(fid, bytes(bad_crc), 0.0).reason is Reason.CRC
-    fid, short = _encoder_frame(rig)
-    assert ctrl.decode(fid, short[:7], 0.0).reason is Reason.LENGTH
+    assert ctrl.decode(Frame(fid, bytes(bad_crc))).reason is Reason.CRC
+    short = _encoder_frame(rig)
+    assert ctrl.decode(at(short, 0.0, data=short.data[:7])).reason is Reason.LENGTH
     # a repeated frame (the same counter twice) is stale
-    fid, frame = _encoder_frame(rig)
-    assert isinstance(ctrl.decode(fid, frame, 0.0), EncoderSample)
-    assert ctrl.decode(fid, frame, 0.0).reason is Reason.COUNTER
+    frame = _encoder_frame(rig)
+    assert isinstance(ctrl.decode(frame), EncoderSample)
+    assert ctrl.decode(frame).reason is Reason.COUNTER
     # out of range: the DBC allows [-1, 1] m; a frame saying 5 m (500000 counts), CRC intact
     far = bytearray(8)
     far[1] = 0x03
     far[2:6] = (500000).to_bytes(4, "little", signed=True)
     far = bytes(apply_profile2_crc(bytes(far), data_id(fid)))
     fresh = Codec(CONTROLLER_RX, CONTROLLER_TX)
-    got = fresh.decode(fid, far, 0.0)
+    got = fresh.decode(Frame(fid, far))
     assert got.reason is Reason.RANGE and "Position" in got.detail
     assert ctrl.rejected == {Reason.CRC: 1, Reason.LENGTH: 1, Reason.COUNTER: 1}
     assert fresh.rejected == {Reason.RANGE: 1}
@@ -91,8 +124,8 @@ def test_non_finite_values_are_never_sent(pair):
 
 def test_saturating_encode_pins_diagnostics_to_the_dbc_range(pair):
     ctrl, rig = pair
-    fid, data = ctrl.encode("ControllerTrace", {"Page": 0, "UK": 500.0, "UK1": -500.0, "UTStar": 1.0}, saturate=True)
-    got = rig.decode_any(fid, data)[1]
+    frame = ctrl.encode("ControllerTrace", {"Page": 0, "UK": 500.0, "UK1": -500.0, "UTStar": 1.0}, saturate=True)
+    got = rig.decode_any(frame)[1]
     assert got["UK"] == pytest.approx(65.0, abs=0.01) and got["UK1"] == pytest.approx(-65.0, abs=0.01)
     with pytest.raises(Exception):
         ctrl.encode("ControllerTrace", {"Page": 0, "UK": 500.0, "UK1": 0.0, "UTStar": 0.0})
@@ -100,9 +133,9 @@ def test_saturating_encode_pins_diagnostics_to_the_dbc_range(pair):
 
 def test_unknown_and_extended_ids_are_ignored(pair):
     ctrl, rig = pair
-    fid, data = _encoder_frame(rig)
-    assert ctrl.decode(0x7FF, data, 0.0) is None
-    assert ctrl.decode(fid, data, 0.0, is_extended=True) is None
+    frame = _encoder_frame(rig)
+    assert ctrl.decode(at(frame, 0.0, arbitration_id=0x7FF)) is None
+    assert ctrl.decode(at(frame, 0.0, is_extended_id=True)) is None
     assert not ctrl.rejected
 
 
@@ -127,7 +160,7 @@ def test_filters_name_exactly_the_consumed_ids(pair):
 def test_no_byte_string_crashes_the_decoder(fid_index, data):
     ctrl = Codec(CONTROLLER_RX, CONTROLLER_TX)
     fid = [0x110, 0x120, 0x130, 0x7FF][fid_index]
-    got = ctrl.decode(fid, data, 0.0)
+    got = ctrl.decode(Frame(fid, data))
     assert got is None or isinstance(got, (Rejection, EncoderSample, Trigger, DemandSample))
 
 
@@ -137,7 +170,7 @@ def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data)
     """Past the CRC and counter checks the content itself is still validated."""
     ctrl = Codec(CONTROLLER_RX, CONTROLLER_TX)
     frame = bytes(apply_profile2_crc(data, data_id(0x120)))
-    got = ctrl.decode(0x120, frame, 0.0)
+    got = ctrl.decode(Frame(0x120, frame))
     if isinstance(got, Trigger):
         assert 0 <= got.crank_angle <= 720 and 0 <= got.latch_delay <= 0.0255
     else:

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ptdamp.service.control.compensation import (STRATEGIES, _six_consequents, _tsukamoto, four_rule, linear, none,
+from ptdamp.service.control.compensation import (BLENDS, _six_consequents, _tsukamoto, four_rule, linear, none,
                                           prediction, rule_weights, six_rule)
 
 FUZZY = (six_rule, four_rule)
@@ -40,7 +40,7 @@ def test_weights_hand_values():
     assert rule_weights(0.75, 0.4) == pytest.approx((0.75, 0.25, 0.2, 0.3, 0.0, 0.0))
 
 
-@pytest.mark.parametrize("f", list(STRATEGIES.values()))
+@pytest.mark.parametrize("f", list(BLENDS.values()))
 def test_du_zero_gives_u_k(f):
     for s in (0.0, 0.3, 0.5, 0.9, 1.0):
         assert f(2.5, 2.5, s, 0.6) == 2.5
@@ -56,7 +56,7 @@ def test_limits_of_s(f):
             assert f(a, b, 1 - 1e-9, v) == pytest.approx(b, abs=1e-7)
 
 
-@pytest.mark.parametrize("f", list(STRATEGIES.values()))
+@pytest.mark.parametrize("f", list(BLENDS.values()))
 def test_output_stays_between_the_two_commands(f):
     rng = np.random.default_rng(7)
     n = 100_000

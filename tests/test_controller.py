@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ptdamp.service.control.controller import Controller, ControllerSettings
+from ptdamp.service.control.controller import Controller, ControllerDesign, ControllerSettings
 from ptdamp.service.control.safety import Fault, Limits, Mode, effective_demand, limit
 
 
@@ -24,7 +24,7 @@ def feed(ctrl, t0, t1, x_b=-0.02, force=-3.0, h=0.03, encoder=True, demand=True)
 
 @pytest.fixture
 def ctrl(plant):
-    return Controller(plant, ControllerSettings())
+    return Controller.from_settings(plant, ControllerSettings())
 
 
 def test_at_rest_on_target_commands_the_demand(ctrl):
@@ -65,14 +65,14 @@ def test_demand_timeout_ramps_to_zero(ctrl):
 
 
 def test_open_loop_sends_the_demand(plant):
-    c = Controller(plant, ControllerSettings(strategy="open_loop"))
+    c = Controller.from_settings(plant, ControllerSettings(strategy="open_loop"))
     feed(c, 0.0, 0.2, x_b=-0.018)  # off target: feedback would act, open loop must not
     assert c.update(0.19).u == -3.0
 
 
 def test_commands_are_slew_limited_and_clamped(plant):
     settings = ControllerSettings(limits=Limits(u_min=-4.0, u_max=4.0, slew=0.5))
-    c = Controller(plant, settings)
+    c = Controller.from_settings(plant, settings)
     feed(c, 0.0, 0.2)
     c.update(0.19)
     feed(c, 0.2, 0.3, x_b=-0.01)  # 10 mm off target: a big feedback command
@@ -107,22 +107,23 @@ def test_off_command(ctrl):
 
 def test_unknown_strategy_is_refused(plant):
     with pytest.raises(ValueError, match="unknown strategy"):
-        Controller(plant, replace(ControllerSettings(), strategy="ideal_timing"))
+        Controller.from_settings(plant, replace(ControllerSettings(), strategy="ideal_timing"))
 
 
 def test_tick_before_any_demand_does_not_fail(plant):
-    c = Controller(plant, ControllerSettings())
+    c = Controller.from_settings(plant, ControllerSettings())
     c.encoder(0.0, 0.0)
     res = c.tick(0.0)
     assert res.r == 0.0 and res.mode is Mode.ACTIVE
 
 
 def test_retuned_controller_carries_the_running_state(plant):
-    c = Controller(plant, ControllerSettings())
+    c = Controller.from_settings(plant, ControllerSettings())
     feed(c, 0.0, 0.6, x_b=-0.019)
-    new = c.retuned(plant, ControllerSettings(weights=replace(ControllerSettings().weights, q_xb=1e8)))
+    stiffer = ControllerSettings(weights=replace(ControllerSettings().weights, q_xb=1e8))
+    new = Controller(ControllerDesign.solve(plant, stiffer), c.state())
     assert np.array_equal(new.estimator.x, c.estimator.x) and np.array_equal(new.sdc.x, c.sdc.x)
-    assert not np.allclose(new.sdc_design.k, c.sdc_design.k)
+    assert not np.allclose(new.design.sdc.k, c.design.sdc.k)
     # it goes on without a fallback or a fresh estimate
     new.encoder(0.6, -0.019)
     assert new.update(0.605).mode is Mode.ACTIVE
@@ -131,7 +132,7 @@ def test_retuned_controller_carries_the_running_state(plant):
 
 def test_after_a_long_outage_the_target_starts_afresh_at_rest(plant):
     """A new test run after a break: the estimate, the SDC and the target all start at rest."""
-    c = Controller(plant, ControllerSettings())
+    c = Controller.from_settings(plant, ControllerSettings())
     feed(c, 0.0, 0.5, x_b=0.02, force=3.0)  # at rest at +3 N
     c.demand(1.5, -3.0)  # the sequencer is at the new run's start while the encoder is silent
     c.encoder(1.5, -0.02)  # the body is back at -3 N: a new run, after 1 s without frames
@@ -143,7 +144,7 @@ def test_a_restart_does_not_depend_on_which_frame_came_first(plant):
     """After a long outage the target starts where the body rests, whether the new run's first
     demand frame is learnt before or after its first encoder frame."""
     for demand_first in (True, False):
-        c = Controller(plant, ControllerSettings())
+        c = Controller.from_settings(plant, ControllerSettings())
         feed(c, 0.0, 0.5, x_b=0.02, force=3.0)
         if demand_first:
             c.demand(1.5, -3.0)
@@ -156,10 +157,32 @@ def test_a_restart_does_not_depend_on_which_frame_came_first(plant):
 def test_asking_about_a_later_instant_does_not_lose_what_an_earlier_sample_needs(plant):
     """The daemon asks for the applied force at a tick while a sample stamped just before it
     may still wait to be learnt; that sample must still see the command it was under."""
-    c = Controller(plant, ControllerSettings())
+    c = Controller.from_settings(plant, ControllerSettings())
     feed(c, 0.0, 0.2, x_b=-0.019)  # 1 mm off target: the commands differ from the demand
     first = c.update(0.195).u
     assert abs(first - c.demand_at(0.2)) > 0.05
     c.update(0.2005)  # a second command latches at 0.2005
     c.applied_force(0.201)  # the tick's question, after both
     assert c.applied_force(0.200) == first  # a sample at 0.200 was still under the first
+
+
+@pytest.mark.parametrize("strategy", ["six_rule", "timing_aware"])
+def test_a_controller_on_the_carried_state_is_the_same_controller(plant, strategy):
+    """Nothing a controller has learnt is left out of its state: a copy made mid-run from the
+    same design and the carried state answers every later input exactly as the original."""
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.6, x_b=-0.019)
+    c.update(0.6043, 90.0, 800.0)
+    twin = Controller(c.design, c.state())
+    for ctrl in (c, twin):
+        ctrl.demand(0.61, 3.0)
+    for k in range(200):
+        t = 0.6 + 0.001 * (k + 1)
+        outs = []
+        for ctrl in (c, twin):
+            ctrl.encoder(t, -0.019 + 1e-5 * k)
+            out = [ctrl.tick(t)] if k % 30 == 0 else []
+            if k % 37 == 5:
+                out.append(ctrl.update(t + 0.002, 45.0, 820.0))
+            outs.append(out)
+        assert outs[0] == outs[1], k

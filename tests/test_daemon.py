@@ -9,7 +9,7 @@ import pytest
 from ptdamp.drivers.codec import Reason
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.sdc import H2Weights, NoiseModel, design
-from tests.rig_peer import DaemonProcess, RigPeer, free_udp_port
+from tests.rig_peer import RigPeer, ServiceProcess, free_udp_port
 
 CONFIG = """
 [bus]
@@ -28,7 +28,8 @@ def rig(tmp_path):
     made = []
 
     def start(extra: str = "", level: str = "INFO"):
-        daemon = DaemonProcess(tmp_path, CONFIG.format(port=port, level=level) + extra)
+        daemon = ServiceProcess(tmp_path, CONFIG.format(port=port, level=level) + extra, name="rig",
+                                watchdog_usec=200000)
         peer = RigPeer(port)
         made.append((daemon, peer))
         # READY needs valid encoder frames: keep the rig playing until it comes

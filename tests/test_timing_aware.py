@@ -88,7 +88,7 @@ def test_reference_state_puts_the_body_on_the_target_and_the_law_is_quiet_there(
 def test_state_at_the_latch_follows_the_forces_really_held(plant):
     """Across a latch between the filter's sample and the update, the prediction switches force
     there, exactly as stepping the Euler model by hand in two pieces."""
-    ctrl = Controller(plant, ControllerSettings(strategy="timing_aware"))
+    ctrl = Controller.from_settings(plant, ControllerSettings(strategy="timing_aware"))
     ctrl.demand(0.0, 1.0)
     for k in range(1, 11):
         ctrl.encoder(k * 1e-3, 1.0 / plant.K_B)
@@ -103,7 +103,7 @@ def test_state_at_the_latch_follows_the_forces_really_held(plant):
 
 def test_trace_carries_the_predicted_hold_for_every_strategy(plant):
     for strategy in ("six_rule", "timing_aware"):
-        ctrl = Controller(plant, ControllerSettings(strategy=strategy))
+        ctrl = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
         ctrl.demand(0.0, 0.0)
         ctrl.encoder(0.001, 0.0)
         ctrl.tick(0.001)

@@ -1,7 +1,6 @@
 """Automatic tuning: the knob scales, the objective, a search that must find a better design,
 the command line, and the same job on a Dask cluster giving the local result."""
 import math
-from dataclasses import replace
 
 import pytest
 from hypothesis import given

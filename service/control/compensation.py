@@ -72,7 +72,7 @@ def none(u_k: float, u_k1: float, s: float, v: float) -> float:
     return u_k
 
 
-STRATEGIES: dict[str, Strategy] = {
+BLENDS: dict[str, Strategy] = {
     "none": none,
     "prediction": prediction,
     "linear": linear,

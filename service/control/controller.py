@@ -7,28 +7,26 @@ two run the same code and a number in a study table is a number of the shipped c
 from __future__ import annotations
 
 from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-from . import compensation, safety
+import numpy as np
+
+from . import compensation, safety, strategies
 from .estimator import SwitchedKalman
 from .model import PlantParams
 from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Limits, Mode
-from .sdc import H2Weights, NoiseModel, SDCState, design
-from .timing_aware import HoldPredictor, TimingAwareLaw, TimingAwareSettings
+from .sdc import H2Weights, NoiseModel, SampledH2, SDCState, design
+from .strategies import Law
+
+FALLBACK = strategies.FeedForward()  # the law while feedback is not allowed (safety.feedback_allowed)
+from .timing_aware import HoldPredictor, TimingAwareSettings
 
 # After an encoder dropout up to this long, the model carries the estimate across the gap and
 # the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
 # gap kicked the settling plant: -3.7 N in one step for a 25 ms gap at 3 s (sim, `none`).
 RESUME_WITHIN = 0.5  # s
-
-# Strategies the controller can run; `open_loop` sends the demand alone; `timing_aware` is
-# state feedback for the hold the crank trigger announces (timing_aware.py), not a blend of
-# u(k) and u(k+1). The study adds `ideal_timing`, which is `none` with the actuator updated
-# at every t_k: a timing, not a law.
-CONTROLLER_STRATEGIES = ("open_loop", *compensation.STRATEGIES, "timing_aware")
-
 
 @dataclass(frozen=True)
 class ControllerSettings:
@@ -81,60 +79,94 @@ class TickResult:
     mode: Mode
 
 
+@dataclass(frozen=True)
+class ControllerDesign:
+    """What follows from the numbers alone, solved once per configuration: the SDC (two
+    Riccati equations) and the strategy's law (for timing_aware a grid of them). A reload
+    solves a new design while the old one keeps running."""
+
+    plant: PlantParams
+    settings: ControllerSettings
+    sdc: SampledH2
+    law: Law
+
+    @classmethod
+    def solve(cls, plant: PlantParams, settings: ControllerSettings) -> "ControllerDesign":
+        spec = strategies.spec(settings.strategy)
+        return cls(plant, settings, design(plant, settings.weights, settings.noise, settings.period),
+                   spec.build(plant, settings))
+
+
+@dataclass
+class ControllerState:
+    """What a running controller has learnt. It means the same under any design (the state
+    basis does not change with the numbers), so a reload at a period boundary is
+    `Controller(new_design, old.state())`: no estimator restart, no drop to feed-forward."""
+
+    encoder_t: float | None = None  # the last valid sample's instant and value
+    x_b: float = 0.0
+    demand_t: float | None = None
+    demand: float = 0.0
+    # latched commands as two parallel lists (instants, forces), oldest first
+    latch_t: list[float] = field(default_factory=list)
+    latch_u: list[float] = field(default_factory=list)
+    last_u: float | None = None
+    tick: TickResult | None = None
+    tick_valid: bool = False
+    # the parts' own states, filled in by Controller.state(): the Kalman filter (t, x, P), the
+    # SDC's x_c, the target (t, r, dr, target) and the hold predictor (mean, last update)
+    filter: tuple[float | None, np.ndarray, np.ndarray] | None = None
+    sdc_x: np.ndarray | None = None
+    reference: tuple[float | None, float, float, float] | None = None
+    holds: tuple[float, float | None] | None = None
+
+
 class Controller:
-    def __init__(self, plant: PlantParams, settings: ControllerSettings):
-        if settings.strategy not in CONTROLLER_STRATEGIES:
-            raise ValueError(f"unknown strategy {settings.strategy!r}; one of {CONTROLLER_STRATEGIES}")
-        self.plant = plant
-        self.settings = settings
-        self.sdc_design = design(plant, settings.weights, settings.noise, settings.period)
-        self.sdc = SDCState(self.sdc_design)
-        self.estimator = SwitchedKalman(plant, settings.estimator)
-        self.predictor = Predictor(plant, settings.predict_step)
-        self.reference = ReferenceModel(plant.K_B, settings.reference_frequency)
-        self._strategy = compensation.STRATEGIES.get(settings.strategy)
-        self._timing = TimingAwareLaw(plant, settings.weights, settings.timing) \
-            if settings.strategy == "timing_aware" else None
-        self.holds = HoldPredictor(settings.timing)
-        self._encoder_t: float | None = None
-        self._x_b = 0.0
-        self._demand_t: float | None = None
-        self._demand = 0.0
-        # latched commands as two parallel lists (instants, forces), oldest first
-        self._latch_t: list[float] = []
-        self._latch_u: list[float] = []
-        self._last_u: float | None = None
-        self._tick: TickResult | None = None
-        self._tick_valid = False
+    def __init__(self, design: ControllerDesign, state: ControllerState | None = None):
+        self.design = design
+        self.plant, self.settings = design.plant, design.settings
+        self.sdc = SDCState(design.sdc)
+        self.estimator = SwitchedKalman(self.plant, self.settings.estimator)
+        self.predictor = Predictor(self.plant, self.settings.predict_step)
+        self.reference = ReferenceModel(self.plant.K_B, self.settings.reference_frequency)
+        self.holds = HoldPredictor(self.settings.timing)
+        self._law = design.law
+        self._s = ControllerState()
+        if state is not None:
+            self._restore(state)
 
-    def retuned(self, plant: PlantParams, settings: ControllerSettings) -> "Controller":
-        """A controller designed from new numbers that carries on from this one's state.
+    @classmethod
+    def from_settings(cls, plant: PlantParams, settings: ControllerSettings) -> "Controller":
+        return cls(ControllerDesign.solve(plant, settings))
 
-        The estimate, the SDC state, the target and the command history all mean the same
-        thing under the new design (the state basis does not change), so a reload at a
-        period boundary does not restart the estimator or drop to feed-forward.
-        """
-        new = Controller(plant, settings)
-        kf_old, kf_new = self.estimator.kf, new.estimator.kf
-        kf_new.x, kf_new.P = kf_old.x.copy(), kf_old.P.copy()
-        new.estimator.t = self.estimator.t
-        new.sdc.x = self.sdc.x.copy()
-        ref = self.reference
-        new.reference.t, new.reference.r, new.reference.dr, new.reference.target = ref.t, ref.r, ref.dr, ref.target
-        new._encoder_t, new._x_b = self._encoder_t, self._x_b
-        new._demand_t, new._demand = self._demand_t, self._demand
-        new._latch_t, new._latch_u = list(self._latch_t), list(self._latch_u)
-        new._last_u, new._tick, new._tick_valid = self._last_u, self._tick, self._tick_valid
-        new.holds.mean, new.holds.last_update = self.holds.mean, self.holds.last_update
-        return new
+    def state(self) -> ControllerState:
+        """A copy of everything learnt so far, for a controller of another design to carry on."""
+        est, ref = self.estimator, self.reference
+        return replace(self._s, latch_t=list(self._s.latch_t), latch_u=list(self._s.latch_u),
+                       filter=(est.t, est.kf.x.copy(), est.kf.P.copy()), sdc_x=self.sdc.x.copy(),
+                       reference=(ref.t, ref.r, ref.dr, ref.target), holds=(self.holds.mean, self.holds.last_update))
+
+    def _restore(self, s: ControllerState) -> None:
+        self._s = replace(s, latch_t=list(s.latch_t), latch_u=list(s.latch_u), filter=None, sdc_x=None,
+                          reference=None, holds=None)
+        if s.filter is not None:
+            self.estimator.t, x, p = s.filter
+            self.estimator.kf.x, self.estimator.kf.P = x.copy(), p.copy()
+        if s.sdc_x is not None:
+            self.sdc.x = s.sdc_x.copy()
+        if s.reference is not None:
+            ref = self.reference
+            ref.t, ref.r, ref.dr, ref.target = s.reference
+        if s.holds is not None:
+            self.holds.mean, self.holds.last_update = s.holds
 
     # --- inputs -----------------------------------------------------------------------
     def encoder(self, t: float, x_b: float) -> bool:
         """A valid body-position sample. Returns False for one not newer than the last."""
-        if self._encoder_t is not None and t <= self._encoder_t:
+        if self._s.encoder_t is not None and t <= self._s.encoder_t:
             return False
-        stale = not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout)
-        if not self.estimator.initialised or (stale and t - self._encoder_t > RESUME_WITHIN):
+        stale = not safety.fresh(self._s.encoder_t, t, self.settings.limits.encoder_timeout)
+        if not self.estimator.initialised or (stale and t - self._s.encoder_t > RESUME_WITHIN):
             # first sample, or back after a long dropout: the old estimate means nothing now.
             # Filter and target both start from the body at rest where it is measured
             # (F = K_B X_B); the target then follows the demand from there. Starting the
@@ -143,36 +175,36 @@ class Controller:
             self.estimator.reset(t, x_b)
             self.sdc.reset()
             self.reference.reset(t, self.plant.K_B * x_b)
-            self._tick_valid = False
+            self._s.tick_valid = False
         elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
             self.estimator.resume(t, x_b, self.applied_force(t))
-            self._tick_valid = False
+            self._s.tick_valid = False
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
-        self._encoder_t, self._x_b = t, x_b
+        self._s.encoder_t, self._s.x_b = t, x_b
         self._forget_latches_before(t)
         return True
 
     def demand(self, t: float, force: float) -> None:
-        self._demand_t, self._demand = t, force
+        self._s.demand_t, self._s.demand = t, force
         self.reference.demand(t, force)
 
     # --- state ------------------------------------------------------------------------
     def demand_at(self, t: float) -> float:
-        return safety.effective_demand(self._demand, self._demand_t, t, self.settings.limits)
+        return safety.effective_demand(self._s.demand, self._s.demand_t, t, self.settings.limits)
 
     def applied_force(self, t: float) -> float:
         """The force the actuator holds at t, as far as the controller's own commands say."""
-        i = bisect_right(self._latch_t, t)
-        return self._latch_u[i - 1] if i else self.demand_at(t)
+        i = bisect_right(self._s.latch_t, t)
+        return self._s.latch_u[i - 1] if i else self.demand_at(t)
 
     def predicted_state(self, t: float):
         """The model's state at t from the filter's estimate, under the forces the actuator held
         (each latched command from its instant on)."""
         t_from, x = self.estimator.t, self.estimator.x
-        i = bisect_right(self._latch_t, t_from)
-        u = self._latch_u[i - 1] if i else self.demand_at(t_from)
-        for t_latch, u_next in zip(self._latch_t[i:], self._latch_u[i:]):
+        i = bisect_right(self._s.latch_t, t_from)
+        u = self._s.latch_u[i - 1] if i else self.demand_at(t_from)
+        for t_latch, u_next in zip(self._s.latch_t[i:], self._s.latch_u[i:]):
             if t_latch >= t:
                 break
             x = self.predictor.state(x, u, t_from, t_latch)
@@ -183,22 +215,15 @@ class Controller:
         """Drop commands superseded before t. Only the filter's time is safe for this: it never
         goes back (older samples are refused), while other callers may ask about later instants
         than a sample still waiting to be learnt."""
-        i = bisect_right(self._latch_t, t)
+        i = bisect_right(self._s.latch_t, t)
         if i > 1:
-            del self._latch_t[: i - 1], self._latch_u[: i - 1]
+            del self._s.latch_t[: i - 1], self._s.latch_u[: i - 1]
 
     def mode(self, t: float) -> Mode:
-        if not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout):
-            return Mode.FALLBACK
-        return Mode.ACTIVE
+        return safety.mode(self._s.encoder_t, t, self.settings.limits)
 
     def faults(self, t: float) -> Fault:
-        f = Fault.NONE
-        if not safety.fresh(self._encoder_t, t, self.settings.limits.encoder_timeout):
-            f |= Fault.ENCODER_TIMEOUT
-        if not safety.fresh(self._demand_t, t, self.settings.limits.demand_timeout):
-            f |= Fault.DEMAND_TIMEOUT
-        return f
+        return safety.input_faults(self._s.encoder_t, self._s.demand_t, t, self.settings.limits)
 
     # --- the period -------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:
@@ -208,40 +233,34 @@ class Controller:
         r = self.reference.at(t_k)
         mode = self.mode(t_k)
         if mode is not Mode.ACTIVE:
-            self._tick_valid = False
-            self._tick = TickResult(t_k, u_ff, self.demand_at(t_k + h), r, mode)
-            return self._tick
-        u_k = u_ff + self.sdc.step(self._x_b - r)
+            self._s.tick_valid = False
+            self._s.tick = TickResult(t_k, u_ff, self.demand_at(t_k + h), r, mode)
+            return self._s.tick
+        u_k = u_ff + self.sdc.step(self._s.x_b - r)
         y_next = self.predictor.body_position(self.estimator.x, u_k, self.estimator.t, t_k + h)
         u_k1 = self.demand_at(t_k + h) + self.sdc.peek(y_next - self.reference.at(t_k + h))
-        self._tick = TickResult(t_k, u_k, u_k1, r, mode)
-        self._tick_valid = True
-        return self._tick
+        self._s.tick = TickResult(t_k, u_k, u_k1, r, mode)
+        self._s.tick_valid = True
+        return self._s.tick
 
     def update(self, t: float, crank_angle: float | None = None, engine_speed: float | None = None) -> Command:
         """The command for an actuator update that latches at t (t* = t - t_k). The trigger's
         crank angle (deg) and engine speed (rpm), when given, say how long it will be held."""
         h = self.settings.period
         mode = self.mode(t)
-        tick = self._tick
+        tick = self._s.tick
         t_k = tick.t_k if tick else t
         s = min(max((t - t_k) / h, 0.0), 1.0)
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
         weights = compensation.rule_weights(s, v)
         hold = self.holds.predict(crank_angle, engine_speed)
         self.holds.observe(t)
-        if mode is not Mode.ACTIVE or not self._tick_valid or (self._strategy is None and self._timing is None):
-            u_comp = self.demand_at(t)  # open loop, or fallback: demand feed-forward only
-        elif self._timing is not None:
-            force = self.demand_at(t)
-            r, dr = self.reference.state(t)
-            u_comp = self._timing.command(self.predicted_state(t), force, r, dr, hold)
-        else:
-            u_comp = self._strategy(tick.u_k, tick.u_k1, s, v)
-        u, limited = safety.limit(u_comp, self._last_u, self.settings.limits)
-        self._last_u = u
-        self._latch_t.append(t)
-        self._latch_u.append(u)
+        law = self._law if safety.feedback_allowed(mode, self._s.tick_valid) else FALLBACK
+        u_comp = law.command(self, t, tick, s, v, hold)
+        u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
+        self._s.last_u = u
+        self._s.latch_t.append(t)
+        self._s.latch_u.append(u)
         trace = Trace(t_k, t - t_k, s, v, weights,
                       tick.u_k if tick else u_comp, tick.u_k1 if tick else u_comp, u_comp,
                       self.reference.at(t), hold)

@@ -1,7 +1,9 @@
-"""Safety decisions: which mode the controller is in and what may reach the actuator.
+"""Safety decisions: which mode the controller is in, which faults it reports and what may
+reach the actuator (docs/control.md, "Safety").
 
 All of it is a function of timestamps and values handed in, so the daemon's behaviour on a
-dead encoder or a silent sequencer is tested here, without a bus or a clock.
+dead encoder or a silent sequencer is tested here (tests/test_safety.py), without a bus or a
+clock. One rule per function.
 """
 from __future__ import annotations
 
@@ -16,11 +18,16 @@ class Mode(IntEnum):
 
 
 class Fault(IntFlag):
+    """The fault bits of ControllerStatus.Faults (docs/bus.md). The controller decides the
+    first four; the daemon, which owns the bus and the clock, sets BUS and OVERRUN."""
+
     NONE = 0
     ENCODER_TIMEOUT = 1
     DEMAND_TIMEOUT = 2
     CLAMPED = 4
     SLEW_LIMITED = 8
+    BUS = 16  # a send failed, or the interface was down, since the last status
+    OVERRUN = 32  # a deadline was missed by a whole period since the last status
 
 
 @dataclass(frozen=True)
@@ -35,6 +42,27 @@ class Limits:
 
 def fresh(last: float | None, t: float, timeout: float) -> bool:
     return last is not None and t - last <= timeout
+
+
+def mode(encoder_t: float | None, t: float, limits: Limits) -> Mode:
+    """Feedback needs a fresh measurement: without one the controller falls back to the demand."""
+    return Mode.ACTIVE if fresh(encoder_t, t, limits.encoder_timeout) else Mode.FALLBACK
+
+
+def input_faults(encoder_t: float | None, demand_t: float | None, t: float, limits: Limits) -> Fault:
+    """The inputs that have gone quiet."""
+    f = Fault.NONE
+    if not fresh(encoder_t, t, limits.encoder_timeout):
+        f |= Fault.ENCODER_TIMEOUT
+    if not fresh(demand_t, t, limits.demand_timeout):
+        f |= Fault.DEMAND_TIMEOUT
+    return f
+
+
+def feedback_allowed(current: Mode, tick_valid: bool) -> bool:
+    """The SDC's commands may be used only while active, and only from a tick computed on a
+    fresh estimate (after a fallback the first tick must come before the first feedback)."""
+    return current is Mode.ACTIVE and tick_valid
 
 
 def effective_demand(force: float, last: float | None, t: float, limits: Limits) -> float:

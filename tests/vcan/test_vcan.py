@@ -15,15 +15,16 @@ pytestmark = [pytest.mark.vcan,
 
 def test_kernel_receive_timestamps_are_on_the_wall_clock():
     from ptdamp.drivers.bus import BusPort
+    from ptdamp.drivers.frame import Frame
 
     a, b = BusPort("socketcan", "vcan0"), BusPort("socketcan", "vcan0")
     assert a.open() and b.open()
     sent = time.time()
-    a.send(0x110, bytes(8))
+    a.send(Frame(0x110, bytes(8)))
     frame = b.recv(1.0)
     a.close(), b.close()
-    assert frame is not None and frame[0] == 0x110
-    assert 0.0 <= frame[2] - sent < 0.05  # the kernel stamped it, on time.time()'s clock
+    assert frame is not None and frame.arbitration_id == 0x110
+    assert 0.0 <= frame.timestamp - sent < 0.05  # the kernel stamped it, on time.time()'s clock
 
 
 @pytest.mark.parametrize("plant", ["nominal", "all_three"])
