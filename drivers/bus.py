@@ -20,6 +20,9 @@ from .record import Recorder
 log = logging.getLogger("ptdamp.bus")
 
 RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: give it room
+# Linux's option to pass the rmem_max cap (root or CAP_NET_ADMIN); Python's socket module does not
+# name it, so a getattr() for it found nothing and the buffer was never raised past the cap
+SO_RCVBUFFORCE = 33
 
 
 def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113) -> can.BusABC:
@@ -42,9 +45,7 @@ def _raise_receive_buffer(bus) -> None:
     sock = getattr(bus, "socket", None)
     if sock is None:
         return
-    for opt in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-        if opt is None:
-            continue
+    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
         try:
             sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
             return

@@ -135,12 +135,42 @@ BUILDERS: dict[str, Callable[[float, dict], Any]] = {
     "CrankTrigger": lambda t, s: Trigger(t, s["CrankAngle"], s["EngineSpeed"], s["LatchDelay"], int(s["Event"])),
     "DriverDemand": lambda t, s: DemandSample(t, s["Force"]),
     "TorqueCommand": lambda t, s: CommandSample(t, s["Torque"], int(s["Mode"]), int(s["Event"])),
+    # the controller's own diagnostics, for a listener (the rig, a test, a log reader)
+    "ControllerStatus": lambda t, s: StatusOut(int(s["Mode"]), int(s["Faults"]), int(s["RejectedCrc"]),
+                                               int(s["RejectedCounter"]), int(s["RejectedOther"]),
+                                               int(s["MissedDeadlines"])),
+    "ControllerTrace": lambda t, s: TRACE_PAGES[int(s["Page"])](s),
+}
+TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
+    0: lambda s: TraceCommandsOut(s["UK"], s["UK1"], s["UTStar"]),
+    1: lambda s: TraceTimingOut(s["TStar"], s["R"]),
+    2: lambda s: TraceWeightsOut(tuple(s[f"W{i}"] for i in range(1, 7))),
+    3: lambda s: TraceTickOut(s["TickTime"] * 1e-6, s["Hold"]),  # the microseconds modulo 2^32
 }
 CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
 CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace")
 RIG_RX = ("TorqueCommand",)
 RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
 E2E_SIGNALS = ("CRC", "Counter")
+
+
+# A receive timeout is TIMEOUT_CYCLES of the message's GenMsgCycleTime, as opendbc's CAN parser
+# judges a message (10 cycle times), but never below TIMEOUT_FLOOR: a rig PC without real-time
+# priority stalls a process for tens of milliseconds now and then (a 20.7 ms stall was measured
+# on the development VM), and a 1 kHz encoder would then read as dead (docs/bus.md, "Receive
+# timeouts").
+TIMEOUT_CYCLES = 10
+TIMEOUT_FLOOR = 0.02  # s
+
+
+def receive_timeout(cycle_time: float) -> float:
+    return max(TIMEOUT_CYCLES * cycle_time, TIMEOUT_FLOOR)
+
+
+def cycle_times(dbc: str | Path | None = None) -> dict[str, float]:
+    """GenMsgCycleTime of every periodic message of a DBC, in seconds."""
+    db = cantools.database.load_file(str(dbc or default_dbc()))
+    return {m.name: m.cycle_time / 1000.0 for m in db.messages if m.cycle_time}
 
 
 def data_id(frame_id: int) -> int:
@@ -230,7 +260,9 @@ class Codec:
         except Exception as exc:  # a mux page the DBC does not know, and the like
             return self._reject(t, rx, Reason.UNDECODABLE, str(exc))
         for name, lo, hi in rx.ranges:
-            v = signals[name]
+            v = signals.get(name)
+            if v is None:  # a multiplexed signal of another page
+                continue
             if not math.isfinite(v):
                 return self._reject(t, rx, Reason.NON_FINITE, name)
             if not lo <= v <= hi:

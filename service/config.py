@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ptdamp.drivers import codec
 from ptdamp.drivers.interfaces import INTERFACES
 
 from .control import strategies
@@ -195,6 +196,24 @@ def _get(cfg: Config, where: tuple[str, ...]):
     return obj
 
 
+# [limits] field -> the message whose silence it times: unless the file sets it, each is
+# derived from the message's cycle time in the DBC (codec.receive_timeout; docs/bus.md)
+RECEIVE_TIMEOUTS = {"encoder_timeout": "BodyEncoder", "demand_timeout": "DriverDemand"}
+
+
+def _derived_timeouts(path: str, data: dict, bus: BusSpec) -> dict[str, float]:
+    given = data.get("limits", {})
+    missing = [f for f in RECEIVE_TIMEOUTS if f not in given]
+    if not missing:
+        return {}
+    try:
+        cycles = codec.cycle_times(bus.dbc or None)
+    except Exception as exc:  # cantools' parse errors have no common base
+        raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(codec.default_dbc())!r}: cannot be loaded: "
+                          f"{exc}") from None
+    return {f: codec.receive_timeout(cycles[RECEIVE_TIMEOUTS[f]]) for f in missing if RECEIVE_TIMEOUTS[f] in cycles}
+
+
 def from_dict(data: dict, path: str = "<dict>") -> Config:
     unknown = sorted(set(data) - set(SECTIONS))
     if unknown:
@@ -204,6 +223,7 @@ def from_dict(data: dict, path: str = "<dict>") -> Config:
             for name, where in SECTIONS.items()}
     inner = {where[1]: read[name] for name, where in SECTIONS.items() if len(where) == 2}
     top = {where[0]: read[name] for name, where in SECTIONS.items() if len(where) == 1}
+    inner["limits"] = replace(inner["limits"], **_derived_timeouts(path, data, top["bus"]))
     top["controller"] = replace(top["controller"], **inner)
     cfg = Config(path=path, **top)
     _cross_checks(cfg)

@@ -29,7 +29,7 @@ class RunResult:
     e2: float  # ||y - r||_2 over 1 kHz samples of the whole run
     e2_late: float  # the same for t >= physics.LATE_FROM
     updates: int
-    missed: int
+    missed: int  # updates whose command the actuator never latched
     limited: int  # commands changed by the clamp or the slew limit
     # recorded only when asked: 1 kHz time series and the commands with their trace
     t: np.ndarray | None = None
@@ -74,7 +74,10 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
             rig.u = pending.pop(0).u
             updates += 1
     e2, e2_late = rig.norms()
-    result = RunResult(method, e2, e2_late, updates, 0, limited)
+    # a trigger whose command never reached the actuator, the ones still waiting for a latch
+    # instant past the end of the run aside
+    missed = n_trig - updates - len(pending)
+    result = RunResult(method, e2, e2_late, updates, missed, limited)
     if record:
         n = rig.n
         result.t, result.y, result.r, result.u, result.commands = rig.t[:n], rig.y[:n], rig.r[:n], rig.u_log[:n], commands

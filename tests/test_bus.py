@@ -7,6 +7,7 @@ import pytest
 import ptdamp.drivers.bus as busmod
 from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.bus import BusPort
+from ptdamp.drivers.record import read_log
 
 
 class FlakyBus(can.BusABC):
@@ -19,9 +20,19 @@ class FlakyBus(can.BusABC):
         super().__init__(channel=channel, **kw)
         FlakyBus.opened += 1
 
+    full = False  # the transmit queue is full (ENOBUFS), the interface still there
+    broken_shutdown = False
+
     def send(self, msg, timeout=None):
         if FlakyBus.gone:
             raise can.CanOperationError("interface vanished") from OSError(19, "No such device")
+        if FlakyBus.full:
+            raise can.CanOperationError("Transmit buffer full") from OSError(105, "No buffer space available")
+
+    def shutdown(self):
+        super().shutdown()
+        if FlakyBus.broken_shutdown:
+            raise OSError(9, "Bad file descriptor")
 
     def _recv_internal(self, timeout):
         if FlakyBus.gone:
@@ -31,7 +42,7 @@ class FlakyBus(can.BusABC):
 
 @pytest.fixture
 def flaky(monkeypatch):
-    FlakyBus.gone, FlakyBus.opened = False, 0
+    FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, False, False
 
     def fake_open(interface, channel, filters=None, port=0):
         if FlakyBus.gone:
@@ -61,6 +72,57 @@ def test_send_errors_are_counted_and_the_interface_reopened_with_backoff(flaky):
     clock["t"] += 2.0  # past the largest back-off
     assert port.send(Frame(0x140, bytes(8)))
     assert port.up and port.stats.reopens == 1 and port.stats.down_since is None
+
+
+def test_a_full_transmit_queue_is_counted_but_does_not_take_the_port_down(flaky):
+    """ENOBUFS means frames are lost now, not that the interface is gone: reopening would only
+    add an outage, so the port stays up and the loop goes on."""
+    port, clock = flaky
+    port.open()
+    FlakyBus.full = True
+    assert not any(port.send(Frame(0x140, bytes(8))) for _ in range(5))
+    assert port.stats.send_errors == 5 and port.up and FlakyBus.opened == 1
+    assert "Transmit buffer full" in port.stats.last_error
+    FlakyBus.full = False
+    assert port.send(Frame(0x140, bytes(8))) and port.stats.reopens == 0
+
+
+def test_a_port_whose_bus_fails_to_close_still_goes_down_and_comes_back(flaky):
+    port, clock = flaky
+    port.open()
+    FlakyBus.gone = FlakyBus.broken_shutdown = True
+    assert not port.send(Frame(0x140, bytes(8))) and not port.up
+    FlakyBus.gone = FlakyBus.broken_shutdown = False
+    clock["t"] += 1.0
+    assert port.send(Frame(0x140, bytes(8))) and port.up and port.stats.reopens == 1
+
+
+def test_an_unknown_interface_is_refused_by_name():
+    with pytest.raises(ValueError, match="unknown bus interface 'serial'"):
+        busmod.open_bus("serial", "ttyS0")
+
+
+class _Socket:
+    def __init__(self, refuse):
+        self.refuse, self.set = refuse, []
+
+    def setsockopt(self, level, opt, value):
+        if opt in self.refuse:
+            raise OSError(1, "Operation not permitted")
+        self.set.append((opt, value))
+
+
+def test_the_receive_buffer_is_raised_with_force_where_allowed_else_as_far_as_the_limit_lets():
+    import socket
+    from types import SimpleNamespace
+
+    as_root = SimpleNamespace(socket=_Socket(refuse=()))
+    busmod._raise_receive_buffer(as_root)
+    assert as_root.socket.set == [(busmod.SO_RCVBUFFORCE, busmod.RCVBUF_BYTES)]
+    unprivileged = SimpleNamespace(socket=_Socket(refuse=(busmod.SO_RCVBUFFORCE,)))
+    busmod._raise_receive_buffer(unprivileged)
+    assert unprivileged.socket.set == [(socket.SO_RCVBUF, busmod.RCVBUF_BYTES)]
+    busmod._raise_receive_buffer(SimpleNamespace())  # a bus with no socket of its own: nothing to do
 
 
 def test_receive_failure_takes_the_port_down_without_raising(flaky):
@@ -104,3 +166,6 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     # a sent frame is stamped no later than send() returned: never after a peer's answer to it
     sent_stamps = [m.timestamp for m in back if m.arbitration_id == 0x140]
     assert all(stamp <= after for stamp, after in zip(sent_stamps, returned))
+    # and the project's own reader gives the same frames, in order
+    frames = list(read_log(str(path)))
+    assert [(f.arbitration_id, f.data) for f in frames] == [(m.arbitration_id, bytes(m.data)) for m in back]

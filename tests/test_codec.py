@@ -58,24 +58,36 @@ def test_round_trip_of_status_and_every_trace_page(pair):
 
 
 def test_typed_messages_carry_their_values_to_the_wire(pair):
-    """The daemon hands the codec values only; each typed message lands on its DBC signals."""
+    """The daemon hands the codec values only; each typed message lands on its DBC signals, and a
+    listener decodes it back to the typed message (as the wire carries it)."""
     ctrl, rig = pair
     got = rig.decode(at(ctrl.pack(TorqueOut(-12.346, 2, 200)), 2.0))
     assert got == CommandSample(2.0, pytest.approx(-12.346), 2, 200)
-    cases = [(StatusOut(1, 5 | 16, 259, 4, 250, 300),
-              {"Mode": 1, "Faults": 21, "RejectedCrc": 3, "RejectedCounter": 4, "RejectedOther": 250,
-               "MissedDeadlines": 44}),  # running counts go out modulo 256
-             (TraceCommandsOut(1.5, -2.25, 0.75), {"Page": 0, "UK": 1.5, "UK1": -2.25, "UTStar": 0.75}),
-             (TraceTimingOut(0.01234, -0.019876), {"Page": 1, "TStar": 0.01234, "R": -0.019876}),
-             (TraceWeightsOut((0.2, 0.8, 0.0, 0.4, 0.0, 1.0)),
-              {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}),
-             (TraceTickOut(4295.0 + 1.25e-3, 0.03751), {"Page": 3, "TickTime": 1250 + 4295000000 - 2**32,
-                                                       "Hold": 0.03751}),
-             (TraceCommandsOut(500.0, -500.0, 0.0), {"Page": 0, "UK": 65.0, "UK1": -65.0, "UTStar": 0.0})]
-    for message, signals in cases:
-        name, got = rig.decode_any(ctrl.pack(message))
+    listener = Codec(consume=("ControllerStatus", "ControllerTrace"), produce=())
+    tick_time = 4295.0 + 1.25e-3  # s; the page carries microseconds modulo 2^32
+    cases = [  # (sent, its signals, what comes back)
+        (StatusOut(1, 5 | 16, 259, 4, 250, 300),
+         {"Mode": 1, "Faults": 21, "RejectedCrc": 3, "RejectedCounter": 4, "RejectedOther": 250, "MissedDeadlines": 44},
+         StatusOut(1, 21, 3, 4, 250, 44)),  # running counts go out modulo 256
+        (TraceCommandsOut(1.5, -2.25, 0.75), {"Page": 0, "UK": 1.5, "UK1": -2.25, "UTStar": 0.75}, None),
+        (TraceTimingOut(0.01234, -0.019876), {"Page": 1, "TStar": 0.01234, "R": -0.019876}, None),
+        (TraceWeightsOut((0.2, 0.8, 0.0, 0.4, 0.0, 1.0)),
+         {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}, None),
+        (TraceTickOut(tick_time, 0.03751), {"Page": 3, "TickTime": 4295001250 - 2**32, "Hold": 0.03751},
+         TraceTickOut((4295001250 - 2**32) * 1e-6, 0.03751)),
+        (TraceCommandsOut(500.0, -500.0, 0.0), {"Page": 0, "UK": 65.0, "UK1": -65.0, "UTStar": 0.0},
+         TraceCommandsOut(65.0, -65.0, 0.0)),  # a diagnostic is pinned to the DBC's range
+    ]
+    for message, signals, back in cases:
+        frame = ctrl.pack(message)
+        name, got = rig.decode_any(frame)
         assert name == ("ControllerStatus" if isinstance(message, StatusOut) else "ControllerTrace")
         assert {k: got[k] for k in signals} == pytest.approx(signals, abs=0.0021), message
+        typed = listener.decode(frame)
+        assert type(typed) is type(message)
+        expected = back or message
+        for f in expected.__dataclass_fields__:
+            assert getattr(typed, f) == pytest.approx(getattr(expected, f), abs=0.0021), (message, f)
     with pytest.raises(ValueError, match="outside the DBC range"):
         ctrl.pack(TorqueOut(100.0, 1, 0))  # a command is never pinned
 
@@ -137,6 +149,20 @@ def test_unknown_and_extended_ids_are_ignored(pair):
     assert ctrl.decode(at(frame, 0.0, arbitration_id=0x7FF)) is None
     assert ctrl.decode(at(frame, 0.0, is_extended_id=True)) is None
     assert not ctrl.rejected
+
+
+def test_a_frame_the_dbc_cannot_decode_is_rejected_as_undecodable(pair):
+    """A trace page that the DBC does not define (the mux selector is 4 bits, pages are 0-3)."""
+    ctrl, _ = pair
+    listener = Codec(consume=("ControllerTrace",), produce=())
+    page = ctrl.encode("ControllerTrace", {"Page": 0, "UK": 0.0, "UK1": 0.0, "UTStar": 0.0})
+    data = bytearray(page.data)
+    data[1] = (data[1] & 0x0F) | (9 << 4)  # page 9
+    data = bytes(apply_profile2_crc(bytes(data), data_id(page.arbitration_id)))
+    got = listener.decode(Frame(page.arbitration_id, data))
+    assert got.reason is Reason.UNDECODABLE and listener.rejected == {Reason.UNDECODABLE: 1}
+    assert ctrl.decode_any(Frame(page.arbitration_id, data)) is None  # the log reader skips it
+    assert ctrl.decode_any(Frame(0x7FF, bytes(8))) is None  # and an ID of no DBC message
 
 
 def test_counter_check_tolerates_one_lost_frame_and_invalidates_after_repeated_bad_ones():

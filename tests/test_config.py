@@ -68,3 +68,23 @@ def test_to_toml_round_trips(tmp_path):
     assert from_dict(tomllib.loads(text), "a.toml") == cfg
     (tmp_path / "b.toml").write_text(text)
     assert replace(load(tmp_path / "b.toml"), path="a.toml") == cfg
+
+
+def test_receive_timeouts_come_from_the_dbc_cycle_times_unless_the_file_sets_them(tmp_path):
+    """10 cycle times (opendbc's rule), at least 20 ms; the controller's built-in defaults are
+    what that rule gives for the shipped DBC, so Config() and an empty file agree."""
+    from ptdamp.drivers import codec
+
+    cycles = codec.cycle_times()
+    assert cycles["BodyEncoder"] == 0.001 and cycles["DriverDemand"] == 0.01
+    derived = from_dict({}).controller.limits
+    assert derived.encoder_timeout == 0.02 and derived.demand_timeout == pytest.approx(0.1)
+    assert derived == Config().controller.limits
+    set_here = from_dict({"limits": {"encoder_timeout": 0.05}}).controller.limits
+    assert set_here.encoder_timeout == 0.05 and set_here.demand_timeout == pytest.approx(0.1)
+    slow = (configs.path("rig.dbc").read_text()
+            .replace('BA_ "GenMsgCycleTime" BO_ 272 1;', 'BA_ "GenMsgCycleTime" BO_ 272 4;')
+            .replace('BA_ "GenMsgCycleTime" BO_ 304 10;', 'BA_ "GenMsgCycleTime" BO_ 304 50;'))
+    (tmp_path / "slow.dbc").write_text(slow)
+    other = from_dict({"bus": {"dbc": str(tmp_path / "slow.dbc")}}).controller.limits
+    assert other.encoder_timeout == pytest.approx(0.04) and other.demand_timeout == pytest.approx(0.5)

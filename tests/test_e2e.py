@@ -49,7 +49,14 @@ def test_report_redraws_the_run_from_its_bus_log(tmp_path):
     # encoder sample is learnt)
     assert len([c for c in log.commands if c[2] != 0]) == len(log.triggers)
     assert len(log.updates) == len(log.triggers)  # one full trace per update
-    assert all(abs(sum(u[6:12]) - 1.0) < 2.0 for u in log.updates)
+    # the rule weights as the bus carries them (steps of 0.004): w1 + w2 = s + (1 - s) = 1, each
+    # "intermediate" pair sums to its membership of s, which is at most 1
+    q = 0.004
+    for u in log.updates:
+        w = u[6:12]
+        assert abs(w[0] + w[1] - 1.0) <= q, w
+        assert all(-q / 2 <= x <= 1.0 + q / 2 for x in w), w
+        assert w[2] + w[3] <= 1.0 + q and w[4] + w[5] <= 1.0 + q, w
     assert 190 <= len(log.ticks) <= 205  # a tick trace every 30 ms over 6 s
     paths = report.draw(str(log_path), tmp_path / "fig")
     assert all(p.stat().st_size > 10_000 for p in paths)
