@@ -8,6 +8,7 @@ so the control loop keeps its cadence and its fallback while the bus is away.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass
 
@@ -25,18 +26,45 @@ RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: giv
 SO_RCVBUFFORCE = 33
 
 
-def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113) -> can.BusABC:
+def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
+             echo: bool = False) -> can.BusABC:
+    """`echo` (SocketCAN): the kernel hands our own sent frames back, stamped when they went out."""
     if interface not in INTERFACES:
         raise ValueError(f"unknown bus interface {interface!r}; one of {INTERFACES}")
     kwargs: dict = {"interface": interface, "channel": channel, "can_filters": filters}
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
+    if interface == "socketcan":
+        kwargs["receive_own_messages"] = echo
     if interface == "udp_multicast":
         kwargs["port"] = port
     bus = can.Bus(**kwargs)
     if interface == "socketcan":
         _raise_receive_buffer(bus)
     return bus
+
+
+def interface_problems(interface: str, channel: str) -> tuple[list[str], list[str]]:
+    """(errors, warnings) about a bus before it is opened. A SocketCAN channel that does not
+    exist yet is a warning: the service waits for it (a USB adapter plugged in later, vcan0
+    made by networkd after the service started)."""
+    errors, warnings = [], []
+    if interface not in INTERFACES or interface not in can.interfaces.VALID_INTERFACES:
+        errors.append(f"interface {interface!r}: not one the service runs on; one of {', '.join(INTERFACES)}")
+        return errors, warnings
+    if interface == "socketcan":
+        import socket
+
+        try:
+            socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        except OSError as exc:
+            warnings.append(f"channel {channel!r}: this kernel has no SocketCAN ({exc.strerror}); the service will "
+                            f"wait for it, bus down")
+        else:
+            if not os.path.exists(f"/sys/class/net/{channel}"):
+                warnings.append(f"channel {channel!r}: no such interface on this machine yet; the service will "
+                                f"wait for it, bus down")
+    return errors, warnings
 
 
 def _raise_receive_buffer(bus) -> None:
@@ -68,8 +96,15 @@ class BusPort:
     BACKOFF_MIN, BACKOFF_MAX = 0.05, 2.0
 
     def __init__(self, interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
-                 record: str = "", clock=time.monotonic):
-        self.interface, self.channel, self.filters, self.port = interface, channel, filters, port
+                 record: str = "", clock=time.monotonic, tx_ids: tuple[int, ...] = ()):
+        """`tx_ids`: the IDs this port sends. Recording on SocketCAN, their frames are logged from
+        the kernel's echo, with the kernel's timestamp of the frame going out (docs/bus.md,
+        "Timestamps"); elsewhere with the instant before send()."""
+        self.interface, self.channel, self.port = interface, channel, port
+        self.echo = bool(record) and interface == "socketcan"
+        if self.echo and filters is not None:
+            filters = [*filters, *({"can_id": i, "can_mask": 0x7FF, "extended": False} for i in tx_ids)]
+        self.filters = filters
         self.clock = clock
         self.stats = PortStats()
         self.recorder = Recorder(record) if record else None
@@ -79,6 +114,9 @@ class BusPort:
         self._own_ids: set[int] = set()
         self._backoff = self.BACKOFF_MIN
         self._next_try = 0.0
+        # time.time() just before the last send attempt: the stamp of a sent frame in the record,
+        # and the instant the daemon's latency and the rig's latch windows are measured from
+        self.last_send_at = 0.0
 
     @property
     def up(self) -> bool:
@@ -87,7 +125,7 @@ class BusPort:
     def open(self) -> bool:
         """Try to (re)open now; False if the interface is not there (counted, backed off)."""
         try:
-            self._bus = open_bus(self.interface, self.channel, self.filters, self.port)
+            self._bus = open_bus(self.interface, self.channel, self.filters, self.port, self.echo)
         except (OSError, can.CanError) as exc:
             self._down(f"open: {exc}")
             return False
@@ -120,18 +158,28 @@ class BusPort:
         return self._bus is not None
 
     def recv(self, timeout: float) -> Frame | None:
-        """The next data frame from another sender, or None; never raises for a bus fault."""
+        """The next data frame from another sender within `timeout`, or None; never raises for a
+        bus fault. Our own frames looped back (udp_multicast), echoes (SocketCAN) and error or
+        remote frames are passed over without ending the wait: recv(0.0) returns None only when
+        nothing more is queued, so a caller draining the socket drains all of it."""
         if not self._ensure():
             time.sleep(max(0.0, min(timeout, self._next_try - self.clock())))
             return None
-        try:
-            msg = self._bus.recv(timeout=max(0.0, timeout))
-        except (OSError, can.CanError) as exc:
-            self.stats.receive_errors += 1
-            self._down(f"recv: {exc}")
-            return None
-        if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in self._own_ids:
-            return None
+        end = self.clock() + max(0.0, timeout)
+        while True:
+            try:
+                msg = self._bus.recv(timeout=max(0.0, end - self.clock()))
+            except (OSError, can.CanError) as exc:
+                self.stats.receive_errors += 1
+                self._down(f"recv: {exc}")
+                return None
+            if msg is None:
+                return None
+            if self.echo and not msg.is_rx:  # the kernel's echo of a frame we sent: its record
+                self.recorder.write(Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id),
+                                    rx=False)
+            elif not (msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in self._own_ids):
+                break
         self.stats.received += 1
         frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)
         if self.recorder:
@@ -145,11 +193,12 @@ class BusPort:
         (docs/bus.md, "Timestamps"): a stamp taken after send() returns can fall after the
         peer's answer to it, and a log would then show the answer before the question."""
         if not self._ensure():
+            self.last_send_at = time.time()
             self.stats.send_errors += 1
             return False
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id)
         self._own_ids.add(frame.arbitration_id)
-        before = time.time()
+        before = self.last_send_at = time.time()
         try:
             self._bus.send(msg, timeout=0.005)
         except can.CanOperationError as exc:
@@ -163,7 +212,7 @@ class BusPort:
             self._down(f"send: {exc}")
             return False
         self.stats.sent += 1
-        if self.recorder:
+        if self.recorder and not self.echo:
             self.recorder.write(Frame(frame.arbitration_id, frame.data, before, frame.is_extended_id), rx=False)
         return True
 

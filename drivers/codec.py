@@ -152,6 +152,62 @@ CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace")
 RIG_RX = ("TorqueCommand",)
 RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
 E2E_SIGNALS = ("CRC", "Counter")
+# What the codec relies on in a DBC, message by message: the signals it reads or writes (for a
+# multiplexed message, per page). Every message is classic CAN with 8 bytes, E2E profile 2: the
+# CRC in byte 0 and the alive counter in the low nibble of byte 1 (docs/bus.md).
+CONTRACT: dict[str, dict[int | None, tuple[str, ...]]] = {
+    "BodyEncoder": {None: ("Position",)},
+    "CrankTrigger": {None: ("CrankAngle", "EngineSpeed", "LatchDelay", "Event")},
+    "DriverDemand": {None: ("Force",)},
+    "TorqueCommand": {None: ("Torque", "Mode", "Event")},
+    "ControllerStatus": {None: ("Mode", "Faults", "RejectedCrc", "RejectedCounter", "RejectedOther",
+                                "MissedDeadlines")},
+    "ControllerTrace": {0: ("UK", "UK1", "UTStar"), 1: ("TStar", "R"), 2: tuple(f"W{i}" for i in range(1, 7)),
+                        3: ("TickTime", "Hold")},
+}
+E2E_LAYOUT = {"CRC": (0, 8), "Counter": (8, 4)}  # signal -> (start bit, length), little endian
+FRAME_LENGTH = 8
+
+
+class DbcError(ValueError):
+    """A DBC that does not load, or lacks what the codec relies on; the text says what."""
+
+
+def load_dbc(dbc: str | Path | None = None):
+    path = str(dbc or default_dbc())
+    try:
+        return cantools.database.load_file(path)
+    except FileNotFoundError:
+        raise DbcError("no such file") from None
+    except Exception as exc:  # cantools' parse errors share no base class
+        raise DbcError(f"does not load: {exc}") from None
+
+
+def contract_problems(db, messages) -> list[str]:
+    """What `messages` of `db` lack of CONTRACT, one line each; empty if the codec can use them."""
+    problems = []
+    for name in messages:
+        try:
+            m = db.get_message_by_name(name)
+        except KeyError:
+            problems.append(f"no message {name}")
+            continue
+        if m.length != FRAME_LENGTH or m.is_extended_frame or m.is_fd:
+            problems.append(f"{name}: must be a classic CAN frame of {FRAME_LENGTH} bytes with an 11-bit ID")
+        by_name = {s.name: s for s in m.signals}
+        for e2e, (start, length) in E2E_LAYOUT.items():
+            sig = by_name.get(e2e)
+            if sig is None or sig.start != start or sig.length != length or sig.byte_order != "little_endian":
+                problems.append(f"{name}: E2E profile 2 needs signal {e2e} at bit {start}, {length} bits, "
+                                f"little endian")
+        for page, signals in CONTRACT[name].items():
+            missing = [x for x in signals if x not in by_name]
+            if page is not None:
+                missing += [x for x in signals if x in by_name and page not in (by_name[x].multiplexer_ids or ())]
+            if missing:
+                where = f" page {page}" if page is not None else ""
+                problems.append(f"{name}{where}: no signal {', '.join(missing)}")
+    return problems
 
 
 # A receive timeout is TIMEOUT_CYCLES of the message's GenMsgCycleTime, as opendbc's CAN parser
@@ -168,9 +224,8 @@ def receive_timeout(cycle_time: float) -> float:
 
 
 def cycle_times(dbc: str | Path | None = None) -> dict[str, float]:
-    """GenMsgCycleTime of every periodic message of a DBC, in seconds."""
-    db = cantools.database.load_file(str(dbc or default_dbc()))
-    return {m.name: m.cycle_time / 1000.0 for m in db.messages if m.cycle_time}
+    """GenMsgCycleTime of every periodic message of a DBC, in seconds (DbcError if it does not load)."""
+    return {m.name: m.cycle_time / 1000.0 for m in load_dbc(dbc).messages if m.cycle_time}
 
 
 def data_id(frame_id: int) -> int:
@@ -222,7 +277,11 @@ class _Rx:
 
 class Codec:
     def __init__(self, consume=CONTROLLER_RX, produce=CONTROLLER_TX, dbc: str | Path | None = None):
-        self.db = cantools.database.load_file(str(dbc or default_dbc()))
+        """Raises DbcError for a DBC that does not load or lacks what the codec relies on."""
+        self.db = load_dbc(dbc)
+        problems = contract_problems(self.db, dict.fromkeys((*consume, *produce)))
+        if problems:
+            raise DbcError("; ".join(problems))
         self._rx: dict[int, _Rx] = {}
         for name in consume:
             m = self.db.get_message_by_name(name)
@@ -237,6 +296,10 @@ class Codec:
 
     def frame_id(self, name: str) -> int:
         return self.db.get_message_by_name(name).frame_id
+
+    def tx_ids(self) -> tuple[int, ...]:
+        """The IDs of the messages this side sends."""
+        return tuple(m.frame_id for m in self._tx.values())
 
     def filters(self) -> list[dict]:
         """python-can receive filters for exactly the consumed IDs."""

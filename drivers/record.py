@@ -5,11 +5,30 @@ replayed with `python -m can.player` or opened in any CAN tool.
 """
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Iterator
 
 import can
+from can.io.logger import MESSAGE_WRITERS
 
 from .frame import Frame
+
+
+def record_problem(path: str) -> str | None:
+    """Why a bus log could not be written at `path`, or None: a format python-can writes (by
+    its suffix, optionally compressed with .gz) in a folder this process may write to."""
+    p = Path(path)
+    suffixes = [x.lower() for x in p.suffixes]
+    suffix = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) > 1 else (suffixes[-1] if suffixes else "")
+    if suffix not in MESSAGE_WRITERS:
+        return f"{p.name}: no log format for {suffix or 'a name without a suffix'}; one of {', '.join(MESSAGE_WRITERS)}"
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        return f"folder {folder} does not exist"
+    if not os.access(folder, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        return f"{p if p.exists() else folder} is not writable by this user"
+    return None
 
 
 class Recorder:

@@ -26,8 +26,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
-        print(f"ptdamp: {exc}", file=sys.stderr)
+    except ConfigError as exc:  # a problem of the input: a line each, never a traceback
+        for line in str(exc).splitlines():
+            print(f"ptdamp: {line}", file=sys.stderr)
         return 1
 
 

@@ -5,13 +5,21 @@ one `ptdamp` in ptdamp/cli.py. Each command imports what it needs when it runs.
 """
 from __future__ import annotations
 
+import sys
+
 from ptdamp.options import add_config
 
 from .config import load
 
 
 def cmd_check_config(args) -> int:
-    cfg = load(args.file)
+    """Everything `run` checks before it opens the bus (checks.py); exit 1 with a line per problem."""
+    from . import checks
+
+    checked = checks.check(args.file)
+    for warning in checked.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    cfg = checked.cfg
     print(f"{cfg.path}: ok (strategy {cfg.controller.strategy}, period {cfg.controller.period * 1e3:g} ms, "
           f"bus {cfg.bus.interface}:{cfg.bus.channel})")
     return 0

@@ -208,9 +208,8 @@ def _derived_timeouts(path: str, data: dict, bus: BusSpec) -> dict[str, float]:
         return {}
     try:
         cycles = codec.cycle_times(bus.dbc or None)
-    except Exception as exc:  # cantools' parse errors have no common base
-        raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(codec.default_dbc())!r}: cannot be loaded: "
-                          f"{exc}") from None
+    except codec.DbcError as exc:
+        raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(codec.default_dbc())!r}: {exc}") from None
     return {f: codec.receive_timeout(cycles[RECEIVE_TIMEOUTS[f]]) for f in missing if RECEIVE_TIMEOUTS[f] in cycles}
 
 

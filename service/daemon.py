@@ -27,14 +27,14 @@ import time
 from dataclasses import dataclass
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, Codec, DemandSample, EncoderSample, Reason, Rejection,
-                                  StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
+from ptdamp.drivers.codec import (DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
                                   TraceWeightsOut, Trigger)
 from ptdamp.drivers.frame import Frame
 
-from . import realtime
-from .config import Config, ConfigError, load
-from .control.controller import Command, Controller, ControllerDesign, TickResult, Trace
+from . import checks, realtime
+from .checks import Checked
+from .config import Config, ConfigError
+from .control.controller import Command, Controller, TickResult, Trace
 from .control.safety import Fault, Mode
 from .notify import Notifier
 
@@ -43,18 +43,9 @@ log = logging.getLogger("ptdamp.daemon")
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
 
 
-def check_against_dbc(cfg: Config, codec: Codec) -> None:
-    """The command limits must fit the TorqueCommand signal, or a command could not be sent."""
-    lo, hi = codec.signal_range("TorqueCommand", "Torque")
-    lim = cfg.controller.limits
-    for name, value in (("u_min", lim.u_min), ("u_max", lim.u_max)):
-        if not lo <= value <= hi:
-            raise ConfigError(f"{cfg.path}: [limits] {name} = {value!r}: outside the DBC's TorqueCommand.Torque "
-                              f"range [{lo:g}, {hi:g}] N")
-
-
 class LatencyRing:
-    """The last N answer latencies (trigger receive timestamp -> command handed to the bus),
+    """The last N answer latencies (trigger receive timestamp -> the instant before the command
+    was handed to the bus, its stamp in a recording),
     in a fixed array, so the record costs the same on the first trigger and the millionth."""
 
     def __init__(self, size: int = 65536):
@@ -91,10 +82,10 @@ class Daemon:
     a test); the daemon opens, uses and closes the port but never builds one, so a reload
     cannot change the bus or its DBC."""
 
-    def __init__(self, cfg: Config, codec: Codec, port: BusPort, notifier: Notifier | None = None,
+    def __init__(self, checked: Checked, port: BusPort, notifier: Notifier | None = None,
                  mono=time.monotonic, wall=time.time):
         self.mono, self.wall = mono, wall
-        self.codec, self.port = codec, port
+        self.codec, self.port = checked.codec, port
         self.notifier = notifier or Notifier()
         self.counts = Counts()
         self._stop = False
@@ -106,25 +97,22 @@ class Daemon:
         self.latency = LatencyRing()
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
-        check_against_dbc(cfg, self.codec)
-        self.controller = Controller(ControllerDesign.solve(cfg.plant, cfg.controller))
-        self._configured(cfg)
+        self.controller = Controller(checked.design)
+        self._configured(checked.cfg)
 
     # --- configuration ------------------------------------------------------------------
     def _configured(self, cfg: Config) -> None:
         logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
         self.cfg = cfg
 
-    def _apply(self, cfg: Config) -> None:
-        """Solve everything the new configuration needs, then switch: a failure leaves all as it
-        was. The running state carries over (the estimate, the SDC state, the target)."""
-        if cfg.bus != self.cfg.bus:
-            raise ConfigError(f"{cfg.path}: [bus] differs from the running configuration; a bus change needs "
-                              f"a restart (systemctl restart ptdamp), not a reload")
-        check_against_dbc(cfg, self.codec)
-        design = ControllerDesign.solve(cfg.plant, cfg.controller)
-        self.controller = Controller(design, self.controller.state())
-        self._configured(cfg)
+    def _apply(self, checked: Checked) -> None:
+        """Switch to a checked configuration (checks.check has built all that can fail), carrying
+        the running state over: the estimate, the SDC state, the target, the command history."""
+        if checked.cfg.bus != self.cfg.bus:
+            raise ConfigError(f"{checked.cfg.path}: [bus] differs from the running configuration; a bus change "
+                              f"needs a restart (systemctl restart ptdamp), not a reload")
+        self.controller = Controller(checked.design, self.controller.state())
+        self._configured(checked.cfg)
 
     def request_reload(self, *_):
         self._reload = True
@@ -139,20 +127,23 @@ class Daemon:
         path = self.cfg.path
         old_k = self.controller.design.sdc.k.ravel()
         try:
-            new = load(path)
-            self._apply(new)
+            self._apply(checks.check(path))
         except ConfigError as exc:
             self.counts.reloads_refused += 1
-            log.error("reload refused, running configuration kept: %s", exc)
-        except Exception as exc:  # a design that cannot be solved, a DBC that does not load
+            for line in str(exc).splitlines():
+                log.error("reload refused, running configuration kept: %s", line)
+        except Exception:  # not a problem of the file: a bug, shown in full; the service goes on
             self.counts.reloads_refused += 1
-            log.error("reload refused, running configuration kept: %s: %s", path, exc)
+            self.counts.internal_errors += 1
+            log.exception("reload refused, running configuration kept: internal error")
         else:
             self.counts.reloads += 1
             k = self.controller.design.sdc.k.ravel()
             log.info("reloaded %s: strategy %s, period %g ms, K[X_B] %.4g -> %.4g", path,
-                     new.controller.strategy, new.controller.period * 1e3, old_k[0], k[0])
-        self.notifier.send("READY=1", self._status_line())
+                     self.cfg.controller.strategy, self.cfg.controller.period * 1e3, old_k[0], k[0])
+        # the manager waits for READY=1 after RELOADING=1, but a service that was not ready before
+        # the reload (no encoder yet) must not claim it now
+        self.notifier.send(*(("READY=1",) if self._ready else ()), self._status_line())
 
     # --- frames ---------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> None:
@@ -175,7 +166,7 @@ class Daemon:
         cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
-            self.latency.add(self.wall() - trig.t)
+            self.latency.add(self.port.last_send_at - trig.t)  # the stamps a log of the run holds
         self._last_hold = cmd.trace.hold
         self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
         return cmd
@@ -311,13 +302,17 @@ class Daemon:
 
 
 def main(config_path: str) -> int:
+    """Exit 1 with one line per problem for a bad file, DBC or design; a bus that is not there
+    yet is no reason to stop (the port waits for it, READY comes with the first valid frames)."""
     logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
     try:
-        cfg = load(config_path)
-        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
-        b = cfg.bus
-        daemon = Daemon(cfg, codec, BusPort(b.interface, b.channel, codec.filters(), b.port, b.record))
+        checked = checks.check(config_path)
     except ConfigError as exc:
-        log.error("%s", exc)
+        for line in str(exc).splitlines():
+            log.error("%s", line)
         return 1
-    return daemon.run()
+    for warning in checked.warnings:
+        log.warning("%s", warning)
+    b, codec = checked.cfg.bus, checked.codec
+    port = BusPort(b.interface, b.channel, codec.filters(), b.port, b.record, tx_ids=codec.tx_ids())
+    return Daemon(checked, port).run()

@@ -166,7 +166,7 @@ def cmd_demo(args) -> int:
     text = demo.table(rows, cfg, args.plant)
     (out / "demo.md").write_text(text + "\n")
     (out / "demo.json").write_text(json.dumps(rows, indent=1))
-    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"])
+    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"], cfg.actuator.latch_window)
     print()
     print(text)
     print(f"\nbus logs: {', '.join(r['log'] for r in rows)}")
@@ -177,8 +177,9 @@ def cmd_demo(args) -> int:
 def cmd_report(args) -> int:
     from . import report
 
-    paths = report.draw(args.log, Path(args.out))
-    log = report.read(args.log)
+    window = load(args.config).actuator.latch_window  # the rig's; a log does not carry it
+    paths = report.draw(args.log, Path(args.out), latch_window=window)
+    log = report.read(args.log, window)
     print(f"{args.log}: {len(log.encoder)} encoder frames, {len(log.triggers)} triggers, "
           f"{len([c for c in log.commands if c[2] != 0])} commands, {len(log.missed)} missed updates")
     print("figures: " + ", ".join(map(str, paths)))
@@ -209,6 +210,7 @@ def register(sub) -> None:
 
     p = sub.add_parser("report", help="figures of a run from its bus log")
     p.add_argument("log")
+    add_config(p, help="the rig's configuration: its [actuator] latch_window decides what counts as missed")
     p.add_argument("--out", default="out/report")
     p.set_defaults(func=cmd_report)
 

@@ -24,10 +24,12 @@ def free_udp_port() -> int:
 
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
-                 interface: str = "udp_multicast", channel: str | None = None) -> RigReport:
+                 interface: str = "udp_multicast", channel: str | None = None,
+                 service_record: Path | None = None) -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
-    udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel."""
-    bus_cfg = replace(cfg.bus, interface=interface, record="",
+    udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel. `record`
+    is the rig's log of the bus, `service_record` the service's own."""
+    bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=free_udp_port())
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg)
     service = ServiceProcess(workdir, cfg, name=strategy)

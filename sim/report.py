@@ -10,6 +10,7 @@ import numpy as np
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
 from ptdamp.drivers.record import read_log
+from ptdamp.service.config import ActuatorSpec
 
 from . import figures
 
@@ -24,9 +25,11 @@ class LogContents:
     missed: list = field(default_factory=list)  # trigger times with no command in the latch window
 
 
-def read(path: str, latch_window: float = 0.005) -> LogContents:
+def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogContents:
     """Decode a log. The service sends a tick's trace as pages 0, 1, 3 and an update's as pages
-    0, 1, 2, in order, and the n-th update trace belongs to the n-th command."""
+    0, 1, 2, in order, and the n-th update trace belongs to the n-th command. A trigger is missed
+    when no command with its Event is stamped within `latch_window` after it: the rule the
+    virtual rig applies to the same stamps, so both count the same misses."""
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
     out = LogContents()
     groups: list[dict] = []
@@ -85,8 +88,9 @@ def series(log: LogContents, label: str) -> figures.Series:
                           upd[:, 2], upd[:, 3], upd[:, 6:12])
 
 
-def draw(path: str, out: Path, label: str | None = None) -> list[Path]:
-    log = read(path)
+def draw(path: str, out: Path, label: str | None = None,
+         latch_window: float = ActuatorSpec.latch_window) -> list[Path]:
+    log = read(path, latch_window)
     label = label or Path(path).stem
     s = series(log, label)
     title = f"{label} (from the bus log {Path(path).name}; {len(log.missed)} missed updates)"

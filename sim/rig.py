@@ -8,13 +8,17 @@ arrived by trigger + latch_delay; one that arrives later, but within the latch w
 latched on arrival; one later than that misses the update, which is counted, and the force
 is held. With no command latched for command_timeout the force falls to zero.
 
+"Arrived" is judged as a log of the run shows it: the command's receive timestamp against the
+trigger's send stamp (docs/bus.md, "Timestamps"), never the moment this process got round to
+reading the frame. So `ptdamp report` on the rig's log counts the same missed updates.
+
 It measures how late it ran itself, so a result spoiled by an overloaded machine says so.
 """
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -74,14 +78,16 @@ class VirtualRig:
         self.angles = crank_angles(events)
         self.speeds = engine_speeds(events)
         self._event_by_index = {int(i): n % 256 for n, i in enumerate(np.round(events / DT).astype(int))}
-        self.waiting: dict[int, float] = {}  # event -> trigger time (rig clock), not yet latched
+        self.waiting: dict[int, float] = {}  # event -> its trigger's send stamp (bus clock), not yet answered
         self.answers: dict[int, float] = {}  # event -> commanded force that has arrived in time
+        # events whose latch instant came (in the schedule) before their answer, still in its window:
+        # with a latch delay under the schedule's 1 ms step, or a rig that ran late, that is common
+        self._latch_passed: set[int] = set()
         self.last_latch = 0.0
         self.updates = self.missed = self.late = self.timeouts = 0
         self.lateness: list[float] = []
         self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
-        self._trigger_sent: dict[int, float] = {}  # event -> monotonic time its trigger left
-        self.rtt: list[float] = []
+        self.rtt: list[float] = []  # trigger sent -> its command received, both stamps on the bus clock
         self._trace_id = self.codec.frame_id("ControllerTrace")
         self.t0_wall = 0.0
 
@@ -98,41 +104,49 @@ class VirtualRig:
     def _send(self, name: str, signals: dict) -> None:
         self.port.send(self.codec.encode(name, signals))
 
-    def _on_frame(self, now_rig: float, frame: Frame) -> None:
+    def _on_frame(self, frame: Frame) -> None:
         if frame.arbitration_id == self._trace_id:
             named = self.codec.decode_any(frame)
             if named and int(named[1]["Page"]) == 3:
                 self._tick_times.append(int(named[1]["TickTime"]))
             return
-        got = self.codec.decode(replace(frame, timestamp=now_rig))
+        got = self.codec.decode(frame)
         if not isinstance(got, CommandSample):
             return
         if got.mode == 0:  # the controller signs off: the actuator lets go
             self.physics.u = 0.0
             return
-        sent = self._trigger_sent.pop(got.event, None)
-        if sent is not None:
-            self.rtt.append(time.monotonic() - sent)
-        trig_t = self.waiting.get(got.event)
-        if trig_t is None or now_rig > trig_t + self.cfg.actuator.latch_window:
-            return  # for no open update, or too late: that update is missed
+        sent = self.waiting.pop(got.event, None)
+        if sent is None:
+            return  # answers no open update: one already answered or closed
+        after = frame.timestamp - sent
+        self.rtt.append(after)
+        if after > self.cfg.actuator.latch_window:
+            self.missed += 1  # too late: the update is missed and the force held
+            return
         self.answers[got.event] = got.torque
-        if now_rig > trig_t + self.cfg.actuator.latch_delay:  # its latch instant has passed: take it now
-            self._latch(got.event, late=True)
+        late = after > self.cfg.actuator.latch_delay
+        if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
+            self._latch(got.event, late=late)
 
     def _latch(self, event: int, late: bool = False) -> None:
+        self._latch_passed.discard(event)
         self.physics.u = self.answers.pop(event)
-        self.waiting.pop(event, None)
         self.last_latch = self.physics.index * DT
         self.updates += 1
         self.late += late
 
-    def _expire(self, now_rig: float) -> None:
-        """Close the latch windows that have passed; their updates are missed."""
+    def _settle(self, until: float | None = None) -> None:
+        """Take in every frame received so far, then close the latch windows that had closed by
+        then (all of them with `until` = inf): their updates are missed."""
+        now = time.time() if until is None else until
+        while (frame := self.port.recv(0.0)) is not None:
+            self._on_frame(frame)
         window = self.cfg.actuator.latch_window
-        for event, trig_t in list(self.waiting.items()):
-            if now_rig > trig_t + window and event not in self.answers:
+        for event, sent in list(self.waiting.items()):
+            if now > sent + window:
                 del self.waiting[event]
+                self._latch_passed.discard(event)
                 self.missed += 1
 
     def _command_timeout(self, now_rig: float) -> None:
@@ -152,12 +166,11 @@ class VirtualRig:
             while (left := deadline - time.monotonic()) > 0:
                 frame = self.port.recv(left)
                 if frame is not None:
-                    now_rig = time.monotonic() - t0
-                    self.physics.advance_to(min(int(now_rig / DT), index))
-                    self._on_frame(now_rig, frame)
+                    self.physics.advance_to(min(int((time.monotonic() - t0) / DT), index))
+                    self._on_frame(frame)
             self.lateness.append(time.monotonic() - deadline)
             self.physics.advance_to(index)
-            self._expire(t)
+            self._settle()
             self._command_timeout(t)
             if kind == ENCODER:
                 self._send("BodyEncoder", {"Position": self.physics.encoder(t)})
@@ -165,23 +178,24 @@ class VirtualRig:
                 self._send("DriverDemand", {"Force": self.physics.demand(t)})
             elif kind == TRIGGER:
                 event = n_trig % 256
-                self.waiting[event] = t
-                self._trigger_sent[event] = time.monotonic()
                 self._send("CrankTrigger", {"CrankAngle": float(self.angles[n_trig]),
                                             "EngineSpeed": float(self.speeds[n_trig]),
                                             "LatchDelay": act.latch_delay, "Event": event})
+                self.waiting[event] = self.port.last_send_at
                 n_trig += 1
             else:  # the latch instant of the trigger latch_ticks ago
                 event = self._event_by_index[index - latch_ticks]
                 if event in self.answers:
                     self._latch(event)
+                elif event in self.waiting:  # its answer, still in its window, is taken on arrival
+                    self._latch_passed.add(event)
         # drain the last answers' window, then judge
         end = time.monotonic() + act.latch_window
         while (left := end - time.monotonic()) > 0:
             frame = self.port.recv(left)
             if frame is not None:
-                self._on_frame(time.monotonic() - t0, frame)
-        self._expire(float("inf"))
+                self._on_frame(frame)
+        self._settle(until=float("inf"))
         return self.report()
 
     def report(self) -> RigReport:

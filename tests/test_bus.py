@@ -44,7 +44,7 @@ class FlakyBus(can.BusABC):
 def flaky(monkeypatch):
     FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, False, False
 
-    def fake_open(interface, channel, filters=None, port=0):
+    def fake_open(interface, channel, filters=None, port=0, echo=False):
         if FlakyBus.gone:
             raise OSError(19, "No such device")
         return FlakyBus(channel)

@@ -60,3 +60,45 @@ def test_report_redraws_the_run_from_its_bus_log(tmp_path):
     assert 190 <= len(log.ticks) <= 205  # a tick trace every 30 ms over 6 s
     paths = report.draw(str(log_path), tmp_path / "fig")
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def _commands_before_their_trigger(log) -> list:
+    """Commands stamped at or before the latest trigger with their Event: an answer before its
+    question, which a log must never show."""
+    bad = []
+    for tc, _, mode, ev in log.commands:
+        asked = [t for t, e, _ in log.triggers if e == ev and t <= tc + 0.5]
+        if mode != 0 and (not asked or max(asked) >= tc):
+            bad.append((tc, ev))
+    return bad
+
+
+@pytest.mark.parametrize("strategy, window", [("timing_aware", None), ("six_rule", None), ("six_rule", 0.0006)])
+def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_trigger(tmp_path, strategy, window):
+    """The rig judges a latch window by the stamps a log holds (the command's receive stamp
+    against the trigger's send stamp), so `ptdamp report` on its log counts the same misses.
+    The default 5 ms window is rarely missed here; a 0.6 ms one, about the median round trip on
+    udp_multicast (README), misses many, so the counts are compared where they are not both 0.
+    Both logs, the rig's and the service's own, are causal: a sent frame is stamped before it
+    went out, a received one by the kernel when it came in."""
+    from dataclasses import replace
+
+    from ptdamp.sim import report
+
+    cfg = Config()
+    if window:
+        cfg = replace(cfg, actuator=replace(cfg.actuator, latch_delay=window / 2, latch_window=window))
+    window = cfg.actuator.latch_window
+    rig_log, service_log = tmp_path / "rig.blf", tmp_path / "service.blf"
+    rep = demo.run_over_bus(cfg, strategy, "nominal", rig_log, tmp_path, service_record=service_log)
+    from_rig, from_service = report.read(str(rig_log), window), report.read(str(service_log), window)
+    assert len(from_rig.missed) == rep.missed, (len(from_rig.missed), rep.line())
+    if window < 0.001:
+        assert rep.missed >= 10, rep.line()  # the comparison above was not 0 == 0
+    assert len(from_rig.triggers) == len(from_service.triggers)
+    assert rep.updates + rep.missed in (len(from_rig.triggers), len(from_rig.triggers) - 1)  # the last
+    # trigger's latch instant may fall past the end of the run
+    for log in (from_rig, from_service):
+        assert _commands_before_their_trigger(log) == []
+    # the service hears every trigger it answers: its log shows one command per trigger
+    assert len([c for c in from_service.commands if c[2] != 0]) == len(from_service.triggers)

@@ -79,6 +79,12 @@ class TickResult:
     mode: Mode
 
 
+class DesignError(ValueError):
+    def __init__(self, fields: str, reason: str):
+        super().__init__(f"{fields}: {reason}")
+        self.fields, self.reason = fields, reason
+
+
 @dataclass(frozen=True)
 class ControllerDesign:
     """What follows from the numbers alone, solved once per configuration: the SDC (two
@@ -92,9 +98,19 @@ class ControllerDesign:
 
     @classmethod
     def solve(cls, plant: PlantParams, settings: ControllerSettings) -> "ControllerDesign":
+        """Raises DesignError, naming the settings that feed the equation that has no solution."""
         spec = strategies.spec(settings.strategy)
-        return cls(plant, settings, design(plant, settings.weights, settings.noise, settings.period),
-                   spec.build(plant, settings))
+        try:
+            sdc = design(plant, settings.weights, settings.noise, settings.period)
+        except (ValueError, ArithmeticError) as exc:  # scipy's LinAlgError is a ValueError
+            raise DesignError("[plant] [weights] [noise] [controller] period",
+                              f"the SDC's control and estimator Riccati equations have no solution: {exc}") from exc
+        try:
+            law = spec.build(plant, settings)
+        except (ValueError, ArithmeticError) as exc:
+            raise DesignError(f"[{spec.section or 'controller'}]",
+                              f"the {spec.name} law does not solve: {exc}") from exc
+        return cls(plant, settings, sdc, law)
 
 
 @dataclass
