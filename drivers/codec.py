@@ -229,7 +229,7 @@ def cycle_times(dbc: str | Path | None = None) -> dict[str, float]:
 
 
 def data_id(frame_id: int) -> int:
-    """The E2E data ID of a message: the low 8 bits of its CAN ID (rig.md). The one place."""
+    """The E2E data ID of a message: the low 8 bits of its CAN ID (docs/bus.md, "E2E protection"). The one place."""
     return frame_id & 0xFF
 
 

@@ -4,7 +4,7 @@ One file describes a whole set-up: the nominal plant the controller is designed 
 controller and its limits, the rig models the simulator plays, the scenario, the bus and the
 service. Every section is a dataclass; every number has an allowed range; a bad value is
 reported as `file: [section] field = value: reason` so a rig engineer can act on it.
-Sections left out take their defaults, which are the values of parameters.md.
+Sections left out take their defaults, which are the values of docs/parameters.md.
 """
 from __future__ import annotations
 
@@ -48,7 +48,7 @@ class ScenarioSpec:
     t_step: float = 2.0  # s
     ramp: float = 0.1  # s, raised-cosine change
     duration: float = 6.0  # s
-    case: int = 3  # fluctuation case of parameters.md
+    case: int = 3  # fluctuation case (docs/parameters.md)
     seed: int = 0
     demand_rate: float = 100.0  # Hz of DriverDemand frames
 

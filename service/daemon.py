@@ -94,6 +94,7 @@ class Daemon:
         self._last_event = 0
         self._last_hold = 0.0  # the predicted hold of the latest command, for the tick trace
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
+        self._limited = Fault.NONE  # clamp and slew-limit bits of the commands since the last status
         self.latency = LatencyRing()
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
@@ -164,6 +165,7 @@ class Daemon:
         self.counts.triggers += 1
         self._last_event = trig.event
         cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
+        self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
             self.latency.add(self.port.last_send_at - trig.t)  # the stamps a log of the run holds
@@ -203,7 +205,8 @@ class Daemon:
 
     def _status(self, t: float) -> None:
         rej = self.codec.rejected
-        faults = self.controller.faults(t)
+        faults = self.controller.faults(t) | self._limited
+        self._limited = Fault.NONE
         seen_now = (self.port.stats.send_errors, self.counts.overruns)
         if seen_now[0] != self._status_seen[0] or not self.port.up:
             faults |= Fault.BUS

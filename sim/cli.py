@@ -216,8 +216,9 @@ def register(sub) -> None:
 
     p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
     add_config(p)
-    p.add_argument("--cases", type=csv(int), help="default 1,2,3,4 (the paper's); 5-7 are harsher")
-    p.add_argument("--seeds", type=int, help="seeds per case (noise, tick phase, timing of 3-4); default 8, quick 2")
+    p.add_argument("--cases", type=csv(int), help="default all, 1-7: 1-4 are the paper's, 5-7 harsher")
+    p.add_argument("--seeds", type=int,
+                   help="seeds per case (noise, tick phase, and the random timing of cases 3-6); default 8, quick 2")
     p.add_argument("--periods", type=csv(float), help="SDC periods in ms, e.g. 30,40")
     p.add_argument("--plants", type=csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
     p.add_argument("--strategies", type=csv(str), help="methods to compare (default all)")

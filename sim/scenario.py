@@ -1,4 +1,4 @@
-"""The tip-in scenario: the demanded propelling force over time (parameters.md)."""
+"""The tip-in scenario: the demanded propelling force over time (docs/parameters.md, "Scenario")."""
 from __future__ import annotations
 
 import math

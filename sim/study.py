@@ -24,7 +24,7 @@ from . import executors
 from .closed_loop import METHODS, simulate
 from .timing import crank_events
 
-# parameters.md, "Robustness": the controller keeps the nominal values, the plant does not
+# docs/parameters.md, "Robustness plants": the controller keeps the nominal values, the plant does not
 PLANTS: dict[str, dict[str, float]] = {
     "nominal": {},
     "M_B+20%": {"M_B": 1.2},

@@ -1,4 +1,4 @@
-"""Crank-event instants of the fluctuation cases (parameters.md): when the actuator may update.
+"""Crank-event instants of the fluctuation cases (docs/parameters.md, "Fluctuation cases"): when the actuator may update.
 
 Cases 1-4 are the paper's; 5-7 are harsher than the paper's (issue 5): a wider interval
 range, a misfire at the tip-in, and an engine-speed step. Cases 3, 4, 5 and 6 are seeded

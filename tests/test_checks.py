@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 from ptdamp import configs
-from ptdamp.drivers.frame import Frame
 from ptdamp.service import checks
 from ptdamp.service.config import ConfigError
 from ptdamp.service.daemon import Daemon
 from ptdamp.sim.service_process import ServiceProcess
+from tests.fake_port import FakePort
 
 DBC = configs.path("rig.dbc").read_text()
 
@@ -101,30 +101,6 @@ def test_a_good_file_with_a_dbc_of_the_same_contract_at_other_ids_passes(tmp_pat
     checked = checks.check(str(path))
     assert checked.codec.frame_id("BodyEncoder") == 1296
     assert _cli("check-config", str(path)).returncode == 0
-
-
-class FakePort:
-    """The bus port's face, in memory: what the daemon sends is kept, nothing is received."""
-
-    def __init__(self):
-        self.sent: list[Frame] = []
-        self.up = True
-        self.last_send_at = 0.0
-        self.stats = type("Stats", (), {"send_errors": 0, "received": 0, "sent": 0, "receive_errors": 0,
-                                        "reopens": 0})()
-
-    def send(self, frame: Frame) -> bool:
-        self.sent.append(frame)
-        return True
-
-    def recv(self, timeout):
-        return None
-
-    def open(self):
-        return True
-
-    def close(self):
-        pass
 
 
 def test_every_bad_case_is_refused_by_a_reload_and_the_running_configuration_stays(tmp_path, caplog):

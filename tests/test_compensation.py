@@ -8,7 +8,7 @@ from ptdamp.service.control.compensation import (BLENDS, _six_consequents, _tsuk
 FUZZY = (six_rule, four_rule)
 
 
-# Hand computations (control.md section 4), a = u(k), b = u(k+1):
+# Hand computations (docs/control.md, section 8), a = u(k), b = u(k+1):
 # s = 0.25, v = 0.4: h_up .25, h_prev .75, mid_before .5, mid_after 0, big .4, small .6
 #   w = (.25, .75, 0, 0, .2, .3); fractions of the way a -> b: l1 = w1 = .25, l2 = 1 - w2 = .25,
 #   l5 = 1 - w5 = .8, l6 = (1 - w6)/2 = .35
@@ -93,7 +93,7 @@ def test_linear_is_rules_one_and_two_alone():
 
 
 def test_six_rule_jumps_at_half_period():
-    """control.md: at v = 0 u(t*) jumps from 1/4 to 3/4 of the way across s = 1/2."""
+    """docs/control.md, 8.5: at v = 0 u(t*) jumps from 1/4 to 3/4 of the way across s = 1/2."""
     assert six_rule(0.0, 1.0, 0.5 - 1e-9, 0.0) == pytest.approx(0.25, abs=1e-6)
     assert six_rule(0.0, 1.0, 0.5 + 1e-9, 0.0) == pytest.approx(0.75, abs=1e-6)
     # speed Big pulls the first half toward u(k+1) and the second half back toward linear

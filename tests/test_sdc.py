@@ -97,7 +97,7 @@ def test_sampled_closed_loop_is_stable(plant, h):
 
 
 def test_sdc_beats_a_discretised_continuous_design_at_30ms(plant, mats):
-    """control.md: at the design h the SDC damps the plant clearly better than a continuous
+    """docs/control.md, 3.4: at the design h the SDC damps the plant clearly better than a continuous
     LQG put through Tustin, which at 30 ms does not even stabilise the sampled plant."""
     a, b, cz, dz, g = mats
     h = 0.03

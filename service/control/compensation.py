@@ -2,7 +2,7 @@
 
 Every strategy has the signature f(u_k, u_k1, s, v) -> float with s = t*/h in [0, 1] and
 v = min(|dX_B| / v_max, 1). The six-rule method is the paper's Tsukamoto inference
-(eq. 10-44, control.md section 4); the others are the methods it is compared with.
+(eq. 10-44; docs/control.md, section 8); the others are the methods it is compared with.
 """
 from __future__ import annotations
 

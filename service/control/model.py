@@ -23,7 +23,7 @@ REGIONS = (-1, 0, 1)
 
 @dataclass(frozen=True)
 class PlantParams:
-    """Physical parameters (SI units); defaults are the reconstructed rig of parameters.md."""
+    """Physical parameters (SI units); defaults are the reconstructed rig of docs/parameters.md, "Plant"."""
 
     M_B: float = 4.0
     m_G: float = 0.5

@@ -1,4 +1,4 @@
-"""Model prediction of the next SDC command (control.md section 3, step 3).
+"""Model prediction of the next SDC command (docs/control.md, section 5).
 
 From the filter's estimate at its last sample, the predictor runs the switched Euler
 model (paper eq. 8-9) up to t_{k+1} and hands the predicted body position to the SDC's

@@ -130,7 +130,7 @@ def held_input_gain(p: PlantParams, weights: H2Weights, h: float) -> tuple[np.nd
     """(A_d, B_d, K): the H2-optimal state feedback of the engaged plant for an input held h.
 
     The SDC uses it at its own period; timing-aware compensation at the hold a command will
-    actually get (compensation_hold.py), so both come from one derivation.
+    actually get (timing_aware.py), so both come from one derivation.
     """
     a = system_matrix(p, 1)
     b = input_matrix(p)[:, :1]

@@ -1,90 +1,345 @@
 #!/usr/bin/env bash
 # Run the vcan-marked tests (or any command given) on a real SocketCAN vcan0 inside
-# User-Mode Linux: this kernel has no CAN, the UML kernel does (shared/design/vcan-uml.md).
-# The guest mounts the host's root read-only and one work folder writable, so it runs this
-# checkout's venv unchanged.
+# User-Mode Linux: this kernel has no CAN, the UML kernel does (docs/operation.md, "The vcan tests in User-Mode Linux").
+# The guest mounts the host's root read-only, a work folder under /tmp and bench/results
+# writable, so it runs this checkout's venv unchanged. The guest log is printed; the guest's
+# exit status is the script's.
 #
 #   tests/vcan/run.sh                      # pytest -m vcan tests/vcan
 #   tests/vcan/run.sh bench/rig_roundtrip.py --interface socketcan --channel vcan0
 #
-# Where UML cannot be installed, or cannot run on this CPU, it says so and exits 0 with the
-# tests reported as SKIPPED, never as passed. Inside, a failing test fails the run (the
-# guest's exit status is ours); any other failure to boot fails too.
+# Which UML kernel:
+#   1. Debian's own user-mode-linux, installed on the host, where it boots on this CPU. It is
+#      tried once (a probe boot) and the verdict is kept in the cache, per package version
+#      and CPU.
+#   2. Otherwise Debian sid's user-mode-linux, whatever version sid has now, made local in a
+#      cache folder without touching the host's packages or /etc/apt: Debian's 6.1 (bookworm)
+#      and 6.12 (trixie) kernels panic at their first user-space instruction on CPUs with
+#      AVX-512/AMX ("ptrace set fp regs failed, errno = 14"), 7.x runs. sid's package needs a
+#      newer glibc than bookworm's, so where the host's is too old, sid's libc6 is unpacked
+#      next to it and linux.uml is pointed at it with patchelf.
+# A second run reuses the cache and installs nothing. UML_REFRESH=1 (or a cached kernel more
+# than 30 days old) looks for a newer sid kernel first; the old one stays if that fails.
 #
-# UML_CMD and UML_MODULES name another UML kernel and its modules folder, for a machine where
-# Debian's does not boot: Debian's 6.1 (bookworm) and 6.12 (trixie) UML kernels both panic
-# at their first user-space instruction on CPUs with AVX-512/AMX ("ptrace set fp regs
-# failed, errno = 14"), which is what the development machines of 2026-12 have.
-set -u
+# Exit status: the guest's own (a failing test fails the run). SKIPPED with exit 0 only where
+# no UML kernel can be installed at all (not Debian, not root with nothing installed or
+# cached, no user-mode-linux package in the archive), with the reason. Any other failure (a
+# download, a boot, vcan0 not made) exits non-zero.
+#
+# Environment: UML_CMD + UML_MODULES use another UML kernel and its modules folder;
+# UML_CACHE moves the cache; UML_CPU picks the host CPU (default: the first one allowed);
+# UML_RT_PRIO=N runs the command in the guest under SCHED_FIFO priority N (default 50; 0: off);
+# UML_SECCOMP=on|auto|off (default auto) is UML's seccomp= mode; UML_OPTS adds kernel options;
+# PYTHON names the guest's interpreter (default: this checkout's .venv).
+set -u -o pipefail
+export LC_ALL=C DEBIAN_FRONTEND=noninteractive
+
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
 python=${PYTHON:-$root/.venv/bin/python}
 work=$(mktemp -d /tmp/ptdamp-uml.XXXXXX)
-mkdir -p "$work/uml"
+mkdir -p "$work/uml"             # uml_dir= must exist, or UML aborts with 134
+if [ "$(id -u)" = 0 ]; then
+    cache=${UML_CACHE:-/var/cache/ptdamp-uml}
+else
+    cache=${UML_CACHE:-${XDG_CACHE_HOME:-${HOME:-/nonexistent}/.cache}/ptdamp-uml}
+fi
+# one host CPU for the whole guest: unpinned, wake-ups that cross CPUs cost ~70 us here
+cpu=${UML_CPU:-$(taskset -pc $$ 2>/dev/null | sed 's/.*: *//; s/[-,].*//')}
+cpu=${cpu:-0}
+rt_prio=${UML_RT_PRIO:-50}
 
-uml_cmd=${UML_CMD:-linux.uml}
-if [ -z "${UML_CMD:-}" ] && ! command -v linux.uml >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "vcan: installing user-mode-linux (log: $work/apt.log)"
-    { apt-get install -y --no-install-recommends user-mode-linux kmod ||
-      { apt-get update && apt-get install -y --no-install-recommends user-mode-linux kmod; }; } >"$work/apt.log" 2>&1
-fi
-if [ -z "${UML_CMD:-}" ] && ! command -v linux.uml >/dev/null 2>&1; then
-    echo "vcan: SKIPPED: User-Mode Linux is not available here (needs root and Debian's user-mode-linux); no vcan test ran"
-    exit 0
-fi
-moddir=${UML_MODULES:-$(find /usr/lib/uml/modules -mindepth 1 -maxdepth 1 -type d | head -n 1)}
-if [ -z "$moddir" ]; then
-    echo "vcan: SKIPPED: user-mode-linux has no modules folder under /usr/lib/uml/modules; no vcan test ran"
-    exit 0
-fi
+now() { date +%s.%N; }
+dt() { awk -v a="$1" -v b="$2" 'BEGIN { printf "%.1f s", b - a }'; }
+say() { echo "vcan: $*"; }
+skip() { say "SKIPPED: $*; no vcan test ran"; exit 0; }
+fail() { say "FAILED: $*"; exit 1; }
+is_root() { [ "$(id -u)" = 0 ]; }
+t_start=$(now)
 
+# --- host packages -------------------------------------------------------------------------
+aptlog=$work/apt.log
+# apt-get install as CI runs it (no terminal, no questions); on a machine whose package lists
+# are stale or empty the first try fails, so update once and try again.
+apt_install() {
+    local opts=(-y -q --no-install-recommends -o DPkg::Lock::Timeout=300 -o Dpkg::Use-Pty=0)
+    say "installing $* on the host (log: $aptlog)"
+    { apt-get install "${opts[@]}" "$@" ||
+      { apt-get update && apt-get install "${opts[@]}" "$@"; }; } </dev/null >>"$aptlog" 2>&1
+}
+# need CMD PACKAGE: have CMD, installing PACKAGE if root can; 1 where it cannot
+need() {
+    command -v "$1" >/dev/null 2>&1 && return 0
+    is_root && command -v apt-get >/dev/null 2>&1 || return 1
+    apt_install "$2" && command -v "$1" >/dev/null 2>&1
+}
+command -v apt-get >/dev/null 2>&1 && command -v dpkg >/dev/null 2>&1 ||
+    skip "this is not a Debian system (no apt-get/dpkg): User-Mode Linux comes from Debian's user-mode-linux"
+# insmod (kmod) loads the CAN modules in the guest; iproute2's ip makes vcan0 (busybox's
+# cannot); taskset/timeout/flock (util-linux, coreutils) are essential packages.
+for pair in insmod:kmod ip:iproute2 taskset:util-linux flock:util-linux timeout:coreutils; do
+    need "${pair%%:*}" "${pair#*:}" && continue
+    is_root || skip "'${pair%%:*}' (Debian package ${pair#*:}) is missing and cannot be installed here (not root)"
+    fail "apt-get install ${pair#*:} failed (log: $aptlog)"
+done
+ip -V 2>&1 | grep -q iproute2 || fail "'$(command -v ip)' is not iproute2's ip, which the guest needs for 'ip link add ... type vcan'"
+
+mkdir -p "$cache" 2>/dev/null || skip "cannot create the cache folder $cache"
+exec 9>"$cache/lock"
+flock 9                          # two runs at once would unpack into the same cache
+
+# --- probe: does a UML kernel run user space on this CPU? -----------------------------------
+# probe NAME KERNEL: boot it with an init that only writes a file and powers off.
+probe() {
+    local init=$work/probe-$1.sh
+    cat >"$init" <<PROBE
+#!/bin/sh
+mount -t proc proc /proc
+mount -t tmpfs tmpfs /tmp
+mkdir -p '$work'
+mount -t hostfs -o '$work' hostfs '$work'
+echo ok > '$work/probe-$1.ok'
+echo 0 > /proc/exitcode
+echo o > /proc/sysrq-trigger
+sleep 30
+PROBE
+    chmod +x "$init"
+    # (a kernel that panics dies of SIGABRT: the braces keep bash's "Aborted" off the output)
+    { timeout -k 5 120 taskset -c "$cpu" $2 mem=128M root=/dev/root rootfstype=hostfs rootflags=/ ro \
+        init="$init" con0=null,fd:1 con=null ssl=null quiet uml_dir="$work/uml" \
+        </dev/null >"$work/probe-$1.log" 2>&1; } 2>/dev/null
+    [ -f "$work/probe-$1.ok" ]
+}
+probe_reason() {
+    if grep -q "ptrace set fp regs failed" "$work/probe-$1.log"; then
+        echo "'ptrace set fp regs failed, errno = 14' on this CPU ($(grep -o -w -E 'avx512f|amx_tile' /proc/cpuinfo | sort -u | tr '\n' ' '| sed 's/ $//'))"
+    else
+        echo "no user space (console: $(grep -v '^$' "$work/probe-$1.log" | tail -n 3 | tr '\n' '|'))"
+    fi
+}
+cpu_id=$(grep -m1 '^flags' /proc/cpuinfo | md5sum | cut -c1-12)   # the verdict is per CPU kind
+
+# --- 1. Debian's own user-mode-linux --------------------------------------------------------
+# uml_bin and moddir are what the rest of the script boots; kind says which kernel it is.
+uml_bin='' moddir='' kind=''
+debian_uml() {
+    local ver verdict
+    ver=$(dpkg-query -W -f '${Version}' user-mode-linux 2>/dev/null)
+    [ -z "$ver" ] && ver=$(apt-cache policy user-mode-linux 2>/dev/null | sed -n 's/^ *Candidate: //p')
+    if [ -z "$ver" ] || [ "$ver" = "(none)" ]; then
+        is_root || return 1
+        apt-get update </dev/null >>"$aptlog" 2>&1
+        ver=$(apt-cache policy user-mode-linux 2>/dev/null | sed -n 's/^ *Candidate: //p')
+        { [ -z "$ver" ] || [ "$ver" = "(none)" ]; } && { say "this release has no user-mode-linux package"; return 1; }
+    fi
+    verdict=$cache/verdict-debian-$ver-$cpu_id
+    if [ -f "$verdict" ] && [ "$(cat "$verdict")" != boots ]; then
+        say "Debian's user-mode-linux $ver does not boot on this CPU (tried before: $(cat "$verdict"))"
+        return 1
+    fi
+    if [ "$(dpkg-query -W -f '${Status}' user-mode-linux 2>/dev/null)" != "install ok installed" ]; then
+        is_root || return 1
+        apt_install user-mode-linux || fail "apt-get install user-mode-linux failed (log: $aptlog)"
+    fi
+    command -v linux.uml >/dev/null 2>&1 || fail "user-mode-linux is installed but has no linux.uml"
+    if [ ! -f "$verdict" ]; then
+        if probe debian linux.uml; then echo boots >"$verdict"; else
+            probe_reason debian >"$verdict"
+            say "Debian's user-mode-linux $ver does not boot here: $(cat "$verdict")"
+            return 1
+        fi
+    fi
+    uml_bin=$(command -v linux.uml)
+    moddir=/usr/lib/uml/modules/$("$uml_bin" --version)
+    kind="Debian's user-mode-linux $ver"
+}
+
+# --- 2. sid's user-mode-linux, local in the cache -------------------------------------------
+# A private apt configuration: sid from the same archive as the host's own sources, with the
+# state, cache and sources under $cache/apt, so /etc/apt and the host's packages stay as they
+# are. Only the host's proxy and date-check settings are carried over.
+sid_apt() {
+    local a=$cache/apt mirror keyring=
+    mkdir -p "$a/state/lists/partial" "$a/cache/archives/partial" "$a/empty"
+    : >"$a/state/status"           # nothing installed in this view: download resolves from scratch
+    mirror=$(apt-get indextargets --format '$(REPO_URI)' 'Identifier: Packages' 'Origin: Debian' 'Label: Debian' 2>/dev/null | head -n 1)
+    mirror=${mirror:-http://deb.debian.org/debian/}
+    [ -f /usr/share/keyrings/debian-archive-keyring.gpg ] && keyring="[signed-by=/usr/share/keyrings/debian-archive-keyring.gpg] "
+    echo "deb ${keyring}${mirror} sid main" >"$a/sources.list"
+    {
+        echo "Dir::State \"$a/state\"; Dir::State::status \"$a/state/status\"; Dir::Cache \"$a/cache\";"
+        echo "Dir::Etc::main \"$a/empty/apt.conf\"; Dir::Etc::parts \"$a/empty\";"
+        echo "Dir::Etc::sourcelist \"$a/sources.list\"; Dir::Etc::sourceparts \"$a/empty\";"
+        echo "Dir::Etc::preferences \"$a/empty/preferences\"; Dir::Etc::preferencesparts \"$a/empty\";"
+        echo "Acquire::Languages \"none\";"
+        is_root && echo "APT::Sandbox::User \"root\";"   # _apt may not write into $cache
+        apt-config dump 2>/dev/null | grep -E '^Acquire::([^ ]*::)?([Pp]roxy|Check-Valid-Until|Check-Date) '
+    } >"$a/apt.conf"
+    echo "$a/apt.conf"
+}
+sid_build() {                    # unpack sid's newest user-mode-linux into $cache/<version>
+    local conf ver libc_need libc_host tmp dest ld kver
+    conf=$(sid_apt)
+    say "looking up sid's user-mode-linux (log: $aptlog)"
+    APT_CONFIG=$conf apt-get update </dev/null >>"$aptlog" 2>&1 || { say "apt-get update for sid failed"; return 1; }
+    ver=$(APT_CONFIG=$conf apt-cache show --no-all-versions user-mode-linux 2>/dev/null | sed -n 's/^Version: //p')
+    [ -n "$ver" ] || { say "sid has no user-mode-linux for $(dpkg --print-architecture)"; return 2; }
+    dest=$cache/$ver
+    if [ -f "$dest/ready" ]; then touch "$dest/ready"; ln -sfn "$ver" "$cache/current"; return 0; fi
+    libc_need=$(APT_CONFIG=$conf apt-cache show --no-all-versions user-mode-linux | sed -n 's/^Depends:.*libc6 (>= \([^)]*\)).*/\1/p')
+    libc_host=$(dpkg-query -W -f '${Version}' libc6 2>/dev/null)
+    tmp=$(mktemp -d "$cache/new.XXXXXX") && chmod 755 "$tmp"
+    local pkgs=(user-mode-linux)
+    # the host's glibc is too old for sid's linux.uml: bring sid's libc6 along, for it alone
+    dpkg --compare-versions "${libc_host:-0}" ge "${libc_need:-0}" || pkgs+=(libc6)
+    say "downloading sid's ${pkgs[*]} (user-mode-linux $ver; it needs libc6 >= ${libc_need:-?}, the host has ${libc_host:-none})"
+    (cd "$tmp" && APT_CONFIG=$conf apt-get download "${pkgs[@]}") </dev/null >>"$aptlog" 2>&1 || { say "apt-get download failed"; rm -rf "$tmp"; return 1; }
+    for deb in "$tmp"/*.deb; do dpkg-deb -x "$deb" "$tmp/root" || { rm -rf "$tmp"; return 1; }; done
+    rm -f "$tmp"/*.deb
+    cp "$tmp/root/usr/bin/linux.uml" "$tmp/linux.uml"
+    if [ "${#pkgs[@]}" -gt 1 ]; then
+        need patchelf patchelf || { say "patchelf is missing and cannot be installed (not root)"; rm -rf "$tmp"; return 2; }
+        ld=$(find "$tmp/root" -name 'ld-linux*.so.*' -type f | head -n 1)
+        [ -n "$ld" ] || { say "sid's libc6 has no dynamic loader"; rm -rf "$tmp"; return 1; }
+        # paths as they will be after the rename below
+        patchelf --set-interpreter "$dest/${ld#"$tmp/"}" --set-rpath "$dest/$(dirname "${ld#"$tmp/"}")" "$tmp/linux.uml" ||
+            { rm -rf "$tmp"; return 1; }
+    fi
+    rm -rf "$dest" && mv "$tmp" "$dest"
+    kver=$("$dest/linux.uml" --version 2>>"$aptlog") || { say "sid's linux.uml does not start on the host"; return 1; }
+    [ -f "$dest/root/usr/lib/uml/modules/$kver/kernel/drivers/net/can/vcan.ko" ] ||
+        { say "sid's user-mode-linux $ver has no vcan.ko for kernel $kver"; return 1; }
+    if ! probe sid "$dest/linux.uml"; then say "sid's user-mode-linux $ver does not boot here either: $(probe_reason sid)"; return 1; fi
+    touch "$dest/ready"
+    ln -sfn "$ver" "$cache/current"
+    for old in "$cache"/*; do           # keep only the kernel in use (current is a symlink)
+        if [ -d "$old" ] && [ ! -L "$old" ] && [ -f "$old/ready" ] && [ "$old" != "$dest" ]; then rm -rf "$old"; fi
+    done
+    return 0
+}
+sid_uml() {
+    local cur=$cache/current rc
+    if [ ! -f "$cur/ready" ] || [ "${UML_REFRESH:-0}" = 1 ] || [ -n "$(find "$cur/ready" -mtime +30 2>/dev/null)" ]; then
+        sid_build; rc=$?
+        rm -rf "$cache/apt/state/lists" "$cache/apt/cache"   # ~160 MB of indexes; a refresh fetches them anew
+        if [ "$rc" != 0 ]; then
+            if [ -f "$cur/ready" ]; then say "keeping the cached $(readlink "$cur") (refresh failed, log: $aptlog)"
+            elif [ "$rc" = 2 ]; then return 2
+            else fail "could not make sid's user-mode-linux local in $cache (log: $aptlog)"; fi
+        fi
+    fi
+    uml_bin=$cur/linux.uml
+    moddir=$cur/root/usr/lib/uml/modules/$("$uml_bin" --version)
+    kind="sid's user-mode-linux $(readlink "$cur") (cached in $cache)"
+}
+
+if [ -n "${UML_CMD:-}" ]; then
+    uml_bin=$UML_CMD moddir=${UML_MODULES:?UML_CMD needs UML_MODULES, the modules folder of that kernel} kind="UML_CMD"
+elif ! debian_uml; then
+    sid_uml
+    case $? in
+        0) ;;
+        2) skip "no User-Mode Linux kernel can be installed here: Debian's does not boot on this CPU or is missing, and sid's cannot be made local (log: $aptlog)" ;;
+        *) fail "sid's user-mode-linux (log: $aptlog)" ;;
+    esac
+fi
+moddir=$(readlink -f "$moddir")    # the guest sees no symlink (current) that lives under /tmp
+[ -d "$moddir/kernel" ] || fail "no modules folder $moddir/kernel for that kernel"
+flock -u 9
+t_kernel=$(now)
+
+# --- the guest ------------------------------------------------------------------------------
 if [ $# -eq 0 ]; then
-    set -- -m pytest -m vcan -p no:cacheprovider -q -rs tests/vcan
+    set -- -m pytest -m vcan -p no:cacheprovider -q -rsP tests/vcan  # -rP: the passes print their numbers too
+    # pyproject's addopts measure coverage, subprocesses included: tracing the service and the
+    # rig would cost the real-time loop its timing, and .coverage cannot be written to the
+    # read-only checkout. CI reports coverage from the host's run.
+    "$python" -c "import pytest_cov" 2>/dev/null && set -- "$@" --no-cov
 fi
+# The guest has one CPU (HZ=100) for rig, service and kernel. Under SCHED_FIFO (inherited
+# by the service the tests start) the closed-loop tests' misses fell from 3-53 of 151 to
+# 0-2 here; UML_RT_PRIO=0 turns it off.
+rt=
+[ "$rt_prio" != 0 ] && rt="chrt -f $rt_prio"
 {
-    echo "cd '$root'"
-    printf "'%s'" "$python"
-    for a in "$@"; do printf " '%s'" "$a"; done
+    echo "cd '$root' || exit 2"
+    # (coverage from a command given here goes to the guest's /tmp, not the read-only checkout)
+    printf "export HOME=/tmp COVERAGE_FILE=/tmp/.coverage CI='%s'\n" "${CI:-}"
+    printf "%s '%s'" "$rt" "$python"
+    for a in "$@"; do printf " '%s'" "$(printf %s "$a" | sed "s/'/'\\\\''/g")"; done
     echo " > '$work/guest.log' 2>&1"
     echo "echo \$? > '$work/status'"
 } > "$work/cmd.sh"
 
+# A tmpfs goes over the guest's /tmp (the host's root is read-only there), which would hide
+# anything the guest needs from the host's /tmp: mount those back from the host.
+expose=
+for p in "$work" "$root" "$(dirname "$moddir")" "$(dirname "$python")" "$(dirname "$(readlink -f "$python")")"; do
+    case $(readlink -f "$p") in /tmp|/tmp/*) expose="$expose '$(readlink -f "$p")'" ;; esac
+done
+# The checkout is read-only in the guest, except the benchmarks' output folder (gitignored).
+mkdir -p "$root/bench/results" && expose="$expose '$root/bench/results'"
+# UML 6.13+ can run guest processes under seccomp instead of ptrace: fewer host context
+# switches per guest system call. Together with SCHED_FIFO it took the tests' rig lateness
+# p50 from ~200 to ~130 us here; 'auto' falls back to ptrace where the host lacks seccomp.
+# (It trusts guest user space, which here is this checkout's own tests.)
+uml_opts=
+"$uml_bin" --help 2>/dev/null | grep -q '^seccomp=' && uml_opts="seccomp=${UML_SECCOMP:-auto}"
+
 cat > "$work/init.sh" <<INIT
 #!/bin/sh
-# PID 1 of the guest
+# PID 1 of the guest. Its stdout is the UML console ($work/console.log).
 export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 mount -t proc proc /proc
 mount -t sysfs sys /sys
-mount -t tmpfs tmpfs /dev/shm
+mount -t tmpfs tmpfs /dev/shm    # python-can and multiprocessing want it
 mount -t tmpfs tmpfs /tmp
-mkdir -p '$work'
-mount -t hostfs -o '$work' hostfs '$work'
+for p in $expose; do mkdir -p "\$p" && mount -t hostfs -o "\$p" hostfs "\$p"; done
+date +%s.%N > '$work/t_init'
+echo '$(hostname 2>/dev/null || echo host)-uml' > /proc/sys/kernel/hostname
+setup=$work/guest-setup.log
 for m in net/can/can.ko net/can/can-raw.ko drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko; do
-    insmod '$moddir'/kernel/\$m >> '$work/guest-setup.log' 2>&1
+    insmod '$moddir'/kernel/\$m >> "\$setup" 2>&1
 done
-ip link set up lo
-ip link add dev vcan0 type vcan && ip link set up vcan0 >> '$work/guest-setup.log' 2>&1
-HOME=/tmp CI=\${CI:-} sh '$work/cmd.sh'
+ip link set up lo >> "\$setup" 2>&1
+ip link add dev vcan0 type vcan >> "\$setup" 2>&1 && ip link set up vcan0 >> "\$setup" 2>&1
+date +%s.%N > '$work/t_ready'
+if [ -e /sys/class/net/vcan0 ]; then
+    sh '$work/cmd.sh'
+else
+    echo "vcan0 could not be made in the guest" >> "\$setup"
+    echo 3 > '$work/status'
+fi
+date +%s.%N > '$work/t_done'
 cat '$work/status' > /proc/exitcode
 sync
+# power-off is asynchronous, and PID 1 exiting first panics the guest (exit 134)
 echo o > /proc/sysrq-trigger
 sleep 30
 INIT
 chmod +x "$work/init.sh"
 
-echo "vcan: booting User-Mode Linux ($(basename "$moddir")), work folder $work"
-timeout 900 $uml_cmd mem=1536M root=/dev/root rootfstype=hostfs rootflags=/ ro init="$work/init.sh" \
-    con0=null,fd:1 con=null ssl=null quiet uml_dir="$work/uml" < /dev/null > "$work/console.log" 2>&1
+say "booting $kind, kernel $(basename "$moddir"), on host CPU $cpu${uml_opts:+, $uml_opts}${rt:+, command under $rt}; work folder $work"
+t_boot=$(now)
+{ timeout -k 10 900 taskset -c "$cpu" $uml_bin mem=1536M root=/dev/root rootfstype=hostfs rootflags=/ ro \
+    init="$work/init.sh" con0=null,fd:1 con=null ssl=null quiet uml_dir="$work/uml" $uml_opts ${UML_OPTS:-} \
+    < /dev/null > "$work/console.log" 2>&1; } 2>/dev/null
 rc=$?
+t_end=$(now)
 [ -f "$work/guest-setup.log" ] && grep -v "^$" "$work/guest-setup.log"
-if [ -f "$work/guest.log" ]; then cat "$work/guest.log"; fi
+[ -f "$work/guest.log" ] && cat "$work/guest.log"
+if [ -f "$work/t_ready" ] && [ -f "$work/t_done" ]; then
+    say "timings: install/cache $(dt "$t_start" "$t_kernel"), boot $(dt "$t_boot" "$(cat "$work/t_ready")")" \
+        "(kernel $(dt "$t_boot" "$(cat "$work/t_init")"), modules + vcan0 $(dt "$(cat "$work/t_init")" "$(cat "$work/t_ready")"))," \
+        "command $(dt "$(cat "$work/t_ready")" "$(cat "$work/t_done")"), power-off $(dt "$(cat "$work/t_done")" "$t_end")," \
+        "total $(dt "$t_start" "$t_end")"
+else
+    say "timings: install/cache $(dt "$t_start" "$t_kernel"), guest $(dt "$t_boot" "$t_end")"
+fi
 if [ ! -f "$work/status" ]; then
-    if grep -q "ptrace set fp regs failed" "$work/console.log"; then
-        echo "vcan: SKIPPED: this UML kernel cannot run user space on this CPU ($(grep -o -w -E 'avx512f|amx_tile' /proc/cpuinfo | sort -u | tr '\n' ' ')): 'userspace - ptrace set fp regs failed, errno = 14', then 'Attempted to kill init'; no vcan test ran"
-        exit 0
-    fi
-    echo "vcan: the guest did not run the command (exit $rc); console:"; tail -n 30 "$work/console.log"
+    say "the guest did not run the command (linux.uml exit $rc); console:"; tail -n 30 "$work/console.log"
     exit 1
 fi
-echo "vcan: guest exit status $(cat "$work/status") (linux.uml exit $rc)"
-exit "$(cat "$work/status")"
+status=$(cat "$work/status")
+say "guest exit status $status (linux.uml exit $rc)"
+exit "$status"

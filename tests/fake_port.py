@@ -1,0 +1,29 @@
+"""A bus port in memory, for running the daemon in-process: frames handed to it are kept,
+frames queued on it are received in order."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from ptdamp.drivers.frame import Frame
+
+
+class FakePort:
+    def __init__(self):
+        self.sent: list[Frame] = []
+        self.queued: list[Frame] = []
+        self.up = True
+        self.last_send_at = 0.0
+        self.stats = SimpleNamespace(send_errors=0, received=0, sent=0, receive_errors=0, reopens=0)
+
+    def send(self, frame: Frame) -> bool:
+        self.sent.append(frame)
+        return True
+
+    def recv(self, timeout):
+        return self.queued.pop(0) if self.queued else None
+
+    def open(self):
+        return True
+
+    def close(self):
+        pass

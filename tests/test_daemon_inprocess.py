@@ -1,0 +1,38 @@
+"""The daemon in-process, on a fake port: what it puts into ControllerStatus, frame by frame."""
+from dataclasses import replace
+
+from ptdamp.drivers.codec import RIG_TX, Codec, StatusOut
+from ptdamp.service import checks
+from ptdamp.service.control.safety import Fault
+from ptdamp.service.daemon import Daemon
+from tests.fake_port import FakePort
+
+
+def _status(daemon: Daemon, port: FakePort, t: float) -> StatusOut:
+    listener = Codec(consume=("ControllerStatus",), produce=())
+    port.sent.clear()
+    daemon.tick(t)
+    return next(s for s in map(listener.decode, port.sent) if isinstance(s, StatusOut))
+
+
+def test_status_carries_the_clamp_and_slew_bits_of_the_commands_since_the_last_status(tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text("[limits]\nu_min = -1.0\nu_max = 1.0\n")  # the -3 N demand is always clamped
+    port = FakePort()
+    daemon = Daemon(checks.check(str(path)), port)
+    rig = Codec(produce=RIG_TX, consume=())
+    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
+    t = 100.0
+    for k in range(40):  # 40 ms of encoder and demand, then the tick
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+        if k % 10 == 0:
+            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
+    daemon.learn()
+    assert not Fault(_status(daemon, port, t + 0.040).faults) & (Fault.CLAMPED | Fault.SLEW_LIMITED)
+    for n in range(3):  # three updates whose commands the clamp holds back
+        daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
+                                              "Event": n}, t + 0.041 + 0.001 * n))
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02 + 0.001 * n}, t + 0.041 + 0.001 * n))
+    daemon.learn()
+    assert Fault(_status(daemon, port, t + 0.050).faults) & Fault.CLAMPED
+    assert not Fault(_status(daemon, port, t + 0.051).faults) & Fault.CLAMPED  # since the last status only
