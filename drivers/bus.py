@@ -175,10 +175,13 @@ class BusPort:
                 return None
             if msg is None:
                 return None
-            if self.echo and not msg.is_rx:  # the kernel's echo of a frame we sent: its record
+            own = msg.arbitration_id in self._own_ids
+            if own and self.echo:  # the kernel's echo of a frame we sent: its record
+                # (python-can's is_rx cannot tell: every frame made on this host, a peer's too,
+                # comes with MSG_DONTROUTE; on a CAN bus each ID has one sender, so the ID does)
                 self.recorder.write(Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id),
                                     rx=False)
-            elif not (msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id in self._own_ids):
+            elif not (own or msg.is_error_frame or msg.is_remote_frame):
                 break
         self.stats.received += 1
         frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)

@@ -29,16 +29,49 @@ def test_kernel_receive_timestamps_are_on_the_wall_clock():
 
 @pytest.mark.parametrize("plant", ["nominal", "all_three"])
 def test_service_and_rig_on_vcan0(tmp_path, plant):
+    """Two runs, compared in sum with the offline runs at the same tick phases, as
+    tests/test_e2e.py does on udp_multicast. In the guest (one CPU, HZ=100, rig, service and
+    kernel sharing it) a single six_rule run scattered -2.8 % to +12.5 % around offline over 10
+    runs (mean +5 %: late latches, the service answering after the 2 ms latch delay), so one run
+    put the 10 % line about one sigma out; the sum of two halves the variance, not the limit."""
     from ptdamp.service.config import Config
     from ptdamp.sim import demo
 
     cfg = Config()
-    rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / "run.blf", tmp_path,
-                            interface="socketcan", channel="vcan0")
-    offline = demo.offline(cfg, "six_rule", plant, rep.controller_tick_phase)
-    print(f"vcan0 {plant}: {rep.line()}; round trip {rep.answer_rtt_us}; offline {offline:.4f}")
-    assert rep.updates + rep.missed >= 150
-    # one guest CPU runs rig, service and kernel: a late answer may miss now and then
-    assert rep.missed <= 2, rep.line()
-    assert sum(rep.rejected.values()) == 0
-    assert abs(rep.e2 - offline) <= 0.10 * offline, (rep.e2, offline, rep.line())
+    pairs = []
+    for k in range(2):
+        rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{k}.blf", tmp_path,
+                                interface="socketcan", channel="vcan0")
+        offline = demo.offline(cfg, "six_rule", plant, rep.controller_tick_phase)
+        print(f"vcan0 {plant}: {rep.line()}; round trip {rep.answer_rtt_us}; offline {offline:.4f}")
+        assert rep.updates + rep.missed >= 150
+        # one guest CPU runs rig, service and kernel: a late answer may miss now and then
+        assert rep.missed <= 2, rep.line()
+        assert sum(rep.rejected.values()) == 0
+        pairs.append((rep.e2, offline))
+    bus, off = sum(b for b, _ in pairs), sum(o for _, o in pairs)
+    assert abs(bus - off) <= 0.10 * off, pairs
+
+
+def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tmp_path):
+    """On SocketCAN a recorded sent frame carries the kernel's timestamp of its echo: the rig's
+    and the service's logs hold every frame each sent, no command before its trigger, and
+    `ptdamp report` on the rig's log counts the misses the rig counted."""
+    from ptdamp.drivers.record import read_log
+    from ptdamp.service.config import Config
+    from ptdamp.sim import demo, report
+    from tests.test_e2e import _commands_before_their_trigger
+
+    cfg = Config()
+    rig_log, service_log = tmp_path / "rig.blf", tmp_path / "service.blf"
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, interface="socketcan",
+                            channel="vcan0", service_record=service_log)
+    from_rig, from_service = report.read(str(rig_log)), report.read(str(service_log))
+    assert len(from_rig.missed) == rep.missed, rep.line()
+    for log in (from_rig, from_service):
+        assert _commands_before_their_trigger(log) == []
+    # what each side sent is in its own log, from the echo: every trigger, every command
+    assert len(from_rig.triggers) == len(from_service.triggers) >= 150
+    assert len([c for c in from_service.commands if c[2] != 0]) == len(from_service.triggers)
+    stamps = [f.timestamp for f in read_log(str(service_log))]
+    assert stamps == sorted(stamps)  # one clock, the kernel's, for both directions
