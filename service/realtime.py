@@ -5,6 +5,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from contextlib import contextmanager
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
@@ -45,3 +46,19 @@ def freeze_gc() -> str:
     gc.collect()
     gc.freeze()
     return f"gc frozen ({gc.get_freeze_count()} objects)"
+
+
+@contextmanager
+def fifo(priority: int):
+    """SCHED_FIFO at `priority` for the calling thread while the block runs, then the policy it
+    had; yields a line saying whether it was granted (where it is not, the block runs anyway)."""
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        yield f"SCHED_FIFO priority {priority}: not granted ({exc})"
+        return
+    try:
+        yield f"SCHED_FIFO priority {priority}: ok"
+    finally:
+        os.sched_setscheduler(0, before[0], before[1])

@@ -10,11 +10,19 @@ from dataclasses import replace
 from pathlib import Path
 
 from ptdamp.drivers.bus import BusPort
+from ptdamp.service import realtime
 from ptdamp.service.config import Config
 
 from . import study
 from .rig import RigReport, VirtualRig
 from .service_process import ServiceProcess
+
+
+# The rig stands in for hardware, which keeps real time: where the platform allows it, it runs
+# under SCHED_FIFO, above any service priority a rig PC would give (configs/rig.toml [service]).
+# Without it, a busy 2-core VM flagged most rig runs SPOILED, and a result from a run the rig
+# could not time is not a result about the controller.
+RIG_PRIORITY = 50
 
 
 def free_udp_port() -> int:
@@ -38,7 +46,9 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
-        report = VirtualRig.for_scenario(cfg, bus, plant_name).run()
+        with realtime.fifo(RIG_PRIORITY) as priority:
+            report = VirtualRig.for_scenario(cfg, bus, plant_name).run()
+        report.priority = priority
         bus.close()
     finally:
         service.stop()

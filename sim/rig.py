@@ -49,6 +49,7 @@ class RigReport:
     answer_rtt_us: dict = field(default_factory=dict)  # trigger sent -> its command received
     missed_at_window: dict = field(default_factory=dict)  # latch window (ms) -> updates it would miss
     spoiled: bool = False  # the rig ran more than SPOILED_US late too often for the result to hold
+    priority: str = ""  # the scheduling the rig ran under, as granted or not
 
     def line(self) -> str:
         lat = self.lateness_us

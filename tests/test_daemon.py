@@ -11,6 +11,10 @@ from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.sdc import H2Weights, NoiseModel, design
 from tests.rig_peer import RigPeer, ServiceProcess, free_udp_port
 
+# the rig (or the peer) runs in this process in real time: a coverage tracer would slow it
+# until the rig flags its runs spoiled (pyproject.toml)
+pytestmark = pytest.mark.realtime
+
 CONFIG = """
 [bus]
 interface = "udp_multicast"

@@ -7,6 +7,10 @@ import pytest
 from ptdamp.service.config import Config
 from ptdamp.sim import demo
 
+# the rig (or the peer) runs in this process in real time: a coverage tracer would slow it
+# until the rig flags its runs spoiled (pyproject.toml)
+pytestmark = pytest.mark.realtime
+
 
 def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = ""):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
@@ -73,12 +77,13 @@ def _commands_before_their_trigger(log) -> list:
     return bad
 
 
-@pytest.mark.parametrize("strategy, window", [("timing_aware", None), ("six_rule", None), ("six_rule", 0.0006)])
+@pytest.mark.parametrize("strategy, window", [("timing_aware", None), ("six_rule", None), ("six_rule", 0.0003)])
 def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_trigger(tmp_path, strategy, window):
     """The rig judges a latch window by the stamps a log holds (the command's receive stamp
     against the trigger's send stamp), so `ptdamp report` on its log counts the same misses.
-    The default 5 ms window is rarely missed here; a 0.6 ms one, about the median round trip on
-    udp_multicast (README), misses many, so the counts are compared where they are not both 0.
+    The default 5 ms window is rarely missed here; a 0.3 ms one, about the median round trip on
+    udp_multicast with the rig at real-time priority (p50 270-310 us measured), misses about half
+    the updates, so the counts are also compared where they are not both 0.
     Both logs, the rig's and the service's own, are causal: a sent frame is stamped before it
     went out, a received one by the kernel when it came in."""
     from dataclasses import replace
