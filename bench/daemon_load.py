@@ -60,9 +60,9 @@ def main() -> None:
     orig_send = peer.send
 
     def send_and_stamp(name, signals, corrupt=None):
-        if name == "CrankTrigger":
-            peer._trigger_sent = time.time()
         orig_send(name, signals, corrupt)
+        if name == "CrankTrigger":
+            peer._trigger_sent = peer.bus.last_send_at  # the instant before it went out
     peer.send = send_and_stamp
     while len(peer.heard.commands) - heard0 < args.triggers:
         n = len(peer.heard.commands)

@@ -66,9 +66,13 @@ class BusSpec:
 class ServiceSpec:
     log_level: str = "INFO"
     status_every: int = 1  # periods between ControllerStatus frames
-    realtime_priority: int = 0  # SCHED_FIFO priority; 0: do not ask
+    # A rig PC gives its controller real time (docs/operation.md, "Real-time settings"): in issue
+    # 10's load test on a 2-core VM the service at its default priority missed 78 of 151 updates,
+    # at SCHED_FIFO 40 it missed 3. Each habit is reported at start as granted or not; where it is
+    # refused the service runs anyway.
+    realtime_priority: int = 40  # SCHED_FIFO priority; 0: do not ask
     cpu: int = -1  # CPU to pin the loop to; -1: do not pin
-    lock_memory: bool = False
+    lock_memory: bool = True
     freeze_gc: bool = True
 
 

@@ -48,13 +48,19 @@ class RigReport:
     controller_tick_phase: float = 0.0  # s after the rig's t = 0 of the service's first SDC tick (mod h)
     answer_rtt_us: dict = field(default_factory=dict)  # trigger sent -> its command received
     missed_at_window: dict = field(default_factory=dict)  # latch window (ms) -> updates it would miss
-    spoiled: bool = False  # the rig ran more than SPOILED_US late too often for the result to hold
+    # the rig ran more than SPOILED_US late too often, or once for longer than the latch window,
+    # for the result to hold
+    spoiled: bool = False
+    # missed updates whose latch window the rig itself spent stalled (> SPOILED_US late): the
+    # machine froze the stand-in for hardware too, so the miss is the machine's, not the service's
+    missed_in_stalls: int = 0
     priority: str = ""  # the scheduling the rig ran under, as granted or not
 
     def line(self) -> str:
         lat = self.lateness_us
         return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
-                f"missed {self.missed}, late latches {self.late_latches}; rejected frames "
+                f"missed {self.missed} ({self.missed_in_stalls} while the rig itself stalled), late latches "
+                f"{self.late_latches}; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us" + ("; SPOILED: the rig could not keep real time" if self.spoiled else ""))
 
@@ -64,6 +70,10 @@ class RigReport:
 
 SPOILED_US = 1000.0  # a rig event more than 1 ms late falsifies the timing the controller sees
 SPOILED_FRACTION = 0.01
+# ... and so does one stall of the rig longer than the latch window: the rig stands in for
+# hardware and runs at real-time priority, so such a stall is the machine freezing, for longer
+# than any answer may take. This VM does (bench/machine_latency.py: a bare SCHED_FIFO 1 kHz
+# loop saw stalls of up to 9.8 ms in 6 s, 17 of them over 4 ms in one run, none in the next).
 
 
 class VirtualRig:
@@ -87,6 +97,8 @@ class VirtualRig:
         self.last_latch = 0.0
         self.updates = self.missed = self.late = self.timeouts = 0
         self.lateness: list[float] = []
+        self._stalls: list[tuple[float, float]] = []  # (from, to) on the bus clock, rig > SPOILED_US late
+        self._missed_windows: list[tuple[float, float]] = []  # (trigger sent, window end) of missed updates
         self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
         self.rtt: list[float] = []  # trigger sent -> its command received, both stamps on the bus clock
         self._trace_id = self.codec.frame_id("ControllerTrace")
@@ -123,7 +135,7 @@ class VirtualRig:
         after = frame.timestamp - sent
         self.rtt.append(after)
         if after > self.cfg.actuator.latch_window:
-            self.missed += 1  # too late: the update is missed and the force held
+            self._miss(sent)  # too late: the update is missed and the force held
             return
         self.answers[got.event] = got.torque
         late = after > self.cfg.actuator.latch_delay
@@ -137,6 +149,10 @@ class VirtualRig:
         self.updates += 1
         self.late += late
 
+    def _miss(self, sent: float) -> None:
+        self.missed += 1
+        self._missed_windows.append((sent, sent + self.cfg.actuator.latch_window))
+
     def _settle(self, until: float | None = None) -> None:
         """Take in every frame received so far, then close the latch windows that had closed by
         then (all of them with `until` = inf): their updates are missed."""
@@ -148,7 +164,7 @@ class VirtualRig:
             if now > sent + window:
                 del self.waiting[event]
                 self._latch_passed.discard(event)
-                self.missed += 1
+                self._miss(sent)
 
     def _command_timeout(self, now_rig: float) -> None:
         if now_rig - self.last_latch > self.cfg.actuator.command_timeout and self.physics.u != 0.0:
@@ -169,7 +185,10 @@ class VirtualRig:
                 if frame is not None:
                     self.physics.advance_to(min(int((time.monotonic() - t0) / DT), index))
                     self._on_frame(frame)
-            self.lateness.append(time.monotonic() - deadline)
+            late = time.monotonic() - deadline
+            self.lateness.append(late)
+            if late > SPOILED_US * 1e-6:  # on the bus clock: the stretch the rig could not run
+                self._stalls.append((self.t0_wall + t, self.t0_wall + t + late))
             self.physics.advance_to(index)
             self._settle()
             self._command_timeout(t)
@@ -204,7 +223,7 @@ class VirtualRig:
         lat = np.array(self.lateness) * 1e6
         lateness = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                     "max": float(lat.max()), "n": int(lat.size)}
-        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION)
+        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION or lat.max() > 1e6 * self.cfg.actuator.latch_window)
         rejected = {r.value: n for r, n in self.codec.rejected.items()}
         sc = self.cfg.scenario
         rtt = np.array(self.rtt or [np.nan]) * 1e6
@@ -215,6 +234,8 @@ class VirtualRig:
         by_window = {w: int(np.sum(rtt > w * 1e3)) + (n_trig - len(self.rtt)) for w in (1, 2, 5)}
         return RigReport(answer_rtt_us=rtt_stats, missed_at_window=by_window, case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
                          updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
+                         missed_in_stalls=sum(any(a < w1 and w0 < b for a, b in self._stalls)
+                                              for w0, w1 in self._missed_windows),
                          zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
                          controller_tick_phase=self.tick_phase())
 

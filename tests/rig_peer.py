@@ -76,8 +76,8 @@ class RigPeer:
                     n += 1
                     bad = corrupt if corrupt_every and n % corrupt_every == 0 else None
                     self.send("BodyEncoder", {"Position": x_b}, corrupt=bad)
-                    if bad is None:
-                        self.good_encoder_times.append(time.time())
+                    if bad is None:  # its send stamp, taken just before it went out
+                        self.good_encoder_times.append(self.bus.last_send_at)
                 next_enc += 0.001
             if now >= next_dem:
                 self.send("DriverDemand", {"Force": force})
