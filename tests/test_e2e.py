@@ -36,10 +36,13 @@ def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_
     """timing_aware also proves the trigger's EngineSpeed and CrankAngle reach the controller
     over the bus as they do offline: without them its holds, and its result, would differ.
 
-    Two runs, compared in sum: one run's bus/offline difference scatters by about 4 % rms on the
+    Four runs, compared in sum: one run's bus/offline difference scatters by about 4 % rms on the
     all_three plant (8 runs: -6.8 % to +2.5 %; once +15 % in CI), from the bus's timing jitter
-    around triggers that fall near a tick, so a single run put the 10 % line ~2.5 sigma out."""
-    pairs = [run_pair(tmp_path, strategy, plant, tag=f"-{k}") for k in range(2)]
+    around triggers that fall near a tick. timing_aware sits higher on this VM: 9 runs of
+    `demo.run_over_bus` gave +0.0 % to +15.8 % (mean +6.5 %), the code before this
+    change alike (+6.8 % to +8.5 %), and a sum of two once came to +10.5 % in CI. The sum of four
+    cuts the relative spread of a sum of two by sqrt(2); the 10 % line stays."""
+    pairs = [run_pair(tmp_path, strategy, plant, tag=f"-{k}") for k in range(4)]
     for rep, _ in pairs:
         # No update missed by the service. This VM freezes whole for 4-9 ms now and then (the
         # rig, at SCHED_FIFO 50, saw 4.4-8.8 ms stalls in runs that were otherwise on time); an
