@@ -34,10 +34,16 @@ def test_service_and_rig_on_vcan0(tmp_path, plant):
     kernel sharing it) a single six_rule run scattered -2.8 % to +12.5 % around offline over 10
     runs (mean +5 %: late latches, the service answering after the 2 ms latch delay), so one run
     put the 10 % line about one sigma out; the sum of two halves the variance, not the limit."""
+    from dataclasses import replace
+
     from ptdamp.service.config import Config
     from ptdamp.sim import demo
 
+    # One guest CPU: the rig is no hardware there but shares it with the service, so both run at
+    # the rig's SCHED_FIFO priority (run.sh's chrt); with the service at its default 40 below
+    # the rig, one run missed 7 updates, at the same priority 0-2 (16 of 16 runs).
     cfg = Config()
+    cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
     pairs = []
     for k in range(2):
         rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{k}.blf", tmp_path,
