@@ -27,7 +27,8 @@ import time
 from dataclasses import dataclass
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import (DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
+from ptdamp.drivers.codec import (DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut,
+                                  TraceCommandsOut, TraceTickOut, TraceTimingOut,
                                   TraceWeightsOut, Trigger)
 from ptdamp.drivers.frame import Frame
 
@@ -174,9 +175,9 @@ class Daemon:
         return cmd
 
     def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
-        page = {0: lambda: TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), 1: lambda: TraceTimingOut(tr.t_star, tr.r),
-                2: lambda: TraceWeightsOut(tr.weights), 3: lambda: TraceTickOut(tr.t_k, tr.hold)}
-        self._outbox.extend(self.codec.pack(page[n]()) for n in pages)
+        page = (TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), TraceTimingOut(tr.t_star, tr.r), TraceWeightsOut(tr.weights),
+                TraceTickOut(tr.t_k, tr.hold))
+        self._outbox.extend(self.codec.pack(page[n]) for n in pages)
 
     def learn(self) -> None:
         """The slow part, when nothing waits to be answered: the filter steps, then the trace."""

@@ -223,7 +223,8 @@ class VirtualRig:
         lat = np.array(self.lateness) * 1e6
         lateness = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                     "max": float(lat.max()), "n": int(lat.size)}
-        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION or lat.max() > 1e6 * self.cfg.actuator.latch_window)
+        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION
+                       or lat.max() > 1e6 * self.cfg.actuator.latch_window)
         rejected = {r.value: n for r, n in self.codec.rejected.items()}
         sc = self.cfg.scenario
         rtt = np.array(self.rtt or [np.nan]) * 1e6

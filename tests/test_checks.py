@@ -34,6 +34,7 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
                          ' SG_ FL : 0|16@1+ (0.01,0) [0|250] "km/h" ECU\n')
     e2e = _dbc(tmp, "e2e", ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" Controller',
                ' SG_ Counter : 12|4@1+ (1,0) [0|15] "" Controller')
+    short = _dbc(tmp, "short", "BO_ 272 BodyEncoder: 8 Rig", "BO_ 272 BodyEncoder: 6 Rig")
     rows = {
         "no_such_dbc": ('[bus]\ndbc = "/nonexistent.dbc"\n', "[bus] dbc = '/nonexistent.dbc': no such file"),
         "renamed_message": (f'[bus]\ndbc = "{_dbc(tmp, "renamed", "BO_ 320 TorqueCommand", "BO_ 320 TorqueCmd")}"\n',
@@ -44,7 +45,7 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
                            "CrankTrigger: no signal EngineSpeed"),
         "missing_trace_page": (f'[bus]\ndbc = "{_dbc(tmp, "nopage", " SG_ Hold m3 ", " SG_ Hold m7 ")}"\n',
                                "ControllerTrace page 3: no signal Hold"),
-        "short_frame": (f'[bus]\ndbc = "{_dbc(tmp, "short", "BO_ 272 BodyEncoder: 8 Rig", "BO_ 272 BodyEncoder: 6 Rig")}"\n',
+        "short_frame": (f'[bus]\ndbc = "{short}"\n',
                         "BodyEncoder: must be a classic CAN frame of 8 bytes"),
         "e2e_counter_moved": (f'[bus]\ndbc = "{e2e}"\n', "E2E profile 2 needs signal Counter at bit 8"),
         "limits_beyond_dbc": ("[limits]\nu_max = 100.0\n",
