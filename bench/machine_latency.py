@@ -3,8 +3,12 @@ rig's real-time priority where allowed. Its stalls are the floor under every rea
 of the rig and the service; a run with a stall longer than the latch window is one the rig
 flags as spoiled (sim/rig.py).
 
-    python bench/machine_latency.py [--runs 3] [--seconds 6] [--priority 50]
+    python bench/machine_latency.py [--runs 3] [--seconds 6] [--priority 50] [--cpu N]
+
+With --cpu it runs pinned to that CPU and writes machine_latency.cpuN.json: started on each CPU at
+once, it shows whether the host freezes the CPUs together or each on its own (sim/canary.py).
 """
+import os
 import argparse
 import sys
 import time
@@ -32,7 +36,10 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=6.0)
     ap.add_argument("--priority", type=int, default=50)
+    ap.add_argument("--cpu", type=int, default=-1, help="pin to this CPU; -1: do not pin")
     args = ap.parse_args()
+    if args.cpu >= 0:
+        os.sched_setaffinity(0, {args.cpu})
     runs = []
     with realtime.fifo(args.priority) as granted:
         for _ in range(args.runs):
@@ -43,7 +50,8 @@ def main() -> None:
             print(row, flush=True)
             runs.append(row)
     steal = int(Path("/proc/stat").read_text().split("\n")[0].split()[8])
-    write("machine_latency", {"priority": granted, "seconds_per_run": args.seconds, "lateness_us_per_run": runs,
+    write("machine_latency" + (f".cpu{args.cpu}" if args.cpu >= 0 else ""), {"priority": granted, "cpu": args.cpu,
+                              "seconds_per_run": args.seconds, "lateness_us_per_run": runs,
                               "cpu_steal_ticks_since_boot": steal})
 
 

@@ -4,8 +4,10 @@ the same case and seed, compared with the offline study's numbers for the same r
 """
 from __future__ import annotations
 
+import os
 import socket
 import tempfile
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -13,7 +15,7 @@ from ptdamp.drivers.bus import BusPort
 from ptdamp.service import realtime
 from ptdamp.service.config import Config
 
-from . import study
+from . import canary, study
 from .rig import RigReport, VirtualRig
 from .service_process import ServiceProcess
 
@@ -23,6 +25,18 @@ from .service_process import ServiceProcess
 # Without it, a busy 2-core VM flagged most rig runs SPOILED, and a result from a run the rig
 # could not time is not a result about the controller.
 RIG_PRIORITY = 50
+# the watch on the service's CPU (sim/canary.py): above the service, so its work cannot delay it
+WATCH_PRIORITY = 45
+
+
+def cpu_plan(service_cpu: int) -> tuple[int, set[int]] | None:
+    """(the service's CPU, the rig's CPUs) where there are two or more, so each can be watched
+    on its own; None on one CPU, where the rig's own stalls are the service's too."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    mine = service_cpu if service_cpu in cpus else cpus[-1]
+    return mine, set(cpus) - {mine}
 
 
 def free_udp_port() -> int:
@@ -39,15 +53,20 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
     is the rig's log of the bus, `service_record` the service's own."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=free_udp_port())
-    cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg)
+    plan = cpu_plan(cfg.service.cpu)
+    service_cfg = replace(cfg.service, cpu=plan[0]) if plan else cfg.service
+    cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg, service=service_cfg)
     service = ServiceProcess(workdir, cfg, name=strategy)
     try:
         service.wait_running()
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
-        with realtime.fifo(RIG_PRIORITY) as priority:
-            report = VirtualRig.for_scenario(cfg, bus, plant_name).run()
+        rig = VirtualRig.for_scenario(cfg, bus, plant_name)
+        with (canary.watching(plan[0], WATCH_PRIORITY) if plan else nullcontext()) as watch, \
+                (canary.pinned(plan[1]) if plan else nullcontext()), realtime.fifo(RIG_PRIORITY) as priority:
+            rig.run()
+        report = rig.report(watch)
         report.priority = priority
         bus.close()
     finally:

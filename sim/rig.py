@@ -28,6 +28,8 @@ from ptdamp.drivers.frame import Frame
 from ptdamp.service.config import Config
 from ptdamp.service.control.model import PlantParams
 
+from .canary import CpuWatch
+
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, crank_events, engine_speeds
 
@@ -51,18 +53,22 @@ class RigReport:
     # the rig ran more than SPOILED_US late too often, or once for longer than the latch window,
     # for the result to hold
     spoiled: bool = False
-    # missed updates whose latch window the rig itself spent stalled (> SPOILED_US late): the
-    # machine froze the stand-in for hardware too, so the miss is the machine's, not the service's
+    # missed updates whose latch window the rig itself, or the CPU the service ran on, spent
+    # stalled (> SPOILED_US late): the machine froze the stand-in for hardware or the service's
+    # CPU, so the miss is the machine's, not the service's
     missed_in_stalls: int = 0
     priority: str = ""  # the scheduling the rig ran under, as granted or not
+    # the largest lateness of the watch on the service's CPU (sim/canary.py); "" if not watched
+    service_cpu: str = ""
 
     def line(self) -> str:
         lat = self.lateness_us
         return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
-                f"missed {self.missed} ({self.missed_in_stalls} while the rig itself stalled), late latches "
+                f"missed {self.missed} ({self.missed_in_stalls} while the machine stalled), late latches "
                 f"{self.late_latches}; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
-                f"max {lat['max']:.0f} us" + ("; SPOILED: the rig could not keep real time" if self.spoiled else ""))
+                f"max {lat['max']:.0f} us" + (f"; service CPU {self.service_cpu}" if self.service_cpu else "")
+                + ("; SPOILED: the machine could not keep real time" if self.spoiled else ""))
 
     def json(self) -> str:
         return json.dumps(asdict(self), indent=1)
@@ -218,13 +224,18 @@ class VirtualRig:
         self._settle(until=float("inf"))
         return self.report()
 
-    def report(self) -> RigReport:
+    def report(self, service_cpu: CpuWatch | None = None) -> RigReport:
+        """With `service_cpu`, the watch kept on the service's CPU while the rig ran: its stalls
+        excuse the misses they overlap, as the rig's own do. They do not spoil the run: that CPU
+        runs only the service, so outside the windows they hit, the timing the controller sees
+        is the rig's."""
         e2, e2_late = self.physics.norms()
         lat = np.array(self.lateness) * 1e6
         lateness = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                     "max": float(lat.max()), "n": int(lat.size)}
-        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION
-                       or lat.max() > 1e6 * self.cfg.actuator.latch_window)
+        window = self.cfg.actuator.latch_window
+        stalls = self._stalls + (service_cpu.stalls if service_cpu else [])
+        spoiled = bool(np.mean(lat > SPOILED_US) > SPOILED_FRACTION or lat.max() > 1e6 * window)
         rejected = {r.value: n for r, n in self.codec.rejected.items()}
         sc = self.cfg.scenario
         rtt = np.array(self.rtt or [np.nan]) * 1e6
@@ -235,8 +246,10 @@ class VirtualRig:
         by_window = {w: int(np.sum(rtt > w * 1e3)) + (n_trig - len(self.rtt)) for w in (1, 2, 5)}
         return RigReport(answer_rtt_us=rtt_stats, missed_at_window=by_window, case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
                          updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
-                         missed_in_stalls=sum(any(a < w1 and w0 < b for a, b in self._stalls)
+                         missed_in_stalls=sum(any(a < w1 and w0 < b for a, b in stalls)
                                               for w0, w1 in self._missed_windows),
+                         service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
+                                      f"{service_cpu.priority}" if service_cpu else ""),
                          zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
                          controller_tick_phase=self.tick_phase())
 

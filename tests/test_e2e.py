@@ -44,10 +44,11 @@ def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_
     cuts the relative spread of a sum of two by sqrt(2); the 10 % line stays."""
     pairs = [run_pair(tmp_path, strategy, plant, tag=f"-{k}") for k in range(4)]
     for rep, _ in pairs:
-        # No update missed by the service. This VM freezes whole for 4-9 ms now and then (the
-        # rig, at SCHED_FIFO 50, saw 4.4-8.8 ms stalls in runs that were otherwise on time); an
-        # answer that misses its window while the rig itself was frozen in it is the machine's
-        # miss, as test_daemon.py excuses a fallback the peer's own stall caused.
+        # No update missed by the service. This VM freezes a CPU for 4-9 ms now and then (the
+        # rig, at SCHED_FIFO 50, saw 4.4-8.8 ms stalls in runs that were otherwise on time), each
+        # CPU on its own (sim/canary.py); an answer that misses its window while the rig, or the
+        # watch on the service's CPU, was frozen in it is the machine's miss, as test_daemon.py
+        # excuses a fallback the peer's own stall caused.
         assert rep.missed == rep.missed_in_stalls, rep.line()
         assert rep.updates >= 150 and rep.zero_force_timeouts == 0
         assert sum(rep.rejected.values()) == 0
