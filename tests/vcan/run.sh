@@ -76,8 +76,10 @@ need() {
 command -v apt-get >/dev/null 2>&1 && command -v dpkg >/dev/null 2>&1 ||
     skip "this is not a Debian system (no apt-get/dpkg): User-Mode Linux comes from Debian's user-mode-linux"
 # insmod (kmod) loads the CAN modules in the guest; iproute2's ip makes vcan0 (busybox's
-# cannot); taskset/timeout/flock (util-linux, coreutils) are essential packages.
-for pair in insmod:kmod ip:iproute2 taskset:util-linux flock:util-linux timeout:coreutils; do
+# cannot); can-utils (candump, cangen, cansend) is the observer and the garbage source the
+# tests did not write; taskset/timeout/flock (util-linux, coreutils) are essential packages.
+# The guest runs the host's root, so what is installed here is there.
+for pair in insmod:kmod ip:iproute2 candump:can-utils taskset:util-linux flock:util-linux timeout:coreutils; do
     need "${pair%%:*}" "${pair#*:}" && continue
     is_root || skip "'${pair%%:*}' (Debian package ${pair#*:}) is missing and cannot be installed here (not root)"
     fail "apt-get install ${pair#*:} failed (log: $aptlog)"
