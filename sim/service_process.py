@@ -21,9 +21,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 class ServiceProcess:
-    def __init__(self, workdir: Path, config: str | Config, name: str = "ptdamp", watchdog_usec: int | None = None):
+    def __init__(self, workdir: Path, config: str | Config, name: str = "ptdamp", watchdog_usec: int | None = None,
+                 interpreter: list[str] | None = None):
         """`config` is a file's text or a Config; with `watchdog_usec` the service is told to
-        send WATCHDOG=1 at least that often, as systemd's WatchdogSec does."""
+        send WATCHDOG=1 at least that often, as systemd's WatchdogSec does. `interpreter` is
+        what runs `-m ptdamp.cli` (default: this Python), e.g. the soak's tracemalloc wrapper."""
         self.workdir = Path(workdir)
         self.config = self.workdir / f"{name}.toml"
         self.config.write_text(config if isinstance(config, str) else to_toml(config))
@@ -41,7 +43,8 @@ class ServiceProcess:
         env.pop("WATCHDOG_USEC", None)
         if watchdog_usec:
             env["WATCHDOG_USEC"] = str(watchdog_usec)
-        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "run", "--config", str(self.config)],
+        self.proc = subprocess.Popen([*(interpreter or [sys.executable]), "-m", "ptdamp.cli", "run",
+                                      "--config", str(self.config)],
                                      env=env, stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
         self._closing = False
         self._reader = threading.Thread(target=self._read, daemon=True)
