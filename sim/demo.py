@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import os
 import socket
+import subprocess
+import sys
 import tempfile
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -47,18 +49,19 @@ def free_udp_port() -> int:
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
                  interface: str = "udp_multicast", channel: str | None = None,
-                 service_record: Path | None = None) -> RigReport:
+                 service_record: Path | None = None, peer: str = "service") -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
     udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel. `record`
-    is the rig's log of the bus, `service_record` the service's own."""
+    is the rig's log of the bus, `service_record` the service's own. With `peer="echo"` the
+    bare echo (drivers/echo.py) answers in the service's place, at its priority and on its CPU:
+    the floor under the service's round trip."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=free_udp_port())
     plan = cpu_plan(cfg.service.cpu)
     service_cfg = replace(cfg.service, cpu=plan[0]) if plan else cfg.service
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg, service=service_cfg)
-    service = ServiceProcess(workdir, cfg, name=strategy)
-    try:
-        service.wait_running()
+    answering = echo(cfg) if peer == "echo" else service_running(workdir, cfg, strategy)
+    with answering:
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
@@ -69,9 +72,41 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
         report = rig.report(watch)
         report.priority = priority
         bus.close()
+    return report
+
+
+@contextmanager
+def service_running(workdir: Path, cfg: Config, name: str):
+    service = ServiceProcess(workdir, cfg, name=name)
+    try:
+        service.wait_running()
+        yield service
     finally:
         service.stop()
-    return report
+
+
+@contextmanager
+def echo(cfg: Config):
+    """The echo floor on the service's bus, under the scheduling the service would ask for."""
+    bus = cfg.bus
+    proc = subprocess.Popen([sys.executable, "-m", "ptdamp.drivers.echo", "--interface", bus.interface,
+                             "--channel", bus.channel, "--port", str(bus.port), *(["--dbc", bus.dbc] if bus.dbc else [])],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        svc = cfg.service
+        if svc.cpu >= 0:
+            os.sched_setaffinity(proc.pid, {svc.cpu})
+        if svc.realtime_priority > 0:
+            try:
+                os.sched_setscheduler(proc.pid, os.SCHED_FIFO, os.sched_param(svc.realtime_priority))
+            except OSError:
+                pass  # where the service would not get it either
+        if proc.stdout.readline().strip() != "echoing":
+            raise RuntimeError("the echo did not start")
+        yield proc
+    finally:
+        proc.terminate()
+        proc.wait(10)
 
 
 def offline(cfg: Config, strategy: str, plant_name: str, tick_phase: float = 0.0) -> float:

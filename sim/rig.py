@@ -67,7 +67,7 @@ class RigReport:
                 f"missed {self.missed} ({self.missed_in_stalls} while the machine stalled), late latches "
                 f"{self.late_latches}; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
-                f"max {lat['max']:.0f} us" + (f"; service CPU {self.service_cpu}" if self.service_cpu else "")
+                f"max {lat['max']:.0f} us" + (f"; watch on the service's {self.service_cpu}" if self.service_cpu else "")
                 + ("; SPOILED: the machine could not keep real time" if self.spoiled else ""))
 
     def json(self) -> str:

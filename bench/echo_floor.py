@@ -1,0 +1,62 @@
+"""The service's trigger-to-command round trip against the floor under it: the bare
+python-can echo (drivers/echo.py) answering the same rig on the same bus, on the same CPU and
+priority, in alternating runs of one bench run, so the machine's state is shared. The ratio
+is what the controller's work and the service's own plumbing add to what the bus and the
+interpreter cost anyway.
+
+    python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0]
+
+On vcan0 inside User-Mode Linux: tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0
+"""
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from _report import write  # noqa: E402
+from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.sim import demo  # noqa: E402
+
+
+def summary(reports) -> dict:
+    """Median of the runs' p50 and p99, the largest max, and the updates missed at 1/2/5 ms windows."""
+    return {"p50_us": float(np.median([r.answer_rtt_us["p50"] for r in reports])),
+            "p99_us": float(np.median([r.answer_rtt_us["p99"] for r in reports])),
+            "max_us": float(max(r.answer_rtt_us["max"] for r in reports)),
+            "answers": sum(r.answer_rtt_us["n"] for r in reports),
+            "missed_with_latch_window_ms": {w: sum(r.missed_at_window[w] for r in reports) for w in (1, 2, 5)},
+            "spoiled_runs": sum(r.spoiled for r in reports),
+            "rig_lateness_p99_us": float(np.median([r.lateness_us["p99"] for r in reports]))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--pairs", type=int, default=3)
+    ap.add_argument("--interface", default="udp_multicast")
+    ap.add_argument("--channel", default=None)
+    args = ap.parse_args()
+    cfg = Config()
+    runs = {"echo": [], "service": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.pairs):
+            for peer in runs:
+                rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
+                                        peer=peer)
+                print(f"pair {i + 1}, {peer}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
+                runs[peer].append(rep)
+    floor, service = summary(runs["echo"]), summary(runs["service"])
+    write(f"echo_floor_{args.interface}", {
+        "interface": args.interface, "channel": args.channel or cfg.bus.channel, "pairs": args.pairs,
+        "priority": runs["service"][0].priority, "service_cpu_watch": runs["service"][0].service_cpu,
+        "echo": floor, "service": service,
+        "ratio_p50": service["p50_us"] / floor["p50_us"], "ratio_p99": service["p99_us"] / floor["p99_us"],
+        "goal": "ratio <= 1.2 at p50, <= 1.5 at p99",
+    })
+
+
+if __name__ == "__main__":
+    main()
