@@ -7,10 +7,12 @@ so the control loop keeps its cadence and its fallback while the bus is away.
 """
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 
 import can
 
@@ -24,24 +26,48 @@ RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: giv
 # Linux's option to pass the rmem_max cap (root or CAP_NET_ADMIN); Python's socket module does not
 # name it, so a getattr() for it found nothing and the buffer was never raised past the cap
 SO_RCVBUFFORCE = 33
+IFF_UP = 0x1  # <linux/if.h>
+SYS_NET = "/sys/class/net"  # where Linux lists the network interfaces and their flags
+# errnos of a send that mean the interface is gone or down, not that this frame was lost
+GONE = (errno.ENXIO, errno.ENODEV, errno.ENETDOWN)
 
 
 def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
              echo: bool = False) -> can.BusABC:
-    """`echo` (SocketCAN): the kernel hands our own sent frames back, stamped when they went out."""
+    """`echo` (SocketCAN): the kernel hands our own sent frames back, stamped when they went out.
+
+    A SocketCAN channel that is down is refused (OSError ENETDOWN): the kernel lets a raw
+    socket bind to it, but the socket's first receive fails with ENETDOWN, so the port would
+    count a reopen and a receive error every back-off step of an outage. The socket takes CAN
+    FD frames too: a raw socket without CAN_RAW_FD_FRAMES never sees them, and an FD frame on
+    the bus would go uncounted instead of being rejected by name (docs/bus.md)."""
     if interface not in INTERFACES:
         raise ValueError(f"unknown bus interface {interface!r}; one of {INTERFACES}")
     kwargs: dict = {"interface": interface, "channel": channel, "can_filters": filters}
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
     if interface == "socketcan":
+        if link_down(channel):
+            raise OSError(errno.ENETDOWN, f"{channel} is down")
         kwargs["receive_own_messages"] = echo
+        kwargs["fd"] = True
     if interface == "udp_multicast":
         kwargs["port"] = port
     bus = can.Bus(**kwargs)
     if interface == "socketcan":
         _raise_receive_buffer(bus)
     return bus
+
+
+def link_down(channel: str) -> bool:
+    """True if the network interface exists and is administratively down (`ip link set ... down`).
+    No such interface, or no sysfs to ask: False, and opening it says what is wrong."""
+    try:
+        with open(f"{SYS_NET}/{channel}/flags") as f:
+            flags = int(f.read(), 16)
+    except (OSError, ValueError):
+        return False
+    return not flags & IFF_UP
 
 
 def interface_problems(interface: str, channel: str) -> tuple[list[str], list[str]]:
@@ -61,7 +87,7 @@ def interface_problems(interface: str, channel: str) -> tuple[list[str], list[st
             warnings.append(f"channel {channel!r}: this kernel has no SocketCAN ({exc.strerror}); the service will "
                             f"wait for it, bus down")
         else:
-            if not os.path.exists(f"/sys/class/net/{channel}"):
+            if not os.path.exists(f"{SYS_NET}/{channel}"):
                 warnings.append(f"channel {channel!r}: no such interface on this machine yet; the service will "
                                 f"wait for it, bus down")
     return errors, warnings
@@ -90,6 +116,13 @@ class PortStats:
     reopens: int = 0
     down_since: float | None = None
     last_error: str = ""
+    # send_errors by cause: the errno's name (ENOBUFS: a full transmit queue), "down" for a send
+    # while the port had no interface, or the exception's type where python-can gave no errno
+    send_failures: Counter = field(default_factory=Counter)
+
+    def send_failed(self, cause: str) -> None:
+        self.send_errors += 1
+        self.send_failures[cause] += 1
 
 
 class BusPort:
@@ -112,6 +145,7 @@ class BusPort:
         # On a CAN bus every ID has one sender, so a frame with an ID this port sends is its own:
         # udp_multicast loops every datagram back to its sender's socket too.
         self._own_ids: set[int] = set()
+        self._echoes_due = 0  # frames sent on this socket whose echo has not been recorded yet
         self._backoff = self.BACKOFF_MIN
         self._next_try = 0.0
         # time.time() just before the last send attempt: the stamp of a sent frame in the record,
@@ -129,6 +163,7 @@ class BusPort:
         except (OSError, can.CanError) as exc:
             self._down(f"open: {exc}")
             return False
+        self._echoes_due = 0  # a closed socket's echoes are gone with it
         if self.stats.down_since is not None:
             self.stats.reopens += 1
             log.warning("bus %s:%s back after %.2f s", self.interface, self.channel,
@@ -179,12 +214,12 @@ class BusPort:
             if own and self.echo:  # the kernel's echo of a frame we sent: its record
                 # (python-can's is_rx cannot tell: every frame made on this host, a peer's too,
                 # comes with MSG_DONTROUTE; on a CAN bus each ID has one sender, so the ID does)
-                self.recorder.write(Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id),
-                                    rx=False)
+                self.recorder.write(Frame.of(msg), rx=False)
+                self._echoes_due -= 1
             elif not (own or msg.is_error_frame or msg.is_remote_frame):
                 break
         self.stats.received += 1
-        frame = Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)
+        frame = Frame.of(msg)
         if self.recorder:
             self.recorder.write(frame, rx=True)
         return frame
@@ -197,29 +232,38 @@ class BusPort:
         peer's answer to it, and a log would then show the answer before the question."""
         if not self._ensure():
             self.last_send_at = time.time()
-            self.stats.send_errors += 1
+            self.stats.send_failed("down")
             return False
-        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id)
+        msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id,
+                          is_fd=frame.is_fd)
         self._own_ids.add(frame.arbitration_id)
         before = self.last_send_at = time.time()
         try:
             self._bus.send(msg, timeout=0.005)
-        except can.CanOperationError as exc:
-            self.stats.send_errors += 1
-            self.stats.last_error = f"send: {exc}"
-            if isinstance(exc.__cause__, OSError) and getattr(exc.__cause__, "errno", None) in (6, 19, 100):
-                self._down(f"send: {exc}")  # ENXIO, ENODEV, ENETDOWN: the interface is gone
-            return False
         except (OSError, can.CanError) as exc:
-            self.stats.send_errors += 1
-            self._down(f"send: {exc}")
+            cause = exc.__cause__ if isinstance(exc, can.CanOperationError) else exc
+            code = getattr(cause, "errno", None)
+            self.stats.send_failed(errno.errorcode.get(code, type(exc).__name__) if code else type(exc).__name__)
+            self.stats.last_error = f"send: {exc}"
+            # python-can's operation error with any other errno (ENOBUFS: a full transmit queue)
+            # loses this frame only; anything else, or a gone interface, closes the port
+            if not isinstance(exc, can.CanOperationError) or code in GONE:
+                self._down(f"send: {exc}")
             return False
         self.stats.sent += 1
+        self._echoes_due += self.echo
         if self.recorder and not self.echo:
-            self.recorder.write(Frame(frame.arbitration_id, frame.data, before, frame.is_extended_id), rx=False)
+            self.recorder.write(Frame(frame.arbitration_id, frame.data, before, frame.is_extended_id, frame.is_fd),
+                                rx=False)
         return True
 
-    def close(self) -> None:
+    def close(self, echo_wait: float = 0.1) -> None:
+        """Recording from the echo, the frames sent last (the service's off command at stop) are
+        recorded once their echoes come back, within `echo_wait`: a CAN frame is on the wire for
+        well under a millisecond, and closing at once left the off command out of the log."""
+        end = self.clock() + echo_wait
+        while self._echoes_due > 0 and self._bus is not None and (left := end - self.clock()) > 0:
+            self.recv(min(left, 0.002))  # an echo ends no recv(): look again every 2 ms
         if self._bus is not None:
             self._bus.shutdown()
             self._bus = None

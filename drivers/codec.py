@@ -31,6 +31,7 @@ class Reason(str, Enum):
     RANGE = "range"
     NON_FINITE = "non_finite"
     UNDECODABLE = "undecodable"
+    FD = "fd"  # a CAN FD frame on a consumed ID: the contract is classic CAN, whatever its bytes
 
 
 @dataclass(frozen=True)
@@ -311,6 +312,9 @@ class Codec:
         if rx is None:
             return None
         data, t = frame.data, frame.timestamp
+        # before the length and the CRC: an FD frame of 8 bytes can carry a valid E2E payload
+        if frame.is_fd:
+            return self._reject(t, rx, Reason.FD, f"CAN FD frame of {len(data)} bytes")
         if len(data) != rx.msg.length:
             return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.msg.length}")
         if not check_profile2_crc(data, rx.data_id):
@@ -372,7 +376,11 @@ class Codec:
         return Frame(msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id))))
 
     def decode_any(self, frame: Frame) -> tuple[str, dict] | None:
-        """Every DBC message, for analysis of a log: (name, signals), or None if unknown."""
+        """Every DBC message, for analysis of a log: (name, signals), or None if unknown. An
+        extended-ID or CAN FD frame is none of the contract's, whatever its ID's low bits
+        (a candump log holds every frame on the bus)."""
+        if frame.is_extended_id or frame.is_fd:
+            return None
         try:
             m = self.db.get_message_by_frame_id(frame.arbitration_id)
         except KeyError:

@@ -16,3 +16,11 @@ class Frame:
     # time.time()'s clock. Made by the codec to be sent: 0.0, the port stamps what it sends.
     timestamp: float = 0.0
     is_extended_id: bool = False
+    # a CAN FD frame (the contract is classic CAN: the codec rejects it by name, docs/bus.md)
+    is_fd: bool = False
+
+    @classmethod
+    def of(cls, msg, timestamp: float | None = None) -> "Frame":
+        """The frame of a python-can Message (from a bus or a log), with its own stamp or `timestamp`."""
+        return cls(msg.arbitration_id, bytes(msg.data), msg.timestamp if timestamp is None else timestamp,
+                   msg.is_extended_id, msg.is_fd)

@@ -41,15 +41,16 @@ class Recorder:
     def write(self, frame: Frame, rx: bool) -> None:
         self._writer.on_message_received(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
                                                      timestamp=frame.timestamp, is_extended_id=frame.is_extended_id,
-                                                     is_rx=rx))
+                                                     is_fd=frame.is_fd, is_rx=rx))
 
     def close(self) -> None:
         self._writer.stop()
 
 
 def read_log(path: str) -> Iterator[Frame]:
-    """Every data frame in a log, in its order."""
+    """Every data frame in a log, in its order, CAN FD frames marked as such: a log from
+    candump -L holds whatever was on the bus, not only what the contract allows."""
     with can.LogReader(path) as reader:
         for msg in reader:
             if not (msg.is_error_frame or msg.is_remote_frame):
-                yield Frame(msg.arbitration_id, bytes(msg.data), msg.timestamp, msg.is_extended_id)
+                yield Frame.of(msg)

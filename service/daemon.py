@@ -222,10 +222,15 @@ class Daemon:
         mode = self.controller.mode(self.wall()).name.lower()
         rej = ", ".join(f"{k} {v}" for k, v in self._rejected().items()) or "none"
         s = self.port.stats
+        # the send errors by cause: a full transmit queue (ENOBUFS) and sends while the bus was
+        # down ("down") are told apart, as they want different remedies (tests/fake_port.py's
+        # stats have no causes)
+        causes = ", ".join(f"{k} {v}" for k, v in sorted(getattr(s, "send_failures", {}).items()))
+        send_errors = f"{s.send_errors} [{causes}]" if causes else f"{s.send_errors}"
         return (f"STATUS=mode {mode}; strategy {self.cfg.controller.strategy}; commands {self.counts.commands}; "
                 f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; "
                 f"reloads {self.counts.reloads} (refused {self.counts.reloads_refused}); bus "
-                f"{'up' if self.port.up else 'down'} (send errors {s.send_errors}, receive errors "
+                f"{'up' if self.port.up else 'down'} (send errors {send_errors}, receive errors "
                 f"{s.receive_errors}, reopens {s.reopens})")
 
     # --- the loop -------------------------------------------------------------------------

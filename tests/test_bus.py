@@ -68,6 +68,7 @@ def test_send_errors_are_counted_and_the_interface_reopened_with_backoff(flaky):
         port.recv(0.0)
     assert FlakyBus.opened == tries  # it never opened while the device was gone
     assert port.stats.send_errors == 1 + 40
+    assert port.stats.send_failures == {"ENODEV": 1, "down": 40}  # what failed, and why
     FlakyBus.gone = False
     clock["t"] += 2.0  # past the largest back-off
     assert port.send(Frame(0x140, bytes(8)))
@@ -82,6 +83,7 @@ def test_a_full_transmit_queue_is_counted_but_does_not_take_the_port_down(flaky)
     FlakyBus.full = True
     assert not any(port.send(Frame(0x140, bytes(8))) for _ in range(5))
     assert port.stats.send_errors == 5 and port.up and FlakyBus.opened == 1
+    assert port.stats.send_failures == {"ENOBUFS": 5}
     assert "Transmit buffer full" in port.stats.last_error
     FlakyBus.full = False
     assert port.send(Frame(0x140, bytes(8))) and port.stats.reopens == 0
@@ -169,3 +171,72 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     # and the project's own reader gives the same frames, in order
     frames = list(read_log(str(path)))
     assert [(f.arbitration_id, f.data) for f in frames] == [(m.arbitration_id, bytes(m.data)) for m in back]
+
+
+def test_a_socketcan_channel_that_is_down_is_not_opened_so_an_outage_costs_one_reopen(tmp_path, monkeypatch):
+    """The kernel binds a raw socket to a downed interface and fails its first receive with
+    ENETDOWN: opened anyway, the port would flap (a reopen and a receive error per back-off
+    step). The port asks the interface's flags first, before python-can is touched."""
+    (tmp_path / "vcan9").mkdir()
+    flags = tmp_path / "vcan9" / "flags"
+    flags.write_text("0x80\n")  # IFF_NOARP, not IFF_UP: `ip link set vcan9 down`
+    monkeypatch.setattr(busmod, "SYS_NET", str(tmp_path))
+    opened = []
+    monkeypatch.setattr(busmod.can, "Bus", lambda **kw: opened.append(kw) or FlakyBus(kw["channel"]))
+    clock = {"t": 0.0}
+    port = BusPort("socketcan", "vcan9", clock=lambda: clock["t"])
+    for _ in range(10):
+        assert not port.open()
+        clock["t"] = port._next_try
+    assert opened == [] and "vcan9 is down" in port.stats.last_error
+    flags.write_text("0x81\n")  # `ip link set vcan9 up`
+    assert port.open() and port.up
+    assert port.stats.reopens == 1 and opened[0]["fd"] is True  # FD frames reach the codec, to be refused
+
+
+def test_candump_logs_read_back_with_their_fd_and_extended_frames_marked(tmp_path):
+    """`candump -L` holds whatever was on the bus: classic, extended and FD frames."""
+    log = tmp_path / "candump.log"
+    log.write_text("(1797220971.000001) vcan0 110#25037B0000000000\n"
+                   "(1797220971.000002) vcan0 00000120#11\n"
+                   "(1797220971.000003) vcan0 123##1" + "ab" * 64 + "\n")
+    frames = list(read_log(str(log)))
+    assert [(f.arbitration_id, f.is_extended_id, f.is_fd, len(f.data)) for f in frames] == [
+        (0x110, False, False, 8), (0x120, True, False, 1), (0x123, False, True, 64)]
+    assert frames[0].timestamp == pytest.approx(1797220971.000001, abs=1e-7)
+
+
+def test_an_fd_frame_is_recorded_as_fd(tmp_path):
+    from ptdamp.drivers.record import Recorder
+
+    rec = Recorder(str(tmp_path / "run.blf"))
+    rec.write(Frame(0x110, bytes(range(64)), 1.0, is_fd=True), rx=True)
+    rec.close()
+    (back,) = read_log(str(tmp_path / "run.blf"))
+    assert back.is_fd and back.data == bytes(range(64))
+
+
+class EchoBus(can.BusABC):
+    """SocketCAN with receive_own_messages: every frame sent comes back to the sender's socket."""
+
+    def __init__(self, channel=None, **kw):
+        super().__init__(channel=channel, **kw)
+        self.queue: list[can.Message] = []
+
+    def send(self, msg, timeout=None):
+        self.queue.append(can.Message(arbitration_id=msg.arbitration_id, data=msg.data, timestamp=time.time()))
+
+    def _recv_internal(self, timeout):
+        return (self.queue.pop(0) if self.queue else None), False
+
+
+def test_the_last_frames_sent_are_in_the_record_when_the_port_closes(tmp_path, monkeypatch):
+    """Recording on SocketCAN, a sent frame is logged from its echo; the service's off command
+    at stop is its last frame, and closing without reading its echo left it out of the log."""
+    monkeypatch.setattr(busmod, "open_bus", lambda *a, **kw: EchoBus("can0"))
+    port = BusPort("socketcan", "can0", filters=[], record=str(tmp_path / "run.log"), tx_ids=(0x140,))
+    assert port.open() and port.echo
+    port.send(Frame(0x140, bytes([1] * 8)))
+    port.send(Frame(0x140, bytes([0] * 8)))
+    port.close()
+    assert [f.data[0] for f in read_log(str(tmp_path / "run.log"))] == [1, 0]

@@ -151,6 +151,21 @@ def test_unknown_and_extended_ids_are_ignored(pair):
     assert not ctrl.rejected
 
 
+def test_an_fd_frame_is_rejected_by_name_even_with_a_valid_e2e_payload(pair):
+    """The contract is classic CAN: an FD frame on a consumed ID is refused before its bytes
+    are looked at, and a log reader does not take it for the message either."""
+    ctrl, rig = pair
+    frame = _encoder_frame(rig)
+    got = ctrl.decode(at(frame, 0.0, is_fd=True))
+    assert isinstance(got, Rejection) and got.reason is Reason.FD and "8 bytes" in got.detail
+    assert ctrl.decode(at(frame, 0.0, is_fd=True, data=frame.data * 8)).reason is Reason.FD
+    assert ctrl.rejected == {Reason.FD: 2}
+    assert isinstance(ctrl.decode(_encoder_frame(rig)), EncoderSample)  # the next classic frame passes
+    assert ctrl.decode_any(at(frame, 0.0, is_fd=True)) is None
+    assert ctrl.decode_any(at(frame, 0.0, is_extended_id=True)) is None
+    assert ctrl.decode_any(frame)[0] == "BodyEncoder"
+
+
 def test_a_frame_the_dbc_cannot_decode_is_rejected_as_undecodable(pair):
     """A trace page that the DBC does not define (the mux selector is 4 bits, pages are 0-3)."""
     ctrl, _ = pair
