@@ -5,7 +5,10 @@
 # writable, so it runs this checkout's venv unchanged. The guest log is printed; the guest's
 # exit status is the script's.
 #
-#   tests/vcan/run.sh                      # pytest -m vcan tests/vcan
+#   tests/vcan/run.sh                      # both guests below, one after the other (CI)
+#   UML_INIT=shell tests/vcan/run.sh       # pytest -m vcan tests/vcan, this script's own PID 1
+#   UML_INIT=systemd tests/vcan/run.sh     # systemd as PID 1 running the shipped units, and
+#                                          # pytest tests/vcan/test_systemd_guest.py against them
 #   tests/vcan/run.sh bench/rig_roundtrip.py --interface socketcan --channel vcan0
 #
 # Which UML kernel:
@@ -21,15 +24,17 @@
 # A second run reuses the cache and installs nothing. UML_REFRESH=1 (or a cached kernel more
 # than 30 days old) looks for a newer sid kernel first; the old one stays if that fails.
 #
-# Exit status: the guest's own (a failing test fails the run). SKIPPED with exit 0 only where
-# no UML kernel can be installed at all (not Debian, not root with nothing installed or
-# cached, no user-mode-linux package in the archive), with the reason. Any other failure (a
+# Exit status: the guest's own (a failing test fails the run); with both guests, the first
+# non-zero one. SKIPPED with exit 0 only where no UML kernel can be installed at all (not
+# Debian, not root with nothing installed or cached, no user-mode-linux package in the
+# archive), with the reason. Any other failure (a
 # download, a boot, vcan0 not made) exits non-zero.
 #
 # Environment: UML_CMD + UML_MODULES use another UML kernel and its modules folder;
 # UML_CACHE moves the cache; UML_CPU picks the host CPU (default: the first one allowed);
 # UML_RT_PRIO=N runs the command in the guest under SCHED_FIFO priority N (default 50; 0: off);
 # UML_SECCOMP=on|auto|off (default auto) is UML's seccomp= mode; UML_OPTS adds kernel options;
+# UML_INIT=shell|systemd boots that one guest (with a command given: shell unless it says systemd);
 # PYTHON names the guest's interpreter (default: this checkout's .venv).
 set -u -o pipefail
 export LC_ALL=C DEBIAN_FRONTEND=noninteractive
@@ -250,29 +255,41 @@ moddir=$(readlink -f "$moddir")    # the guest sees no symlink (current) that li
 flock -u 9
 t_kernel=$(now)
 
-# --- the guest ------------------------------------------------------------------------------
-if [ $# -eq 0 ]; then
-    set -- -m pytest -m vcan -p no:cacheprovider -q -rsP tests/vcan  # -rP: the passes print their numbers too
-    # pyproject's addopts measure coverage, subprocesses included: tracing the service and the
-    # rig would cost the real-time loop its timing, and .coverage cannot be written to the
-    # read-only checkout. CI reports coverage from the host's run.
-    "$python" -c "import pytest_cov" 2>/dev/null && set -- "$@" --no-cov
-fi
-# The guest has one CPU (HZ=100) for rig, service and kernel. Under SCHED_FIFO (inherited
-# by the service the tests start) the closed-loop tests' misses fell from 3-53 of 151 to
-# 0-2 here; UML_RT_PRIO=0 turns it off.
-rt=
-[ "$rt_prio" != 0 ] && rt="chrt -f $rt_prio"
-{
-    echo "cd '$root' || exit 2"
-    # (coverage from a command given here goes to the guest's /tmp, not the read-only checkout)
-    printf "export HOME=/tmp COVERAGE_FILE=/tmp/.coverage CI='%s'\n" "${CI:-}"
-    printf "%s '%s'" "$rt" "$python"
-    for a in "$@"; do printf " '%s'" "$(printf %s "$a" | sed "s/'/'\\\\''/g")"; done
-    echo " > '$work/guest.log' 2>&1"
-    echo "echo \$? > '$work/status'"
-} > "$work/cmd.sh"
+# --- udev for the systemd guest -------------------------------------------------------------
+# The shipped ptdamp-sim.service is BindsTo= vcan0's device unit, and device units come from
+# udev. A host without udev (a container image, like these machines) gets the archive's udev
+# unpacked in the cache, never installed: installing it would upgrade the host's systemd with
+# it. Its udevadm links no libsystemd-shared, so it runs beside the host's systemd; the guest
+# lays it over /usr (tests/vcan/systemd-guest/pid1.sh). Sets udev_root (empty: the host has
+# udev); 1 where it cannot be had.
+udev_root=
+udev_local() {
+    local ver dest tmp d
+    [ "$(dpkg-query -W -f '${Status}' udev 2>/dev/null)" = "install ok installed" ] && return 0
+    [ "$(readlink -f /lib)" = /usr/lib ] && [ "$(readlink -f /bin)" = /usr/bin ] ||
+        { say "udev would have to go into /lib and /bin, which this host has apart from /usr"; return 1; }
+    ver=$(apt-cache policy udev 2>/dev/null | sed -n 's/^ *Candidate: //p')
+    { [ -n "$ver" ] && [ "$ver" != "(none)" ]; } || { say "this host's archive has no udev package"; return 1; }
+    dest=$cache/udev/$ver
+    if [ ! -f "$dest/ready" ]; then
+        say "unpacking udev $ver into $dest (log: $aptlog)"
+        mkdir -p "$cache/udev" && tmp=$(mktemp -d "$cache/udev/new.XXXXXX") && chmod 755 "$tmp" || return 1
+        (cd "$tmp" && apt-get download "udev=$ver") </dev/null >>"$aptlog" 2>&1 &&
+            dpkg-deb -x "$tmp"/udev_*.deb "$tmp/root" || { rm -rf "$tmp"; return 1; }
+        rm -f "$tmp"/*.deb
+        # the package still ships /bin and /lib; this host (so the guest) has them under /usr
+        for d in bin sbin lib; do
+            [ -d "$tmp/root/$d" ] || continue
+            mkdir -p "$tmp/root/usr/$d" && cp -a "$tmp/root/$d/." "$tmp/root/usr/$d/" && rm -rf "${tmp:?}/root/$d"
+        done
+        touch "$tmp/ready"
+        rm -rf "$dest" && mv "$tmp" "$dest" || return 1
+        for d in "$cache/udev/"*; do [ "$d" = "$dest" ] || rm -rf "$d"; done   # only the version in use
+    fi
+    udev_root=$dest/root
+}
 
+# --- the guests ------------------------------------------------------------------------------
 # A tmpfs goes over the guest's /tmp (the host's root is read-only there), which would hide
 # anything the guest needs from the host's /tmp: mount those back from the host.
 expose=
@@ -288,60 +305,122 @@ mkdir -p "$root/bench/results" && expose="$expose '$root/bench/results'"
 uml_opts=
 "$uml_bin" --help 2>/dev/null | grep -q '^seccomp=' && uml_opts="seccomp=${UML_SECCOMP:-auto}"
 
-cat > "$work/init.sh" <<INIT
+# boot MODE [COMMAND...]: one guest, its logs and timings printed; returns the command's status.
+#   shell:   this script's PID 1 makes vcan0 and runs the command (default: the vcan tests).
+#   systemd: systemd is PID 1 and runs the shipped units (tests/vcan/systemd-guest/pid1.sh);
+#            a test unit runs the command (default: tests/vcan/test_systemd_guest.py).
+boot() {
+    local mode=$1 gw=$work/$1 rt= limit=900 rc status t_boot t_end; shift
+    mkdir -p "$gw"
+    if [ $# -eq 0 ]; then
+        case $mode in
+            # -rP: the passes print their numbers too
+            shell) set -- -m pytest -m vcan -p no:cacheprovider -q -rsP tests/vcan --ignore=tests/vcan/test_systemd_guest.py ;;
+            systemd) set -- -m pytest -p no:cacheprovider -q -rsP tests/vcan/test_systemd_guest.py ;;
+        esac
+        # pyproject's addopts measure coverage, subprocesses included: tracing the service and
+        # the rig would cost the real-time loop its timing, and .coverage cannot be written to
+        # the read-only checkout. CI reports coverage from the host's run.
+        "$python" -c "import pytest_cov" 2>/dev/null && set -- "$@" --no-cov
+    fi
+    # The guest has one CPU (HZ=100) for rig, service and kernel. Under SCHED_FIFO (inherited
+    # by the service the tests start) the closed-loop tests' misses fell from 3-53 of 151 to
+    # 0-2 here; UML_RT_PRIO=0 turns it off. Under systemd the units set their own priorities,
+    # and a stuck guest is given up sooner: its tests take about a minute.
+    case $mode in
+        shell) [ "$rt_prio" != 0 ] && rt="chrt -f $rt_prio" ;;
+        systemd) limit=300; udev_local || { say "FAILED: no udev for the systemd guest (log: $aptlog)"; return 1; } ;;
+    esac
+    {
+        echo "cd '$root' || exit 2"
+        echo "date +%s.%N > '$gw/t_ready'"
+        # (coverage from a command given here goes to the guest's /tmp, not the read-only checkout)
+        printf "export HOME=/tmp COVERAGE_FILE=/tmp/.coverage CI='%s'\n" "${CI:-}"
+        printf "%s '%s'" "$rt" "$python"
+        for a in "$@"; do printf " '%s'" "$(printf %s "$a" | sed "s/'/'\\\\''/g")"; done
+        echo " > '$gw/guest.log' 2>&1"
+        echo "echo \$? > '$gw/status'"
+        echo "date +%s.%N > '$gw/t_done'"
+    } > "$gw/cmd.sh"
+
+    if [ "$mode" = systemd ]; then
+        cat > "$gw/init.sh" <<INIT
 #!/bin/sh
-# PID 1 of the guest. Its stdout is the UML console ($work/console.log).
+GUEST_DIR='$gw' MODDIR='$moddir' ROOT='$root' UDEV_ROOT='$udev_root' EXPOSE="$(eval "echo $expose")" exec /bin/sh '$here/systemd-guest/pid1.sh'
+INIT
+    else
+        cat > "$gw/init.sh" <<INIT
+#!/bin/sh
+# PID 1 of the guest. Its stdout is the UML console ($gw/console.log).
 export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 mount -t proc proc /proc
 mount -t sysfs sys /sys
 mount -t tmpfs tmpfs /dev/shm    # python-can and multiprocessing want it
 mount -t tmpfs tmpfs /tmp
 for p in $expose; do mkdir -p "\$p" && mount -t hostfs -o "\$p" hostfs "\$p"; done
-date +%s.%N > '$work/t_init'
+date +%s.%N > '$gw/t_init'
 echo '$(hostname 2>/dev/null || echo host)-uml' > /proc/sys/kernel/hostname
-setup=$work/guest-setup.log
+setup=$gw/guest-setup.log
 for m in net/can/can.ko net/can/can-raw.ko drivers/net/can/dev/can-dev.ko drivers/net/can/vcan.ko; do
     insmod '$moddir'/kernel/\$m >> "\$setup" 2>&1
 done
 ip link set up lo >> "\$setup" 2>&1
 ip link add dev vcan0 type vcan >> "\$setup" 2>&1 && ip link set up vcan0 >> "\$setup" 2>&1
-date +%s.%N > '$work/t_ready'
 if [ -e /sys/class/net/vcan0 ]; then
-    sh '$work/cmd.sh'
+    sh '$gw/cmd.sh'
 else
     echo "vcan0 could not be made in the guest" >> "\$setup"
-    echo 3 > '$work/status'
+    echo 3 > '$gw/status'
 fi
-date +%s.%N > '$work/t_done'
-cat '$work/status' > /proc/exitcode
+cat '$gw/status' > /proc/exitcode
 sync
 # power-off is asynchronous, and PID 1 exiting first panics the guest (exit 134)
 echo o > /proc/sysrq-trigger
 sleep 30
 INIT
-chmod +x "$work/init.sh"
+    fi
+    chmod +x "$gw/init.sh"
 
-say "booting $kind, kernel $(basename "$moddir"), on host CPU $cpu${uml_opts:+, $uml_opts}${rt:+, command under $rt}; work folder $work"
-t_boot=$(now)
-{ timeout -k 10 900 taskset -c "$cpu" $uml_bin mem=1536M root=/dev/root rootfstype=hostfs rootflags=/ ro \
-    init="$work/init.sh" con0=null,fd:1 con=null ssl=null quiet uml_dir="$work/uml" $uml_opts ${UML_OPTS:-} \
-    < /dev/null > "$work/console.log" 2>&1; } 2>/dev/null
-rc=$?
+    say "booting $kind, kernel $(basename "$moddir"), on host CPU $cpu, $mode as PID 1${uml_opts:+, $uml_opts}${rt:+, command under $rt}; work folder $gw"
+    t_boot=$(now)
+    { timeout -k 10 "$limit" taskset -c "$cpu" $uml_bin mem=1536M root=/dev/root rootfstype=hostfs rootflags=/ ro \
+        init="$gw/init.sh" con0=null,fd:1 con=null ssl=null quiet uml_dir="$work/uml" $uml_opts ${UML_OPTS:-} \
+        < /dev/null > "$gw/console.log" 2>&1; } 2>/dev/null
+    rc=$?
+    t_end=$(now)
+    [ -f "$gw/guest-setup.log" ] && grep -v "^$" "$gw/guest-setup.log"
+    [ -f "$gw/guest.log" ] && cat "$gw/guest.log"
+    if [ -f "$gw/t_ready" ] && [ -f "$gw/t_done" ]; then
+        local start="kernel $(dt "$t_boot" "$(cat "$gw/t_init")"), modules + vcan0 $(dt "$(cat "$gw/t_init")" "$(cat "$gw/t_ready")")"
+        [ "$mode" = systemd ] && start="kernel $(dt "$t_boot" "$(cat "$gw/t_init")"), PID 1's set-up $(dt "$(cat "$gw/t_init")" "$(cat "$gw/t_systemd")"), systemd until the test unit, after ptdamp's start, $(dt "$(cat "$gw/t_systemd")" "$(cat "$gw/t_ready")")"
+        say "timings ($mode): boot $(dt "$t_boot" "$(cat "$gw/t_ready")") ($start)," \
+            "command $(dt "$(cat "$gw/t_ready")" "$(cat "$gw/t_done")"), power-off $(dt "$(cat "$gw/t_done")" "$t_end")," \
+            "guest $(dt "$t_boot" "$t_end")"
+    else
+        say "timings ($mode): guest $(dt "$t_boot" "$t_end")"
+    fi
+    if [ ! -f "$gw/status" ]; then
+        say "the $mode guest did not run the command (linux.uml exit $rc); console:"; tail -n 30 "$gw/console.log"
+        return 1
+    fi
+    status=$(cat "$gw/status")
+    say "$mode guest: exit status $status (linux.uml exit $rc)"
+    return "$status"
+}
+
+# A command, or UML_INIT, boots one guest; with neither (as CI runs it) both run, the vcan
+# tests under the shell init first, and the run fails if either part does.
+if [ $# -gt 0 ] || [ -n "${UML_INIT:-}" ]; then
+    case ${UML_INIT:=shell} in shell|systemd) ;; *) fail "UML_INIT must be shell or systemd, not '$UML_INIT'" ;; esac
+    say "install/cache $(dt "$t_start" "$t_kernel")"
+    boot "$UML_INIT" "$@"
+    exit $?
+fi
+boot shell; s_shell=$?
+t_shell=$(now)
+boot systemd; s_systemd=$?
 t_end=$(now)
-[ -f "$work/guest-setup.log" ] && grep -v "^$" "$work/guest-setup.log"
-[ -f "$work/guest.log" ] && cat "$work/guest.log"
-if [ -f "$work/t_ready" ] && [ -f "$work/t_done" ]; then
-    say "timings: install/cache $(dt "$t_start" "$t_kernel"), boot $(dt "$t_boot" "$(cat "$work/t_ready")")" \
-        "(kernel $(dt "$t_boot" "$(cat "$work/t_init")"), modules + vcan0 $(dt "$(cat "$work/t_init")" "$(cat "$work/t_ready")"))," \
-        "command $(dt "$(cat "$work/t_ready")" "$(cat "$work/t_done")"), power-off $(dt "$(cat "$work/t_done")" "$t_end")," \
-        "total $(dt "$t_start" "$t_end")"
-else
-    say "timings: install/cache $(dt "$t_start" "$t_kernel"), guest $(dt "$t_boot" "$t_end")"
-fi
-if [ ! -f "$work/status" ]; then
-    say "the guest did not run the command (linux.uml exit $rc); console:"; tail -n 30 "$work/console.log"
-    exit 1
-fi
-status=$(cat "$work/status")
-say "guest exit status $status (linux.uml exit $rc)"
-exit "$status"
+say "parts: install/cache $(dt "$t_start" "$t_kernel"), vcan tests under the shell init $(dt "$t_kernel" "$t_shell") (status $s_shell)," \
+    "systemd guest $(dt "$t_shell" "$t_end") (status $s_systemd), total $(dt "$t_start" "$t_end")"
+[ "$s_shell" != 0 ] && exit "$s_shell"
+exit "$s_systemd"
