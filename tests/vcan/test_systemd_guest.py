@@ -22,7 +22,6 @@ import pytest
 
 GUEST_MARK = Path("/run/ptdamp-guest/systemd-guest")
 RIG_TOML = Path("/etc/ptdamp/rig.toml")
-PTDAMP = "/opt/ptdamp/venv/bin/ptdamp"
 
 
 def _pid1() -> str:
@@ -96,8 +95,12 @@ def status_counts() -> tuple[int, int]:
 
 
 def k_xb(config: Path) -> float:
-    """K[X_B] as `ptdamp design` computes it for that file: a process apart from the service."""
-    return json.loads(run(PTDAMP, "design", "--json", "--config", str(config)))["K"][0]
+    """K[X_B] as `ptdamp design --json` reports it for that file, computed here, apart from the
+    service (in this process: a `ptdamp design` process costs the guest's one CPU ~6 s)."""
+    from ptdamp.service.config import load
+    from ptdamp.service.design_report import report
+
+    return report(load(config))["K"][0]
 
 
 def usec(value: str) -> float:
@@ -227,7 +230,7 @@ def test_reload_with_a_good_file_changes_the_gains(tmp_path):
                      r"K\[X_B\] (\S+) -> (\S+)", entry["MESSAGE"])
     assert m, entry["MESSAGE"]
     logged_old, logged_new = float(m[1]), float(m[2])
-    print(f"reload: K[X_B] {logged_old:g} -> {logged_new:g}; ptdamp design says {k_old:.4g} -> {k_new:.4g}")
+    print(f"reload: K[X_B] {logged_old:g} -> {logged_new:g}; ptdamp's design report says {k_old:.4g} -> {k_new:.4g}")
     # the old value is the shipped design's: the refused reload before this one changed nothing
     assert logged_old == pytest.approx(k_old, rel=1e-3) and logged_new == pytest.approx(k_new, rel=1e-3)
     assert show("ptdamp", "MainPID")["MainPID"] == pid
