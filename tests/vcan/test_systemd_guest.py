@@ -137,7 +137,7 @@ def test_networkd_made_vcan0_from_the_shipped_files_and_raised_it():
 
 def test_the_shipped_units_run_unchanged():
     for unit in ("ptdamp", "ptdamp-sim"):
-        p = show(unit, "FragmentPath", "DropInPaths", "ExecStart")
+        p = show(unit, "FragmentPath", "DropInPaths")
         assert p["FragmentPath"] == f"/etc/systemd/system/{unit}.service" and p["DropInPaths"] == "", p
         shipped = Path(__file__).resolve().parents[2] / "systemd" / f"{unit}.service"
         assert Path(p["FragmentPath"]).read_text() == shipped.read_text()
@@ -166,11 +166,10 @@ def test_ptdamp_goes_active_after_ready_with_its_status_line():
     status = run("systemctl", "status", "ptdamp", "--no-pager", check=False)
     m = re.search(r'Status: "mode (active|fallback); strategy six_rule; commands (\d+);.*bus up', status)
     assert m, status
-    # commands keep coming: the STATUS= line a second later counts more
-    first = int(m[2])
-    later = wait_for("more commands", lambda: int(re.search(r"commands (\d+)", show("ptdamp", "StatusText")
-                                                            ["StatusText"])[1]) > first + 10 or None, 10)
-    assert later
+    # commands keep coming: a later STATUS= line counts more
+    commands = int(m[2])
+    assert wait_for("more commands", lambda: int(re.search(r"commands (\d+)", show("ptdamp", "StatusText")
+                                                           ["StatusText"])[1]) > commands + 10, 10)
 
 
 def test_the_sandbox_is_on_in_the_running_process():
@@ -187,7 +186,7 @@ def test_the_sandbox_is_on_in_the_running_process():
     # ProtectSystem=strict: the service's view of /etc is read-only even for its own config
     mounts = Path(f"/proc/{pid}/mountinfo").read_text().splitlines()
     etc = [m for m in mounts if m.split()[4] == "/etc"]
-    assert etc and all(" ro," in f" {m.split()[5]}," or m.split()[5].startswith("ro") for m in etc), etc
+    assert etc and all("ro" in m.split()[5].split(",") for m in etc), etc
 
 
 def _reload(after: str):
@@ -196,32 +195,30 @@ def _reload(after: str):
     return wait_line(after, r"^(ERROR|INFO) ptdamp\.daemon: (reload refused|reloaded)", 10, "-u", "ptdamp")
 
 
-def test_reload_with_a_bad_file_keeps_the_running_configuration(tmp_path):
+def test_reload_with_a_bad_file_keeps_the_running_configuration():
     original = RIG_TOML.read_text()
-    (tmp_path / "rig.toml").write_text(original)
     pid, before = show("ptdamp", "MainPID")["MainPID"], status_counts()
     bad = original.replace("v_max = 0.05 ", "v_max = -1.0 ", 1)
     assert bad != original
     RIG_TOML.write_text(bad)
-    after = cursor()
-    entry = _reload(after)
+    try:
+        entry = _reload(cursor())
+    finally:
+        RIG_TOML.write_text(original)  # the tests after this one start from the shipped file
     assert entry["MESSAGE"].startswith("ERROR ptdamp.daemon: reload refused, running configuration kept: "
                                        "/etc/ptdamp/rig.toml: [controller] v_max"), entry["MESSAGE"]
     p = show("ptdamp", "MainPID", "ActiveState", "SubState")
     assert (p["MainPID"], p["ActiveState"], p["SubState"]) == (pid, "active", "running"), p
     assert wait_for("refused counted", lambda: status_counts() == (before[0], before[1] + 1), 5)
-    RIG_TOML.write_text(original)
 
 
 def test_reload_with_a_good_file_changes_the_gains(tmp_path):
     original = RIG_TOML.read_text()
-    old_file = tmp_path / "old.toml"
-    old_file.write_text(original)
     new = original.replace("q_xb = 1.0e7 ", "q_xb = 1.0e8 ", 1)
     assert new != original
     new_file = tmp_path / "new.toml"
     new_file.write_text(new)
-    k_old, k_new = k_xb(old_file), k_xb(new_file)
+    k_old, k_new = k_xb(RIG_TOML), k_xb(new_file)
     assert abs(k_new - k_old) > 0.1 * abs(k_old)  # a change the journal line can show
     pid, before = show("ptdamp", "MainPID")["MainPID"], status_counts()
     RIG_TOML.write_text(new)
