@@ -27,8 +27,8 @@
 # Exit status: the guest's own (a failing test fails the run); with both guests, the first
 # non-zero one. SKIPPED with exit 0 only where no UML kernel can be installed at all (not
 # Debian, not root with nothing installed or cached, no user-mode-linux package in the
-# archive), with the reason. Any other failure (a
-# download, a boot, vcan0 not made) exits non-zero.
+# archive), with the reason. Any other failure (a download, a boot, vcan0 not made, no udev
+# for the systemd guest) exits non-zero.
 #
 # Environment: UML_CMD + UML_MODULES use another UML kernel and its modules folder;
 # UML_CACHE moves the cache; UML_CPU picks the host CPU (default: the first one allowed);
