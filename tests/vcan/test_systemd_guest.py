@@ -161,8 +161,12 @@ def test_ptdamp_goes_active_after_ready_with_its_status_line():
     # host's load): systemd restarting it is the unit doing its job. Any other failure is not.
     assert all(m == "ptdamp.service: Failed with result 'timeout'." for m in failed), failed
     assert int(p["NRestarts"]) == len(failed) and active - last < 30  # TimeoutStartSec
-    ready = [m for m in messages(journal(None, "_PID=" + p["MainPID"])) if m.startswith("INFO ptdamp.daemon: ready")]
-    assert ready == ["INFO ptdamp.daemon: ready: bus open and encoder frames valid"], ready
+    ready = [e for e in journal(None, "_PID=" + p["MainPID"])
+             if str(e.get("MESSAGE")).startswith("INFO ptdamp.daemon: ready")]
+    assert [e["MESSAGE"] for e in ready] == ["INFO ptdamp.daemon: ready: bus open and encoder frames valid"], ready
+    # active with READY=1 (sent right after that line), not at the exec as a simple service is
+    print(f"  active {active - _monotonic(ready[0]):+.3f} s from the ready line")
+    assert abs(active - _monotonic(ready[0])) < 0.5 and active - main > 1.0
     status = run("systemctl", "status", "ptdamp", "--no-pager", check=False)
     m = re.search(r'Status: "mode (active|fallback); strategy six_rule; commands (\d+);.*bus up', status)
     assert m, status
