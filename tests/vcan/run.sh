@@ -401,10 +401,12 @@ INIT
     fi
     if [ ! -f "$gw/status" ]; then
         say "the $mode guest did not run the command (linux.uml exit $rc); console:"; tail -n 30 "$gw/console.log"
+        [ -f "$gw/journal.txt" ] && say "the $mode guest's journal: $gw/journal.txt"
         return 1
     fi
     status=$(cat "$gw/status")
     say "$mode guest: exit status $status (linux.uml exit $rc)"
+    [ "$status" != 0 ] && [ -f "$gw/journal.txt" ] && say "the $mode guest's journal: $gw/journal.txt"
     return "$status"
 }
 

@@ -56,6 +56,7 @@ mkdir -p /run/systemd/system
 cp "$ROOT/tests/vcan/systemd-guest/ptdamp-guest.target" "$ROOT/tests/vcan/systemd-guest/ptdamp-guest-test.service" \
     /run/systemd/system/
 ln -s "$GUEST_DIR/cmd.sh" /run/ptdamp-guest/cmd.sh
+ln -s "$GUEST_DIR" /run/ptdamp-guest/host
 touch /run/ptdamp-guest/systemd-guest     # tests/vcan/test_systemd_guest.py runs only where this is
 # The shipped ptdamp-sim.service is BindsTo= vcan0's device unit, and device units come from
 # udev, as does the "initialized" networkd waits for before it configures a link. Where the
