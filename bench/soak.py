@@ -84,8 +84,12 @@ def main() -> None:
         for p in pids.values():
             subprocess.run(["kill", "-USR1", str(p)])
         time.sleep(3.0)  # the dumps are written between the processes' bytecodes
-    sim.send_signal(signal.SIGINT)
-    sim.wait(20)
+    sim.send_signal(signal.SIGTERM)  # as systemd stops it; SIGINT is ignored in a background job
+    try:
+        sim.wait(20)
+    except subprocess.TimeoutExpired:
+        sim.kill()  # the record of the run is still written below
+        sim.wait()
     daemon.stop(10.0)
     dtext = daemon.log_path.read_text()
     runs = [line for line in (tmp / "sim.log").read_text().splitlines() if line.startswith("||e||_2")]
