@@ -1,0 +1,408 @@
+"""The service on a real vcan0 with can-utils as the parts the tests did not write: `candump -L`
+the observer of the whole bus, `cangen`/`cansend` the garbage source, `ip`/`tc` the faults.
+
+What the service is judged by here is what candump saw, checked with cantools directly against
+the contract (docs/bus.md, "E2E protection"), never through the project's own codec, and the
+counts the service itself reports at stop (its `STATUS=` line in the journal, "Reading its
+status" in README.md). These run wherever vcan0 and can-utils exist (tests/vcan/run.sh's
+guest, a rig PC, a laptop); the ones that take vcan0 down, change its MTU or its queue need
+root, and each skips with its reason elsewhere.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
+
+VCAN = "vcan0"
+SYS = Path("/sys/class/net") / VCAN
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = [
+    pytest.mark.vcan,
+    pytest.mark.skipif(not SYS.exists(), reason="no vcan0 here: run tests/vcan/run.sh (User-Mode Linux) or create one"),
+    pytest.mark.skipif(not all(shutil.which(c) for c in ("candump", "cansend", "cangen")),
+                       reason="can-utils (candump, cansend, cangen) is not installed: apt-get install can-utils"),
+]
+as_root = pytest.mark.skipif(os.geteuid() != 0, reason="changes vcan0 itself (ip link, tc): needs root, as the "
+                                                       "guest of tests/vcan/run.sh is")
+
+DBC = cantools.database.load_file(str(ROOT / "configs" / "rig.dbc"))
+ID = {m.name: m.frame_id for m in DBC.messages}
+SERVICE_RX = {ID["BodyEncoder"], ID["CrankTrigger"], ID["DriverDemand"]}
+SERVICE_TX = {ID["TorqueCommand"], ID["ControllerStatus"], ID["ControllerTrace"]}
+DURATION = 4.0  # s of rig run: about 100 triggers, enough for a fault in the middle and a run after it
+# Answers on this guest come within 5 ms of their trigger (the rig's answer_rtt max over the
+# vcan runs, even with the machine stalling the guest for tens of ms); twenty times that is the
+# margin before a fault within which a trigger may lose its answer to it.
+ANSWER_MARGIN = 0.1  # s
+INJECT_AFTER = 25  # rig triggers before a fault is injected: 1 s into the run, 3 s still to come
+
+
+@dataclass(frozen=True)
+class Seen:
+    """One frame as candump printed it."""
+    t: float
+    id: int
+    extended: bool
+    fd: bool
+    data: bytes
+
+
+def parse_candump(path: Path) -> list[Seen]:
+    """`candump -L` lines, `(stamp) iface ID#DATA` or `ID##<flags>DATA` for FD, read here rather
+    than by python-can so the observer shares no code with the project's drivers."""
+    out = []
+    for line in path.read_text().splitlines():
+        assert not line.startswith("DROPCOUNT"), f"candump itself lost frames, so it saw less than the bus: {line}"
+        stamp, _, frame = line.split()
+        can_id, data = frame.split("#", 1)
+        fd = data.startswith("#")
+        payload = bytes.fromhex(data[2:] if fd else data)  # FD: '#', one flags digit, then the bytes
+        out.append(Seen(float(stamp[1:-1]), int(can_id, 16), len(can_id) == 8, fd, payload))
+    return out
+
+
+@contextmanager
+def candump(path: Path):
+    """candump on the whole bus for the block: -D keeps it through vcan0 going down, -d reports
+    its own drops (parse_candump fails on them), -r 4 MiB holds a full-speed burst."""
+    with open(path, "w") as out:
+        proc = subprocess.Popen(["candump", "-L", "-D", "-d", "-r", str(4 << 20), VCAN], stdout=out,
+                                stderr=subprocess.PIPE)
+        time.sleep(0.2)  # bound before the first frame of interest (the service needs seconds to start)
+        try:
+            yield
+        finally:
+            time.sleep(0.1)  # the last frames through the kernel
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=5)
+    assert proc.returncode == 0, f"candump exited {proc.returncode}: {err.decode()}"
+
+
+def ip(*args: str) -> None:
+    subprocess.run(["ip", "link", "set", VCAN, *args], check=True)
+
+
+class Fault:
+    """`script` (sh) run once the rig has sent `n` CrankTriggers, counted by a candump of its own:
+    at the same point of every run, whenever the service got going. `began`/`ended`: when the
+    script started and finished, on the bus clock (time.time())."""
+
+    def __init__(self, n: int, script: str, workdir: Path):
+        self.dir = workdir
+        wait = f"candump -n {n} {VCAN},{ID['CrankTrigger']:03X}:C00007FF >/dev/null"
+        self.proc = subprocess.Popen(["sh", "-c", f"{wait}; date +%s.%N > began; {script}; date +%s.%N > ended"],
+                                     cwd=workdir, stderr=subprocess.PIPE, start_new_session=True)
+
+    def wait(self, service_stopped: float) -> None:
+        """The script succeeded, and all of it while the service ran: a machine too slow for
+        the rig's 4 s to outlast it gives no result about the service, and says so."""
+        try:
+            _, err = self.proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:  # the run ended before the n-th trigger: no fault, no candump left over
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            raise
+        assert self.proc.returncode == 0, f"the fault script failed: {err.decode()}"
+        self.began, self.ended = (self.stamp(n) for n in ("began", "ended"))
+        assert self.ended < service_stopped, (f"the fault lasted from {self.began:.3f} to {self.ended:.3f}, past the "
+                                              f"service's stop at {service_stopped:.3f}: the machine ran too slowly")
+
+    def stamp(self, name: str) -> float:
+        return float((self.dir / name).read_text())
+
+
+def config():
+    """The shipped defaults on vcan0, the service at the rig's priority: one guest CPU runs rig,
+    service and kernel (as in test_vcan.py, where below the rig one run missed 7 updates)."""
+    from ptdamp.service.config import Config
+    from ptdamp.sim import demo
+
+    cfg = Config()
+    return replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY),
+                   scenario=replace(cfg.scenario, duration=DURATION),
+                   bus=replace(cfg.bus, interface="socketcan", channel=VCAN))
+
+
+def closed_loop(tmp_path: Path, service_record: Path | None = None):
+    from ptdamp.sim import demo
+
+    return demo.run_over_bus(config(), "six_rule", "nominal", None, tmp_path, interface="socketcan",
+                             channel=VCAN, service_record=service_record)
+
+
+@dataclass
+class Final:
+    """The service's counts at stop, from its last log line (the STATUS= text, README "Reading its status")."""
+    line: str
+    rejected: dict
+    send_errors: int
+    send_causes: dict
+    reopens: int
+    overruns: int
+    internal_errors: int
+    bus_up: bool
+
+
+def final_status(log_text: str) -> Final:
+    assert "Traceback" not in log_text, log_text[-3000:]
+    stop = [x for x in log_text.splitlines() if "stopping: final off command" in x]
+    assert stop, f"the service did not stop through its shutdown (a crash?): {log_text[-2000:]}"
+    line = stop[-1]
+
+    def pairs(text):
+        return {k: int(v) for k, v in re.findall(r"(\w+) (\d+)", text)} if text not in (None, "none") else {}
+
+    send = re.search(r"send errors (\d+)(?: \[(.*?)\])?", line)
+    return Final(line, pairs(re.search(r"rejected (.*?); overruns", line)[1]), int(send[1]), pairs(send[2]),
+                 int(re.search(r"reopens (\d+)", line)[1]), int(re.search(r"overruns (\d+)", line)[1]),
+                 int(re.search(r"internal errors (\d+)", line)[1]), "bus up" in line)
+
+
+def signals(f: Seen) -> dict:
+    return DBC.get_message_by_frame_id(f.id).decode(f.data, decode_choices=False)
+
+
+def triggers_and_commands(seen: list[Seen]):
+    """The rig's triggers (t, Event) and the service's commands (t, Mode, Event, frame), classic frames only."""
+    classic = [f for f in seen if not (f.extended or f.fd)]
+    trig = [(f.t, int(signals(f)["Event"])) for f in classic if f.id == ID["CrankTrigger"] and len(f.data) == 8
+            and check_profile2_crc(f.data, f.id & 0xFF)]
+    cmds = [(f.t, int(s["Mode"]), int(s["Event"]), f) for f in classic if f.id == ID["TorqueCommand"]
+            for s in [signals(f)]]
+    return trig, cmds
+
+
+def answered_once(trig, cmds) -> list[str]:
+    """What breaks "one TorqueCommand per trigger, after it": a trigger with no or several
+    active commands carrying its Event, or a command before its trigger."""
+    by_event: dict[int, list[float]] = {}
+    for t, mode, ev, _ in cmds:
+        if mode != 0:
+            by_event.setdefault(ev, []).append(t)
+    wrong = []
+    for t, ev in trig:
+        got = by_event.get(ev, [])
+        if len(got) != 1 or not got[0] >= t:
+            wrong.append(f"event {ev} at {t:.6f}: commands at {got}")
+    return wrong
+
+
+def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_run_from_its_log(tmp_path):
+    """The whole closed-loop run as candump -L saw it: one active TorqueCommand per trigger (by
+    its Event, after it) and one off at the end; every command's CRC and alive counter checked
+    with cantools on candump's bytes (the counter steps by exactly 1: the service encodes one
+    command per answer and every send went out); and `ptdamp report` reads candump's log to the
+    same run as the service's own recording (its TX frames logged from the kernel's echo, so the
+    stamps are the kernel's, as candump's are, to candump's 1 us)."""
+    from ptdamp.sim import report
+
+    dump, own = tmp_path / "candump.log", tmp_path / "service.blf"
+    with candump(dump):
+        rep = closed_loop(tmp_path, service_record=own)
+    seen = parse_candump(dump)
+    trig, cmds = triggers_and_commands(seen)
+    active = [c for c in cmds if c[1] != 0]
+    print(f"candump: {len(seen)} frames, {len(trig)} triggers, {len(active)} active commands, "
+          f"{len(cmds) - len(active)} off; rig: {rep.line()}")
+    assert len(trig) == rep.updates + rep.missed >= 90, (len(trig), rep.line())  # candump saw all the rig sent
+    assert len(active) == len(trig), f"{len(active)} commands for {len(trig)} triggers"
+    assert answered_once(trig, cmds) == []
+    assert [c[1] for c in cmds[-1:]] == [0] and len(cmds) == len(active) + 1, "one off command, the last"
+    bad_crc = [c[3].data.hex() for c in cmds if not check_profile2_crc(c[3].data, ID["TorqueCommand"] & 0xFF)]
+    assert bad_crc == [], f"{len(bad_crc)} of {len(cmds)} commands fail the CRC: {bad_crc[:5]}"
+    counters = [c[3].data[1] & 0x0F for c in cmds]
+    steps = {(b - a) % 16 for a, b in zip(counters, counters[1:])}
+    assert steps == {1}, f"alive counter steps {steps} over {len(counters)} commands: {counters[:40]}"
+
+    from_dump, from_own = report.read(str(dump)), report.read(str(own))
+    for name in ("encoder", "triggers", "commands", "ticks", "updates", "missed"):
+        a, b = getattr(from_dump, name), getattr(from_own, name)
+        assert len(a) == len(b), f"{name}: {len(a)} from candump's log, {len(b)} from the service's"
+        if a:
+            assert np.allclose(np.array(a, float), np.array(b, float), rtol=0, atol=2e-6), name
+    fig_dump, fig_own = report.series(from_dump, "candump"), report.series(from_own, "service")
+    for name in ("t", "y", "r", "u", "t_upd", "t_k", "u_k", "u_k1", "u_cmd", "weights"):
+        assert np.allclose(getattr(fig_dump, name), getattr(fig_own, name), rtol=0, atol=2e-6, equal_nan=True), name
+    out = subprocess.run([sys.executable, "-m", "ptdamp.cli", "report", str(dump), "--out", str(tmp_path / "fig")],
+                         capture_output=True, text=True, cwd=ROOT)
+    print(out.stdout)
+    assert out.returncode == 0, out.stderr
+    assert f"{len(from_own.triggers)} triggers, {len(trig)} commands" in out.stdout
+    assert len(list((tmp_path / "fig").glob("*.png"))) == 3
+
+
+@pytest.fixture
+def fd_capable():
+    """vcan0 at the CAN FD MTU (72), which cansend insists on, and back as it was after."""
+    was = SYS.joinpath("mtu").read_text().strip()
+    ip("down"), ip("mtu", "72"), ip("up")  # vcan refuses an MTU change while up
+    yield
+    ip("down"), ip("mtu", was), ip("up")
+
+
+def trigger_bytes(event: int, crc_ok: bool = True) -> str:
+    """A CrankTrigger with a good E2E payload (or its CRC flipped), in cansend's hex."""
+    m = DBC.get_message_by_name("CrankTrigger")
+    payload = m.encode({"CRC": 0, "Counter": 0, "CrankAngle": 0, "EngineSpeed": 1500, "LatchDelay": 0.002,
+                        "Event": event}, strict=False)
+    data = bytearray(apply_profile2_crc(payload, m.frame_id & 0xFF))
+    data[0] ^= 0x00 if crc_ok else 0xFF
+    return data.hex().upper()
+
+
+@as_root
+def test_garbage_from_can_utils_is_rejected_by_reason_while_every_trigger_is_answered(tmp_path, fd_capable):
+    """In the middle of a closed-loop run: 200 cangen frames of random length and payload on
+    the encoder's ID (ten bursts of 20, 10 ms apart: the guest's 100 Hz tick stretched a 1 ms
+    gap to 10 ms, and 200 gaps outlasted the run), a 1000-frame burst at full speed there (cangen -g 0, at the rig's
+    priority: it holds the one guest CPU while it lasts), a trigger with a bad CRC, a valid
+    trigger on the extended ID 0x00000120, a valid trigger as a CAN FD frame and a 64-byte FD
+    frame. The counts that follow from the bytes alone are computed from candump's log with
+    cantools: `length` (not 8 bytes), `crc` (8 bytes, CRC wrong), `fd` (2). A random payload
+    that passes the CRC (1 in 256) goes on to the counter and range checks, whose outcome
+    depends on the genuine frames around it; those counts are printed, not predicted. The
+    extended frame never reaches the service (its receive filters are for standard IDs), so no
+    command answers its Event, nor the bad or the FD trigger's."""
+    fake = {"bad_crc": 200, "extended": 201, "fd": 202}
+    enc = f"{ID['BodyEncoder']:03X}"
+    trg = f"{ID['CrankTrigger']:03X}"
+    garbage = Fault(INJECT_AFTER, "; ".join([
+        f"cangen {VCAN} -I {enc} -L r -D r -g 10 -c 20 -n 200",
+        f"cangen {VCAN} -I {enc} -L 8 -D r -g 0 -n 1000",
+        f"cansend {VCAN} {trg}#{trigger_bytes(fake['bad_crc'], crc_ok=False)}",
+        f"cansend {VCAN} 00000{trg}#{trigger_bytes(fake['extended'])}",
+        f"cansend {VCAN} {trg}##0{trigger_bytes(fake['fd'])}",
+        f"cansend {VCAN} {enc}##1{'A5' * 64}"]), tmp_path)
+    dump = tmp_path / "candump.log"
+    with candump(dump):
+        rep = closed_loop(tmp_path)
+    final = final_status((tmp_path / "six_rule.log").read_text())
+    seen = parse_candump(dump)
+    trig, cmds = triggers_and_commands(seen)
+    garbage.wait(service_stopped=cmds[-1][0])
+    to_service = [f for f in seen if f.id in SERVICE_RX and not f.extended]
+    expected = {"fd": sum(f.fd for f in to_service),
+                "length": sum(not f.fd and len(f.data) != 8 for f in to_service),
+                "crc": sum(not f.fd and len(f.data) == 8 and not check_profile2_crc(f.data, f.id & 0xFF)
+                           for f in to_service)}
+    rig_trig = [t for t in trig if t[1] not in fake.values()]
+    print(f"service: {final.line}\nexpected from candump's bytes: {expected}; {len(seen)} frames; garbage sent "
+          f"from {garbage.began - trig[0][0]:.2f} s to {garbage.ended - trig[0][0]:.2f} s of the run; "
+          f"rig: {rep.line()}")
+    assert {k: final.rejected.get(k, 0) for k in expected} == expected, final.line
+    # cangen's random length is 8 half the time, 0..7 otherwise: about 100 of the 200 are short
+    assert expected["fd"] == 2 and expected["length"] > 50 and expected["crc"] > 1000, expected
+    assert final.internal_errors == 0 and final.bus_up, final.line
+    assert len(rig_trig) == rep.updates + rep.missed and answered_once(rig_trig, cmds) == []
+    assert [c for c in cmds if c[2] in fake.values()] == [], "a command answered a trigger that was garbage"
+
+
+def first_after(seen: list[Seen], t: float, ids: set[int]) -> float | None:
+    return next((f.t for f in seen if f.t > t and f.id in ids and not f.extended), None)
+
+
+@as_root
+def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
+    """`ip link set vcan0 down`, 0.5 s, `up`, after 25 triggers. While down every send fails and
+    is counted; the encoder times out and the service falls back; it reopens once the link is
+    back (one reopen: a channel that is down is not opened, drivers/bus.py) and answers every
+    trigger from its first frame after the outage on. The only time limit is the port's
+    promise: the next open is tried within its largest back-off, BusPort.BACKOFF_MAX (2 s)."""
+    from ptdamp.drivers.bus import BusPort
+
+    outage = Fault(INJECT_AFTER, f"ip link set {VCAN} down && date +%s.%N > down_at && sleep 0.5 && "
+                                 f"ip link set {VCAN} up && date +%s.%N > up_at", tmp_path)
+    dump = tmp_path / "candump.log"
+    try:
+        with candump(dump):
+            rep = closed_loop(tmp_path)
+    finally:
+        ip("up")  # whatever happened, the next test finds vcan0 up
+    log = (tmp_path / "six_rule.log").read_text()
+    final = final_status(log)
+    seen = parse_candump(dump)
+    trig, cmds = triggers_and_commands(seen)
+    outage.wait(service_stopped=cmds[-1][0])
+    down_at, up_at = outage.stamp("down_at"), outage.stamp("up_at")
+    back = first_after(seen, up_at, SERVICE_TX)
+    first_cmd = first_after(seen, up_at, {ID["TorqueCommand"]})
+    # the daemon logs each change of mode: the last before the reopen is the outage's, the first after it the recovery
+    during, after_back = log.split("back after", 1)
+    modes = [re.findall(r"mode (active|fallback)$", part, re.M) for part in (during, after_back)]
+    status_back = next(f for f in seen if f.t > up_at and f.id == ID["ControllerStatus"])
+    print(f"service: {final.line}\noutage {up_at - down_at:.3f} s; service's first frame {back - up_at:.3f} s and "
+          f"first command {first_cmd - up_at:.3f} s after the link was up; modes logged before and after the "
+          f"reopen {modes}; first status back: {signals(status_back)}; rig: {rep.line()}")
+    assert "bus socketcan:vcan0 down" in log and "back after" in log, log[-2000:]
+    assert final.reopens == 1 and final.bus_up, final.line
+    assert final.send_causes.get("down", 0) > 0 and final.send_errors == sum(final.send_causes.values()), final.line
+    assert set(final.send_causes) <= {"down", "ENETDOWN"}, final.line
+    assert modes[0][-1:] == ["fallback"] and "active" in modes[1], modes
+    assert int(signals(status_back)["Faults"]) & 16, "the first status after the outage shows no bus fault"
+    assert back - up_at <= BusPort.BACKOFF_MAX and first_cmd - up_at <= BusPort.BACKOFF_MAX + 0.06, \
+        (back - up_at, first_cmd - up_at)  # + the longest crank interval (50 ms) to the rig's next trigger
+    # a trigger just before the link went down may have lost its answer to the outage: the ones
+    # judged are those ANSWER_MARGIN before the `ip link set down` began, and those after the
+    # service's first frame back; any other trigger may have lost its answer, but never got two
+    before = [t for t in trig if t[0] < outage.began - ANSWER_MARGIN]
+    after = [t for t in trig if t[0] > back]
+    assert len(before) >= INJECT_AFTER - 3 and len(after) >= 20, \
+        f"{len(before)} triggers before the outage, {len(after)} after it: not the middle of a run"
+    assert answered_once(before + after, cmds) == []
+    answers = [ev for _, mode, ev, _ in cmds if mode != 0]
+    assert len(answers) == len(set(answers)), "a trigger answered twice"
+    assert final.internal_errors == 0, final.line
+
+
+@as_root
+def test_a_full_transmit_queue_is_counted_as_enobufs_and_the_loop_keeps_its_period(tmp_path):
+    """vcan0 has no queue of its own (noqueue), so a full one is made: `tc qdisc add dev vcan0
+    root pfifo limit 0` refuses every frame with ENOBUFS, as a full queue of a real adapter
+    does. For 1 s the service (no rig: the queue would take its frames too) sends into it. Every
+    send error must be ENOBUFS, the port must stay up (no reopen), and the loop must have gone on
+    ticking: its tick trace (page 3, TickTime on the tick grid) resumes after the window, and
+    the ENOBUFS count is the frames of the ticks missing from candump's log, 4 per tick (the
+    status and the 3 trace pages), give or take one tick at each edge and less any period the
+    service counted as overrun."""
+    from ptdamp.sim.service_process import ServiceProcess
+
+    cfg = config()
+    h = cfg.controller.period
+    dump = tmp_path / "candump.log"
+    with candump(dump):
+        service = ServiceProcess(tmp_path, cfg, name="enobufs")
+        try:
+            service.wait_running()
+            time.sleep(0.5)
+            subprocess.run(["tc", "qdisc", "add", "dev", VCAN, "root", "pfifo", "limit", "0"], check=True)
+            try:
+                time.sleep(1.0)
+            finally:
+                subprocess.run(["tc", "qdisc", "del", "dev", VCAN, "root"], check=True)
+            time.sleep(0.5)
+        finally:
+            code = service.stop()
+    final = final_status(service.log_path.read_text())
+    ticks = [int(signals(f)["TickTime"]) for f in parse_candump(dump)
+             if f.id == ID["ControllerTrace"] and (f.data[1] >> 4) == 3]
+    gaps = [round(((b - a) % 2**32) * 1e-6 / h) for a, b in zip(ticks, ticks[1:])]
+    lost = sum(g - 1 for g in gaps)  # ticks whose page 3 never reached the bus
+    print(f"service: {final.line}\n{len(ticks)} ticks seen, {lost} lost in gaps {[g for g in gaps if g > 1]}")
+    assert code == 0, final.line
+    enobufs = final.send_causes.get("ENOBUFS", 0)
+    assert enobufs > 0 and final.send_errors == enobufs, final.line
+    assert final.reopens == 0 and final.bus_up and final.internal_errors == 0, final.line
+    assert [g for g in gaps if g > 1] and len(ticks) > 0.5 / h, gaps  # ticks before and after the window
+    assert 4 * (lost - final.overruns) - 4 <= enobufs <= 4 * lost + 4, (enobufs, lost, final.overruns)
