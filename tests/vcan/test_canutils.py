@@ -15,11 +15,11 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cantools
 import numpy as np
@@ -43,10 +43,6 @@ ID = {m.name: m.frame_id for m in DBC.messages}
 SERVICE_RX = {ID["BodyEncoder"], ID["CrankTrigger"], ID["DriverDemand"]}
 SERVICE_TX = {ID["TorqueCommand"], ID["ControllerStatus"], ID["ControllerTrace"]}
 DURATION = 4.0  # s of rig run: about 100 triggers, enough for a fault in the middle and a run after it
-# Answers on this guest come within 5 ms of their trigger (the rig's answer_rtt max over the
-# vcan runs, even with the machine stalling the guest for tens of ms); twenty times that is the
-# margin before a fault within which a trigger may lose its answer to it.
-ANSWER_MARGIN = 0.1  # s
 INJECT_AFTER = 25  # rig triggers before a fault is injected: 1 s into the run, 3 s still to come
 
 
@@ -106,21 +102,52 @@ class Fault:
         self.proc = subprocess.Popen(["sh", "-c", f"{wait}; date +%s.%N > began; {script}; date +%s.%N > ended"],
                                      cwd=workdir, stderr=subprocess.PIPE, start_new_session=True)
 
-    def wait(self, service_stopped: float) -> None:
-        """The script succeeded, and all of it while the service ran: a machine too slow for
-        the rig's 4 s to outlast it gives no result about the service, and says so."""
+    def finish(self) -> None:
         try:
             _, err = self.proc.communicate(timeout=10)
         except subprocess.TimeoutExpired:  # the run ended before the n-th trigger: no fault, no candump left over
             os.killpg(self.proc.pid, signal.SIGKILL)
             raise
         assert self.proc.returncode == 0, f"the fault script failed: {err.decode()}"
-        self.began, self.ended = (self.stamp(n) for n in ("began", "ended"))
-        assert self.ended < service_stopped, (f"the fault lasted from {self.began:.3f} to {self.ended:.3f}, past the "
-                                              f"service's stop at {service_stopped:.3f}: the machine ran too slowly")
+        self.began, self.ended = self.stamp("began"), self.stamp("ended")
 
     def stamp(self, name: str) -> float:
         return float((self.dir / name).read_text())
+
+
+@dataclass
+class FaultyRun:
+    dir: Path
+    fault: Fault
+    rig: Any  # the RigReport
+    seen: list[Seen]  # what candump saw
+    trig: list  # (t, Event) of every trigger
+    cmds: list  # (t, Mode, Event, frame) of every command
+    log: str  # the service's log
+
+
+def faulty_run(tmp_path: Path, script: str, attempts: int = 2) -> FaultyRun:
+    """A closed-loop run watched by candump, with `script` run after INJECT_AFTER triggers and
+    done before the service stops. A run the machine slowed so much that the script outlasted
+    it says nothing about the service and is run again (seen with a soak running beside the
+    guest: the fault began 0.8 s before the end of the rig's 4 s); twice is a failure."""
+    late = []
+    for n in range(attempts):
+        run_dir = tmp_path / f"run{n}"
+        run_dir.mkdir()
+        fault = Fault(INJECT_AFTER, script, run_dir)
+        try:
+            with candump(run_dir / "candump.log"):
+                rig = closed_loop(run_dir)
+        finally:
+            fault.finish()
+        seen = parse_candump(run_dir / "candump.log")
+        trig, cmds = triggers_and_commands(seen)
+        if fault.ended < cmds[-1][0]:
+            return FaultyRun(run_dir, fault, rig, seen, trig, cmds, (run_dir / "six_rule.log").read_text())
+        late.append(f"fault {fault.began:.3f} to {fault.ended:.3f}, service stopped at {cmds[-1][0]:.3f}")
+        print(f"run {n}: the machine ran too slowly for the fault to fit in the run ({late[-1]}); rig: {rig.line()}")
+    pytest.fail(f"the machine ran too slowly for the fault to fit in the run, {attempts} times: {late}")
 
 
 def config():
@@ -199,13 +226,14 @@ def answered_once(trig, cmds) -> list[str]:
     return wrong
 
 
-def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_run_from_its_log(tmp_path):
+def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_run_from_its_log(tmp_path, capsys):
     """The whole closed-loop run as candump -L saw it: one active TorqueCommand per trigger (by
     its Event, after it) and one off at the end; every command's CRC and alive counter checked
     with cantools on candump's bytes (the counter steps by exactly 1: the service encodes one
     command per answer and every send went out); and `ptdamp report` reads candump's log to the
     same run as the service's own recording (its TX frames logged from the kernel's echo, so the
     stamps are the kernel's, as candump's are, to candump's 1 us)."""
+    from ptdamp import cli
     from ptdamp.sim import report
 
     dump, own = tmp_path / "candump.log", tmp_path / "service.blf"
@@ -215,7 +243,7 @@ def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_ru
     trig, cmds = triggers_and_commands(seen)
     active = [c for c in cmds if c[1] != 0]
     print(f"candump: {len(seen)} frames, {len(trig)} triggers, {len(active)} active commands, "
-          f"{len(cmds) - len(active)} off; rig: {rep.line()}")
+          f"{len(cmds) - len(active)} off; rig: {rep.line()}; answer round trip {rep.answer_rtt_us}")
     assert len(trig) == rep.updates + rep.missed >= 90, (len(trig), rep.line())  # candump saw all the rig sent
     assert len(active) == len(trig), f"{len(active)} commands for {len(trig)} triggers"
     assert answered_once(trig, cmds) == []
@@ -235,11 +263,11 @@ def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_ru
     fig_dump, fig_own = report.series(from_dump, "candump"), report.series(from_own, "service")
     for name in ("t", "y", "r", "u", "t_upd", "t_k", "u_k", "u_k1", "u_cmd", "weights"):
         assert np.allclose(getattr(fig_dump, name), getattr(fig_own, name), rtol=0, atol=2e-6, equal_nan=True), name
-    out = subprocess.run([sys.executable, "-m", "ptdamp.cli", "report", str(dump), "--out", str(tmp_path / "fig")],
-                         capture_output=True, text=True, cwd=ROOT)
-    print(out.stdout)
-    assert out.returncode == 0, out.stderr
-    assert f"{len(from_own.triggers)} triggers, {len(trig)} commands" in out.stdout
+    # the command itself on candump's file, in this process (a second interpreter costs seconds in the guest)
+    assert cli.main(["report", str(dump), "--out", str(tmp_path / "fig")]) == 0
+    said = capsys.readouterr().out
+    print(said)
+    assert f"{len(from_own.triggers)} triggers, {len(trig)} commands" in said
     assert len(list((tmp_path / "fig").glob("*.png"))) == 3
 
 
@@ -278,35 +306,29 @@ def test_garbage_from_can_utils_is_rejected_by_reason_while_every_trigger_is_ans
     fake = {"bad_crc": 200, "extended": 201, "fd": 202}
     enc = f"{ID['BodyEncoder']:03X}"
     trg = f"{ID['CrankTrigger']:03X}"
-    garbage = Fault(INJECT_AFTER, "; ".join([
+    run = faulty_run(tmp_path, "; ".join([
         f"cangen {VCAN} -I {enc} -L r -D r -g 10 -c 20 -n 200",
         f"cangen {VCAN} -I {enc} -L 8 -D r -g 0 -n 1000",
         f"cansend {VCAN} {trg}#{trigger_bytes(fake['bad_crc'], crc_ok=False)}",
         f"cansend {VCAN} 00000{trg}#{trigger_bytes(fake['extended'])}",
         f"cansend {VCAN} {trg}##0{trigger_bytes(fake['fd'])}",
-        f"cansend {VCAN} {enc}##1{'A5' * 64}"]), tmp_path)
-    dump = tmp_path / "candump.log"
-    with candump(dump):
-        rep = closed_loop(tmp_path)
-    final = final_status((tmp_path / "six_rule.log").read_text())
-    seen = parse_candump(dump)
-    trig, cmds = triggers_and_commands(seen)
-    garbage.wait(service_stopped=cmds[-1][0])
-    to_service = [f for f in seen if f.id in SERVICE_RX and not f.extended]
+        f"cansend {VCAN} {enc}##1{'A5' * 64}"]))
+    final = final_status(run.log)
+    to_service = [f for f in run.seen if f.id in SERVICE_RX and not f.extended]
     expected = {"fd": sum(f.fd for f in to_service),
                 "length": sum(not f.fd and len(f.data) != 8 for f in to_service),
                 "crc": sum(not f.fd and len(f.data) == 8 and not check_profile2_crc(f.data, f.id & 0xFF)
                            for f in to_service)}
-    rig_trig = [t for t in trig if t[1] not in fake.values()]
-    print(f"service: {final.line}\nexpected from candump's bytes: {expected}; {len(seen)} frames; garbage sent "
-          f"from {garbage.began - trig[0][0]:.2f} s to {garbage.ended - trig[0][0]:.2f} s of the run; "
-          f"rig: {rep.line()}")
+    rig_trig = [t for t in run.trig if t[1] not in fake.values()]
+    t0 = run.trig[0][0]
+    print(f"service: {final.line}\nexpected from candump's bytes: {expected}; {len(run.seen)} frames; garbage sent "
+          f"from {run.fault.began - t0:.2f} s to {run.fault.ended - t0:.2f} s of the run; rig: {run.rig.line()}")
     assert {k: final.rejected.get(k, 0) for k in expected} == expected, final.line
     # cangen's random length is 8 half the time, 0..7 otherwise: about 100 of the 200 are short
     assert expected["fd"] == 2 and expected["length"] > 50 and expected["crc"] > 1000, expected
     assert final.internal_errors == 0 and final.bus_up, final.line
-    assert len(rig_trig) == rep.updates + rep.missed and answered_once(rig_trig, cmds) == []
-    assert [c for c in cmds if c[2] in fake.values()] == [], "a command answered a trigger that was garbage"
+    assert len(rig_trig) == run.rig.updates + run.rig.missed and answered_once(rig_trig, run.cmds) == []
+    assert [c for c in run.cmds if c[2] in fake.values()] == [], "a command answered a trigger that was garbage"
 
 
 def first_after(seen: list[Seen], t: float, ids: set[int]) -> float | None:
@@ -322,20 +344,14 @@ def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
     promise: the next open is tried within its largest back-off, BusPort.BACKOFF_MAX (2 s)."""
     from ptdamp.drivers.bus import BusPort
 
-    outage = Fault(INJECT_AFTER, f"ip link set {VCAN} down && date +%s.%N > down_at && sleep 0.5 && "
-                                 f"ip link set {VCAN} up && date +%s.%N > up_at", tmp_path)
-    dump = tmp_path / "candump.log"
     try:
-        with candump(dump):
-            rep = closed_loop(tmp_path)
+        run = faulty_run(tmp_path, f"ip link set {VCAN} down && date +%s.%N > down_at && sleep 0.5 && "
+                                   f"ip link set {VCAN} up && date +%s.%N > up_at")
     finally:
         ip("up")  # whatever happened, the next test finds vcan0 up
-    log = (tmp_path / "six_rule.log").read_text()
+    log, seen, trig, cmds, rep = run.log, run.seen, run.trig, run.cmds, run.rig
     final = final_status(log)
-    seen = parse_candump(dump)
-    trig, cmds = triggers_and_commands(seen)
-    outage.wait(service_stopped=cmds[-1][0])
-    down_at, up_at = outage.stamp("down_at"), outage.stamp("up_at")
+    down_at, up_at = run.fault.stamp("down_at"), run.fault.stamp("up_at")
     back = first_after(seen, up_at, SERVICE_TX)
     first_cmd = first_after(seen, up_at, {ID["TorqueCommand"]})
     # the daemon logs each change of mode: the last before the reopen is the outage's, the first after it the recovery
@@ -353,13 +369,15 @@ def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
     assert int(signals(status_back)["Faults"]) & 16, "the first status after the outage shows no bus fault"
     assert back - up_at <= BusPort.BACKOFF_MAX and first_cmd - up_at <= BusPort.BACKOFF_MAX + 0.06, \
         (back - up_at, first_cmd - up_at)  # + the longest crank interval (50 ms) to the rig's next trigger
-    # a trigger just before the link went down may have lost its answer to the outage: the ones
-    # judged are those ANSWER_MARGIN before the `ip link set down` began, and those after the
-    # service's first frame back; any other trigger may have lost its answer, but never got two
-    before = [t for t in trig if t[0] < outage.began - ANSWER_MARGIN]
-    after = [t for t in trig if t[0] > back]
-    assert len(before) >= INJECT_AFTER - 3 and len(after) >= 20, \
-        f"{len(before)} triggers before the outage, {len(after)} after it: not the middle of a run"
+    # Triggers are answered in order, so the outage's are those after the last one answered
+    # before it and before the service's first frame back (queued when the link went, or sent
+    # while the service was away): they may have lost their answer, but never got two. Every
+    # other trigger must have its one answer.
+    answered_before = {ev for t, mode, ev, _ in cmds if mode != 0 and t < run.fault.began}
+    last = max(t for t, ev in trig if ev in answered_before)
+    before, after = [t for t in trig if t[0] <= last], [t for t in trig if t[0] > back]
+    assert len(before) >= INJECT_AFTER // 2 and len(after) >= 20, \
+        f"{len(before)} triggers answered before the outage, {len(after)} after it: not the middle of a run"
     assert answered_once(before + after, cmds) == []
     answers = [ev for _, mode, ev, _ in cmds if mode != 0]
     assert len(answers) == len(set(answers)), "a trigger answered twice"
