@@ -226,6 +226,13 @@ def answered_once(trig, cmds) -> list[str]:
     return wrong
 
 
+def assert_same(name: str, from_dump: np.ndarray, from_own: np.ndarray) -> None:
+    """Equal to candump's 1 us (a BLF stamp near 1.8e9 s keeps about 0.2 us)."""
+    diff = np.nanmax(np.abs(from_dump - from_own)) if from_dump.size else 0.0
+    assert np.allclose(from_dump, from_own, rtol=0, atol=2e-6, equal_nan=True), \
+        f"{name}: candump's log and the service's differ by up to {diff:g}"
+
+
 def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_run_from_its_log(tmp_path, capsys):
     """The whole closed-loop run as candump -L saw it: one active TorqueCommand per trigger (by
     its Event, after it) and one off at the end; every command's CRC and alive counter checked
@@ -259,10 +266,10 @@ def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_ru
         a, b = getattr(from_dump, name), getattr(from_own, name)
         assert len(a) == len(b), f"{name}: {len(a)} from candump's log, {len(b)} from the service's"
         if a:
-            assert np.allclose(np.array(a, float), np.array(b, float), rtol=0, atol=2e-6), name
+            assert_same(name, np.array(a, float), np.array(b, float))
     fig_dump, fig_own = report.series(from_dump, "candump"), report.series(from_own, "service")
     for name in ("t", "y", "r", "u", "t_upd", "t_k", "u_k", "u_k1", "u_cmd", "weights"):
-        assert np.allclose(getattr(fig_dump, name), getattr(fig_own, name), rtol=0, atol=2e-6, equal_nan=True), name
+        assert_same(f"figure series {name}", getattr(fig_dump, name), getattr(fig_own, name))
     # the command itself on candump's file, in this process (a second interpreter costs seconds in the guest)
     assert cli.main(["report", str(dump), "--out", str(tmp_path / "fig")]) == 0
     said = capsys.readouterr().out
