@@ -225,7 +225,7 @@ class Daemon:
         # the send errors by cause: a full transmit queue (ENOBUFS) and sends while the bus was
         # down ("down") are told apart, as they want different remedies (tests/fake_port.py's
         # stats have no causes)
-        causes = ", ".join(f"{k} {v}" for k, v in sorted(getattr(s, "send_failures", {}).items()))
+        causes = ", ".join(f"{k} {v}" for k, v in sorted(s.send_failures.items()))
         send_errors = f"{s.send_errors} [{causes}]" if causes else f"{s.send_errors}"
         return (f"STATUS=mode {mode}; strategy {self.cfg.controller.strategy}; commands {self.counts.commands}; "
                 f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; "

@@ -2,8 +2,7 @@
 frames queued on it are received in order."""
 from __future__ import annotations
 
-from types import SimpleNamespace
-
+from ptdamp.drivers.bus import PortStats
 from ptdamp.drivers.frame import Frame
 
 
@@ -13,7 +12,7 @@ class FakePort:
         self.queued: list[Frame] = []
         self.up = True
         self.last_send_at = 0.0
-        self.stats = SimpleNamespace(send_errors=0, received=0, sent=0, receive_errors=0, reopens=0)
+        self.stats = PortStats()
 
     def send(self, frame: Frame) -> bool:
         self.sent.append(frame)
