@@ -23,12 +23,16 @@ from ptdamp.sim import demo  # noqa: E402
 
 
 def summary(reports) -> dict:
-    """Median of the runs' p50 and p99, the largest max, and the updates missed at 1/2/5 ms windows."""
+    """Median of the runs' p50 and p99, the largest max, the updates missed at 1/2/5 ms windows
+    and at the configured one (and of those, how many in the machine's stalls)."""
     return {"p50_us": float(np.median([r.answer_rtt_us["p50"] for r in reports])),
             "p99_us": float(np.median([r.answer_rtt_us["p99"] for r in reports])),
             "max_us": float(max(r.answer_rtt_us["max"] for r in reports)),
             "answers": sum(r.answer_rtt_us["n"] for r in reports),
             "missed_with_latch_window_ms": {w: sum(r.missed_at_window[w] for r in reports) for w in (1, 2, 5)},
+            "missed_at_configured_window": sum(r.missed for r in reports),
+            "missed_in_machine_stalls": sum(r.missed_in_stalls for r in reports),
+            "e2_per_run": [round(r.e2, 5) for r in reports],
             "spoiled_runs": sum(r.spoiled for r in reports),
             "rig_lateness_p99_us": float(np.median([r.lateness_us["p99"] for r in reports]))}
 

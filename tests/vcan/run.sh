@@ -9,7 +9,7 @@
 #   UML_INIT=shell tests/vcan/run.sh       # pytest -m vcan tests/vcan, this script's own PID 1
 #   UML_INIT=systemd tests/vcan/run.sh     # systemd as PID 1 running the shipped units, and
 #                                          # pytest tests/vcan/test_systemd_guest.py against them
-#   tests/vcan/run.sh bench/rig_roundtrip.py --interface socketcan --channel vcan0
+#   tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0
 #
 # Which UML kernel:
 #   1. Debian's own user-mode-linux, installed on the host, where it boots on this CPU. It is
