@@ -1,7 +1,7 @@
 """A soak: the service and the virtual rig together for --minutes on udp_multicast, the
 scenario repeated. Counts missed updates, late latches and rejected frames; samples both
 processes' resident memory every --sample seconds and fits its slope (kB per hour, with its
-95 % interval) after a warm-up; with tracemalloc (the default) both processes run under it and
+95 % interval) after a warm-up (and after the first snapshot, which costs memory once); with tracemalloc (the default) both processes run under it and
 their heaps are compared between a snapshot at the end of the warm-up and one at the end: the
 largest growth sites are listed. Memory is flat when the slope's interval holds 0 or is a
 few kB per hour, and no site grows with the run.
@@ -71,14 +71,16 @@ def main() -> None:
     sim = subprocess.Popen([*chrt, *python, *([str(tmp / "rig")] if args.traced else []), "-m", "ptdamp.cli", "sim",
                             "--config", str(daemon.config), "--repeat"], stdout=slog, stderr=subprocess.STDOUT, cwd=ROOT)
     pids = {"service": daemon.pid, "rig": sim.pid}
-    t0, samples, snapped = time.monotonic(), [], False
+    # taking a snapshot costs each process ~40 MB of resident memory once (measured: +42 MB
+    # service, +39 MB rig at the first snapshot, then flat), so the fit starts after it
+    t0, samples, snapped = time.monotonic(), [], None
     end = t0 + 60 * args.minutes
     while (now := time.monotonic()) < end:
         samples.append((now - t0, {k: proc_stat(p)[1] for k, p in pids.items()}))
-        if args.traced and not snapped and now - t0 >= args.warmup:
+        if args.traced and snapped is None and now - t0 >= args.warmup:
             for p in pids.values():
                 subprocess.run(["kill", "-USR1", str(p)])
-            snapped = True
+            snapped = now - t0
         time.sleep(max(0.0, min(args.sample, end - time.monotonic())))
     if args.traced:
         for p in pids.values():
@@ -95,7 +97,8 @@ def main() -> None:
     runs = [line for line in (tmp / "sim.log").read_text().splitlines() if line.startswith("||e||_2")]
     num = lambda pattern, text: [int(x) for x in re.findall(pattern, text)]
     last = dtext.strip().splitlines()
-    fit_at = [(t, kb) for t, kb in samples if t >= args.warmup]
+    fit_from = (snapped + 2 * args.sample) if snapped is not None else args.warmup  # the dump written
+    fit_at = [(t, kb) for t, kb in samples if t >= fit_from]
     write("soak", {
         "minutes": args.minutes, "tracemalloc": args.traced, "rig_scheduling": " ".join(chrt) or "default",
         "scenario_runs": len(runs),
@@ -105,6 +108,7 @@ def main() -> None:
         "spoiled_runs": sum("SPOILED" in r for r in runs),
         "service_final_status": next((line for line in reversed(last) if "stopping:" in line), ""),
         "service_answer_latency": next((line for line in reversed(last) if "answer latency" in line), ""),
+        "fit_from_s": fit_from,
         "rss_kB_per_hour_after_warmup": {k: slope_kb_per_hour([t for t, _ in fit_at], [kb[k] for _, kb in fit_at])
                                          for k in pids},
         "rss_kB_samples": [(round(t), kb["service"], kb["rig"]) for t, kb in samples],
