@@ -61,8 +61,12 @@ def test_service_and_rig_on_vcan0(tmp_path, plant):
         offline = demo.offline(cfg, "six_rule", plant, rep.controller_tick_phase)
         print(f"  offline {offline:.4f}")
         assert rep.updates + rep.missed >= 150
-        # one guest CPU runs rig, service and kernel: a late answer may miss now and then, and a
-        # miss while the rig itself stalled is the machine's (as tests/test_e2e.py counts them)
+        # One guest CPU runs rig, service and kernel: a late answer may miss now and then, and a
+        # miss while the rig itself stalled is the machine's (as tests/test_e2e.py counts them).
+        # The limit is the guest's floor, not the service's: at the rig's priority the service
+        # missed 0-2 per run outside the rig's stalls (16 runs; 0 in 4 runs on 2026-12-14), and
+        # the bare python-can echo in its place, doing no work at all, missed 1 of 451 outside
+        # them (`tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0`).
         assert rep.missed - rep.missed_in_stalls <= 2, rep.line()
         assert sum(rep.rejected.values()) == 0
         pairs.append((rep.e2, offline))
