@@ -60,12 +60,18 @@ class RigReport:
     priority: str = ""  # the scheduling the rig ran under, as granted or not
     # the largest lateness of the watch on the service's CPU (sim/canary.py); "" if not watched
     service_cpu: str = ""
+    # the missed updates by where the time went (trace pages 1-2): the trigger reached the
+    # service more than SPOILED_US after it was sent; the service heard it in time but answered
+    # too late (past the window, or after the rig had closed it); or no answer came at all
+    missed_by_cause: dict = field(default_factory=dict)
 
     def line(self) -> str:
         lat = self.lateness_us
         return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
                 f"missed {self.missed} ({self.missed_in_stalls} while the machine stalled), late latches "
-                f"{self.late_latches}; rejected frames "
+                f"{self.late_latches}"
+                + (f" (missed: {', '.join(f'{k} {v}' for k, v in self.missed_by_cause.items() if v)})"
+                   if self.missed else "") + "; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us" + (f"; watch on the service's {self.service_cpu}" if self.service_cpu else "")
                 + ("; SPOILED: the machine could not keep real time" if self.spoiled else ""))
@@ -106,6 +112,11 @@ class VirtualRig:
         self._stalls: list[tuple[float, float]] = []  # (from, to) on the bus clock, rig > SPOILED_US late
         self._missed_windows: list[tuple[float, float]] = []  # (trigger sent, window end) of missed updates
         self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
+        # (trigger sent, its way to the service, the service's answer back), from the answer's trace
+        self.answer_split: list[tuple[float, float, float]] = []
+        self._answered: tuple[float, float] | None = None
+        self._closed: dict[int, float] = {}  # event -> trigger sent, of windows closed unanswered
+        self._t_star: float | None = None
         self.rtt: list[float] = []  # trigger sent -> its command received, both stamps on the bus clock
         self._trace_id = self.codec.frame_id("ControllerTrace")
         self.t0_wall = 0.0
@@ -126,8 +137,8 @@ class VirtualRig:
     def _on_frame(self, frame: Frame) -> None:
         if frame.arbitration_id == self._trace_id:
             named = self.codec.decode_any(frame)
-            if named and int(named[1]["Page"]) == 3:
-                self._tick_times.append(int(named[1]["TickTime"]))
+            if named:
+                self._on_trace(named[1])
             return
         got = self.codec.decode(frame)
         if not isinstance(got, CommandSample):
@@ -136,10 +147,13 @@ class VirtualRig:
             self.physics.u = 0.0
             return
         sent = self.waiting.pop(got.event, None)
-        if sent is None:
-            return  # answers no open update: one already answered or closed
+        if sent is None:  # answers no open update: one already answered, or closed as missed
+            if got.event in self._closed:
+                self._answered = (self._closed.pop(got.event), frame.timestamp)
+            return
         after = frame.timestamp - sent
         self.rtt.append(after)
+        self._answered = (sent, frame.timestamp)  # the trace that follows says when the service heard it
         if after > self.cfg.actuator.latch_window:
             self._miss(sent)  # too late: the update is missed and the force held
             return
@@ -147,6 +161,24 @@ class VirtualRig:
         late = after > self.cfg.actuator.latch_delay
         if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
             self._latch(got.event, late=late)
+
+    def _on_trace(self, sig: dict) -> None:
+        """Page 3 (a tick) gives the service's t_k; page 1 then page 2 follow an answer, and its
+        latch instant t* (s into the period of the last t_k) less the latch delay is the
+        service's receive stamp of the trigger: the answer's round trip splits into the trigger's
+        way to the service and the service's answer."""
+        page = int(sig["Page"])
+        if page == 3:
+            self._tick_times.append(int(sig["TickTime"]))
+        elif page == 1:
+            self._t_star = float(sig["TStar"])
+        elif page == 2 and self._answered and self._tick_times and self._t_star is not None:
+            now_us = int(time.time() * 1e6)
+            t_k = (now_us - (now_us - self._tick_times[-1]) % 2**32) * 1e-6
+            heard = t_k + self._t_star - self.cfg.actuator.latch_delay
+            sent, received = self._answered
+            self.answer_split.append((sent, heard - sent, received - heard))
+            self._answered = self._t_star = None
 
     def _latch(self, event: int, late: bool = False) -> None:
         self._latch_passed.discard(event)
@@ -169,6 +201,7 @@ class VirtualRig:
         for event, sent in list(self.waiting.items()):
             if now > sent + window:
                 del self.waiting[event]
+                self._closed[event] = sent
                 self._latch_passed.discard(event)
                 self._miss(sent)
 
@@ -250,8 +283,21 @@ class VirtualRig:
                                               for w0, w1 in self._missed_windows),
                          service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
                                       f"{service_cpu.priority}" if service_cpu else ""),
+                         missed_by_cause=self.miss_causes(),
                          zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
                          controller_tick_phase=self.tick_phase())
+
+    def miss_causes(self) -> dict[str, int]:
+        split = {sent: (way, back) for sent, way, back in self.answer_split}
+        causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0}
+        for sent, _ in self._missed_windows:
+            if sent not in split:
+                causes["no answer at all"] += 1
+            elif split[sent][0] > SPOILED_US * 1e-6:
+                causes["trigger late to the service"] += 1
+            else:
+                causes["service answered late"] += 1
+        return causes
 
     def tick_phase(self) -> float:
         """The service's tick phase against the rig's t = 0, from the t_k it publishes (trace

@@ -112,8 +112,13 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
     rep = demo.run_over_bus(cfg, strategy, "nominal", rig_log, tmp_path, service_record=service_log)
     from_rig, from_service = report.read(str(rig_log), window), report.read(str(service_log), window)
     assert len(from_rig.missed) == rep.missed, (len(from_rig.missed), rep.line())
+    # every miss is put down to one cause, from the answer's trace (sim/rig.py)
+    assert sum(rep.missed_by_cause.values()) == rep.missed, rep.missed_by_cause
     if window < 0.001:
         assert rep.missed >= 10, rep.line()  # the comparison above was not 0 == 0
+        # a 0.3 ms window is missed by the answer, not by the trigger's way to the service,
+        # which takes tens of microseconds on loopback (p50 15-17 us, max 72-88 us measured)
+        assert rep.missed_by_cause["service answered late"] >= 10, rep.line()
     assert len(from_rig.triggers) == len(from_service.triggers)
     assert rep.updates + rep.missed in (len(from_rig.triggers), len(from_rig.triggers) - 1)  # the last
     # trigger's latch instant may fall past the end of the run
