@@ -39,6 +39,8 @@ IGNORED = [tracemalloc.Filter(False, "<frozen importlib._bootstrap>"), tracemall
 
 
 def slope_kb_per_hour(t_s: list[float], kb: list[int]) -> dict:
+    if len(set(kb)) == 1:  # not one page moved: linregress would divide 0 by 0
+        return {"slope": 0.0, "ci95": [0.0, 0.0], "samples": len(t_s), "first_kB": kb[0], "last_kB": kb[-1]}
     fit = stats.linregress(t_s, kb)
     half = stats.t.ppf(0.975, len(t_s) - 2) * fit.stderr
     return {"slope": 3600 * fit.slope, "ci95": [3600 * (fit.slope - half), 3600 * (fit.slope + half)],
