@@ -233,6 +233,21 @@ def assert_same(name: str, from_dump: np.ndarray, from_own: np.ndarray) -> None:
         f"{name}: candump's log and the service's differ by up to {diff:g}"
 
 
+def assert_same_but_at_steps(name: str, from_dump: np.ndarray, from_own: np.ndarray) -> None:
+    """As assert_same, except where the series steps: a series sampled at the encoder's stamps
+    from other frames (r interpolated between trace pages, u held from the last latch) takes
+    the neighbouring value when a stamp within candump's 1 us of another frame's moves across
+    it (CI: r differed by 2.37 um at one of 4000 points). There the two may differ by at most
+    the step the series makes between its neighbours."""
+    diff = np.abs(from_dump - from_own)
+    padded = np.concatenate(([from_own[0]], from_own, [from_own[-1]]))
+    step = np.maximum(np.abs(padded[1:-1] - padded[:-2]), np.abs(padded[2:] - padded[1:-1]))
+    off = np.flatnonzero(diff > 2e-6)
+    assert np.all(diff[off] <= step[off] + 2e-6), \
+        f"{name}: differs beyond its own steps at {off[diff[off] > step[off] + 2e-6][:5]} (of {from_own.size} points)"
+    assert off.size <= 0.01 * from_own.size, f"{name}: {off.size} of {from_own.size} points differ"
+
+
 def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_run_from_its_log(tmp_path, capsys):
     """The whole closed-loop run as candump -L saw it: one active TorqueCommand per trigger (by
     its Event, after it) and one off at the end; every command's CRC and alive counter checked
@@ -268,8 +283,10 @@ def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_ru
         if a:
             assert_same(name, np.array(a, float), np.array(b, float))
     fig_dump, fig_own = report.series(from_dump, "candump"), report.series(from_own, "service")
-    for name in ("t", "y", "r", "u", "t_upd", "t_k", "u_k", "u_k1", "u_cmd", "weights"):
+    for name in ("t", "y", "t_upd", "t_k", "u_k", "u_k1", "u_cmd", "weights"):
         assert_same(f"figure series {name}", getattr(fig_dump, name), getattr(fig_own, name))
+    for name in ("r", "u"):  # sampled at the encoder's stamps from other frames' values
+        assert_same_but_at_steps(f"figure series {name}", getattr(fig_dump, name), getattr(fig_own, name))
     # the command itself on candump's file, in this process (a second interpreter costs seconds in the guest)
     assert cli.main(["report", str(dump), "--out", str(tmp_path / "fig")]) == 0
     said = capsys.readouterr().out
