@@ -88,7 +88,10 @@ def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tm
     rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, interface="socketcan",
                             channel="vcan0", service_record=service_log)
     from_rig, from_service = report.read(str(rig_log)), report.read(str(service_log))
-    assert len(from_rig.missed) == rep.missed, rep.line()
+    # On SocketCAN a log stamps a sent trigger at its kernel echo, the rig at the instant before
+    # its send; a guest frozen between the two (CI: one run, rig 4 misses, its log 3) delays the
+    # send itself, so the rig may count more, but only misses inside its own stalls
+    assert len(from_rig.missed) <= rep.missed <= len(from_rig.missed) + rep.missed_in_stalls, rep.line()
     for log in (from_rig, from_service):
         assert _commands_before_their_trigger(log) == []
     # what each side sent is in its own log, from the echo: every trigger, every command
