@@ -26,6 +26,8 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+from ptdamp.service import realtime
+
 STALL_S = 1e-3  # as the rig's SPOILED_US: a stall longer than this falsifies the timing
 PERIOD_S = 1e-3
 
@@ -61,12 +63,7 @@ def main() -> None:
     ap.add_argument("--cpu", type=int, required=True)
     ap.add_argument("--priority", type=int, required=True)
     args = ap.parse_args()
-    os.sched_setaffinity(0, {args.cpu})
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.priority))
-        granted = f"SCHED_FIFO priority {args.priority}: ok"
-    except OSError as exc:
-        granted = f"SCHED_FIFO priority {args.priority}: not granted ({exc})"
+    granted = "; ".join(realtime.apply(args.priority, args.cpu, lock_memory=False))
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     print("watching", flush=True)
