@@ -1,15 +1,18 @@
 """python-can buses from the configuration, behind a port that survives a lost interface.
 
 The daemon and the simulator talk to a `BusPort`: it receives and sends `Frame`s (frame.py),
-records both directions when asked, counts send errors,
-and when the interface vanishes it closes it and reopens it with exponential back-off,
-so the control loop keeps its cadence and its fallback while the bus is away.
+records both directions when asked, counts send errors and the frames the kernel dropped on
+its receive queue, and when the interface vanishes it closes it and reopens it with
+exponential back-off, so the control loop keeps its cadence and its fallback while the bus is
+away.
 """
 from __future__ import annotations
 
 import errno
 import logging
 import os
+import socket
+import struct
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -26,6 +29,14 @@ RCVBUF_BYTES = 1 << 20  # a one-CPU guest (UML) lets a 1 kHz stream pile up: giv
 # Linux's option to pass the rmem_max cap (root or CAP_NET_ADMIN); Python's socket module does not
 # name it, so a getattr() for it found nothing and the buffer was never raised past the cap
 SO_RCVBUFFORCE = 33
+# The kernel's count of frames dropped on a socket's receive queue (sk_drops: a full queue, the
+# frame never reached recv). SO_RXQ_OVFL would hand it over with every frame, as ancillary data,
+# but python-can's SocketCAN recv asks for room for its one timestamp only, so the kernel
+# truncates the count away (docs/bus.md, "Frames the kernel dropped"). SO_MEMINFO (Linux 4.12)
+# reads the same counter with one getsockopt, beside python-can's recv; Python's socket module
+# names neither option.
+SO_MEMINFO = 55  # <asm-generic/socket.h>
+SK_MEMINFO_DROPS = 8  # <linux/sock_diag.h>: sk_drops' place in SO_MEMINFO's array of u32
 IFF_UP = 0x1  # <linux/if.h>
 SYS_NET = "/sys/class/net"  # where Linux lists the network interfaces and their flags
 # errnos of a send that mean the interface is gone or down, not that this frame was lost
@@ -43,7 +54,13 @@ def open_bus(interface: str, channel: str, filters: list[dict] | None = None, po
     the bus would go uncounted instead of being rejected by name (docs/bus.md)."""
     if interface not in INTERFACES:
         raise ValueError(f"unknown bus interface {interface!r}; one of {INTERFACES}")
-    kwargs: dict = {"interface": interface, "channel": channel, "can_filters": filters}
+    # Only the kernel filters (SocketCAN) are passed down. python-can filters the other
+    # interfaces in software, and its recv(timeout=0) then returns None at the first queued frame
+    # that does not match (our own looped-back frames on udp_multicast), with matching frames
+    # still queued behind it: a caller draining the socket stopped early. The port filters
+    # those itself (BusPort.recv), passing over what does not match without ending the wait.
+    kwargs: dict = {"interface": interface, "channel": channel,
+                    "can_filters": filters if interface == "socketcan" else None}
     if interface == "virtual":
         kwargs["receive_own_messages"] = False
     if interface == "socketcan":
@@ -57,6 +74,15 @@ def open_bus(interface: str, channel: str, filters: list[dict] | None = None, po
     if interface == "socketcan":
         _raise_receive_buffer(bus)
     return bus
+
+
+def matches(msg: can.Message, filters: list[dict] | None) -> bool:
+    """python-can's filter rule: an ID passes a filter when it agrees with can_id under
+    can_mask (and in its extended flag, where the filter gives one); no filters pass all."""
+    if not filters:
+        return True
+    return any((msg.arbitration_id & f["can_mask"]) == (f["can_id"] & f["can_mask"])
+               and f.get("extended", msg.is_extended_id) == msg.is_extended_id for f in filters)
 
 
 def link_down(channel: str) -> bool:
@@ -107,6 +133,39 @@ def _raise_receive_buffer(bus) -> None:
             continue
 
 
+def socket_drops(sock: socket.socket) -> int | None:
+    """Frames the kernel has dropped on `sock`'s receive queue since it was made (a u32 that
+    wraps), or None where the kernel cannot tell (no SO_MEMINFO: Linux before 4.12, not Linux)."""
+    want = 4 * (SK_MEMINFO_DROPS + 1)
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, want)
+    except OSError:
+        return None
+    if len(raw) < want:
+        return None
+    return struct.unpack_from("=I", raw, 4 * SK_MEMINFO_DROPS)[0]
+
+
+def _receive_socket(bus) -> tuple[socket.socket | None, bool]:
+    """The socket a python-can bus receives on, and whether it is a duplicate of its descriptor
+    that the caller owns (and must close with the bus). SocketCAN names its socket (`bus.socket`,
+    as _raise_receive_buffer uses it); udp_multicast gives its descriptor only (`fileno()`), and a
+    duplicate descriptor is the same kernel socket, the same counter. `virtual` has no socket."""
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        return sock, False
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None, False
+    if not isinstance(fd, int) or fd < 0:
+        return None, False
+    try:
+        return socket.socket(fileno=os.dup(fd)), True
+    except OSError:
+        return None, False
+
+
 @dataclass
 class PortStats:
     sent: int = 0
@@ -119,6 +178,12 @@ class PortStats:
     # send_errors by cause: the errno's name (ENOBUFS: a full transmit queue), "down" for a send
     # while the port had no interface, or the exception's type where python-can gave no errno
     send_failures: Counter = field(default_factory=Counter)
+    # frames the kernel dropped on the receive queue (a full queue, e.g. while this process was
+    # stalled), over every socket the port has opened; read when polled (BusPort.take_dropped)
+    # and when a socket is closed. kernel_drops_available: the interface and the kernel can tell
+    # (SocketCAN and udp_multicast on Linux >= 4.12; never `virtual`)
+    kernel_dropped: int = 0
+    kernel_drops_available: bool = False
 
     def send_failed(self, cause: str) -> None:
         self.send_errors += 1
@@ -148,6 +213,10 @@ class BusPort:
         self._echoes_due = 0  # frames sent on this socket whose echo has not been recorded yet
         self._backoff = self.BACKOFF_MIN
         self._next_try = 0.0
+        self._drops_sock: socket.socket | None = None  # the socket whose drop count is read
+        self._drops_sock_owned = False  # a duplicate descriptor of python-can's, closed with the bus
+        self._drops_read = 0  # that socket's count when last read
+        self._drops_taken = 0  # stats.kernel_dropped at the last poll
         # time.time() just before the last send attempt: the stamp of a sent frame in the record,
         # and the instant the daemon's latency and the rig's latch windows are measured from
         self.last_send_at = 0.0
@@ -164,6 +233,7 @@ class BusPort:
             self._down(f"open: {exc}")
             return False
         self._echoes_due = 0  # a closed socket's echoes are gone with it
+        self._watch_drops()
         if self.stats.down_since is not None:
             self.stats.reopens += 1
             log.warning("bus %s:%s back after %.2f s", self.interface, self.channel,
@@ -172,8 +242,45 @@ class BusPort:
         self._backoff = self.BACKOFF_MIN
         return True
 
+    def _watch_drops(self) -> None:
+        if self._drops_sock is not None:  # opened again without closing: the old socket's count stays
+            self._unwatch_drops()
+        sock, owned = _receive_socket(self._bus)
+        count = socket_drops(sock) if sock is not None else None
+        if count is None:
+            if owned:
+                sock.close()
+            sock, owned = None, False
+        else:
+            self.stats.kernel_drops_available = True
+        self._drops_sock, self._drops_sock_owned, self._drops_read = sock, owned, count or 0
+
+    def _read_drops(self) -> None:
+        if self._drops_sock is None:
+            return
+        count = socket_drops(self._drops_sock)
+        if count is not None:
+            self.stats.kernel_dropped += (count - self._drops_read) % 2**32
+            self._drops_read = count
+
+    def _unwatch_drops(self) -> None:
+        self._read_drops()  # what this socket dropped to its end stays counted
+        if self._drops_sock_owned:
+            self._drops_sock.close()
+        self._drops_sock, self._drops_sock_owned = None, False
+
+    def take_dropped(self) -> int:
+        """Frames the kernel dropped on this port's receive queue since the last call (0 where
+        it cannot tell: see stats.kernel_drops_available); stats.kernel_dropped keeps the total.
+        One getsockopt: cheap enough for every tick. A drop of a consumed message also shows as
+        a gap in its alive counter (Codec.take_lost): the two overlap (docs/bus.md)."""
+        self._read_drops()
+        new, self._drops_taken = self.stats.kernel_dropped - self._drops_taken, self.stats.kernel_dropped
+        return new
+
     def _down(self, why: str) -> None:
         if self._bus is not None:
+            self._unwatch_drops()
             try:
                 self._bus.shutdown()
             except Exception:  # it is already broken; closing is best effort
@@ -211,6 +318,8 @@ class BusPort:
             if msg is None:
                 return None
             own = msg.arbitration_id in self._own_ids
+            if not (own or self.interface == "socketcan" or matches(msg, self.filters)):
+                continue  # filtered here, not in python-can: see open_bus
             if own and self.echo:  # the kernel's echo of a frame we sent: its record
                 # (python-can's is_rx cannot tell: every frame made on this host, a peer's too,
                 # comes with MSG_DONTROUTE; on a CAN bus each ID has one sender, so the ID does)
@@ -265,6 +374,7 @@ class BusPort:
         while self._echoes_due > 0 and self._bus is not None and (left := end - self.clock()) > 0:
             self.recv(min(left, 0.002))  # an echo ends no recv(): look again every 2 ms
         if self._bus is not None:
+            self._unwatch_drops()
             self._bus.shutdown()
             self._bus = None
         if self.recorder:

@@ -71,6 +71,20 @@ class CommandSample:
     event: int
 
 
+# ActuatorFeedback's Latch: how the update it reports went
+LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ActuatorReport:
+    """The actuator's report of one update (ActuatorFeedback), as the controller receives it."""
+    t: float
+    torque: float  # N: the force applied from the report's instant (the latched or the held one)
+    event: int  # the Event of the trigger whose update this reports
+    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    held_for: float  # s the previous force was held before this instant (pinned at 0.65534)
+
+
 # --- outgoing: what the controller service sends ------------------------------------------
 @dataclass(frozen=True)
 class TorqueOut:
@@ -113,9 +127,20 @@ class TraceTickOut:  # page 3
     hold: float  # s
 
 
+# --- outgoing: what the rig sends (its periodic frames go by name through Codec.encode) ------
+@dataclass(frozen=True)
+class ActuatorFeedbackOut:
+    torque: float  # N: the latched force, or the held one after a miss
+    event: int  # the Event of the trigger whose update this reports
+    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    held_for: float  # s since the previous latch; the frame pins it to [0, 0.65534] (pin_range)
+
+
 # outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
-# in a diagnostic beats a lost frame; a command or a status out of range is an error
-OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool]] = {
+# in a diagnostic beats a lost frame; a command or a status out of range is an error. A tuple
+# of signal names saturates those only: ActuatorFeedback pins HeldFor (a hold past 0.655 s is
+# long, however long) and refuses anything else out of range
+OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool | tuple[str, ...]]] = {
     TorqueOut: ("TorqueCommand", lambda m: {"Torque": m.torque, "Mode": m.mode, "Event": m.event}, False),
     StatusOut: ("ControllerStatus", lambda m: {
         "Mode": m.mode, "Faults": m.faults, "RejectedCrc": m.rejected_crc % 256,
@@ -127,6 +152,8 @@ OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool]] = {
                       True),
     TraceTickOut: ("ControllerTrace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32,
                                                  "Hold": m.hold}, True),
+    ActuatorFeedbackOut: ("ActuatorFeedback", lambda m: {"AppliedTorque": m.torque, "Event": m.event,
+                                                         "Latch": m.latch, "HeldFor": m.held_for}, ("HeldFor",)),
 }
 
 
@@ -136,6 +163,8 @@ BUILDERS: dict[str, Callable[[float, dict], Any]] = {
     "CrankTrigger": lambda t, s: Trigger(t, s["CrankAngle"], s["EngineSpeed"], s["LatchDelay"], int(s["Event"])),
     "DriverDemand": lambda t, s: DemandSample(t, s["Force"]),
     "TorqueCommand": lambda t, s: CommandSample(t, s["Torque"], int(s["Mode"]), int(s["Event"])),
+    "ActuatorFeedback": lambda t, s: ActuatorReport(t, s["AppliedTorque"], int(s["Event"]), int(s["Latch"]),
+                                                    s["HeldFor"]),
     # the controller's own diagnostics, for a listener (the rig, a test, a log reader)
     "ControllerStatus": lambda t, s: StatusOut(int(s["Mode"]), int(s["Faults"]), int(s["RejectedCrc"]),
                                                int(s["RejectedCounter"]), int(s["RejectedOther"]),
@@ -148,10 +177,10 @@ TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     2: lambda s: TraceWeightsOut(tuple(s[f"W{i}"] for i in range(1, 7))),
     3: lambda s: TraceTickOut(s["TickTime"] * 1e-6, s["Hold"]),  # the microseconds modulo 2^32
 }
-CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
+CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
 CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace")
 RIG_RX = ("TorqueCommand",)
-RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand")
+RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
 E2E_SIGNALS = ("CRC", "Counter")
 # What the codec relies on in a DBC, message by message: the signals it reads or writes (for a
 # multiplexed message, per page). Every message is classic CAN with 8 bytes, E2E profile 2: the
@@ -161,6 +190,7 @@ CONTRACT: dict[str, dict[int | None, tuple[str, ...]]] = {
     "CrankTrigger": {None: ("CrankAngle", "EngineSpeed", "LatchDelay", "Event")},
     "DriverDemand": {None: ("Force",)},
     "TorqueCommand": {None: ("Torque", "Mode", "Event")},
+    "ActuatorFeedback": {None: ("AppliedTorque", "Event", "Latch", "HeldFor")},
     "ControllerStatus": {None: ("Mode", "Faults", "RejectedCrc", "RejectedCounter", "RejectedOther",
                                 "MissedDeadlines")},
     "ControllerTrace": {0: ("UK", "UK1", "UTStar"), 1: ("TStar", "R"), 2: tuple(f"W{i}" for i in range(1, 7)),
@@ -202,6 +232,7 @@ def contract_problems(db, messages) -> list[str]:
                 problems.append(f"{name}: E2E profile 2 needs signal {e2e} at bit {start}, {length} bits, "
                                 f"little endian")
         for page, signals in CONTRACT[name].items():
+            problems += [f"{name}.{x}: {why}" for x in signals if x in by_name and (why := unrepresentable(by_name[x]))]
             missing = [x for x in signals if x not in by_name]
             if page is not None:
                 missing += [x for x in signals if x in by_name and page not in (by_name[x].multiplexer_ids or ())]
@@ -211,6 +242,19 @@ def contract_problems(db, messages) -> list[str]:
     return problems
 
 
+def unrepresentable(sig) -> str | None:
+    """Why a signal cannot carry its own DBC range in its bits, or None: a Torque cut to 8 bits
+    still loads, and every command beyond 0.25 N would then fail to encode."""
+    if sig.minimum is None or sig.maximum is None or not sig.scale:
+        return None
+    raw = sorted(((sig.minimum - sig.offset) / sig.scale, (sig.maximum - sig.offset) / sig.scale))
+    lo, hi = (-(2 ** (sig.length - 1)), 2 ** (sig.length - 1) - 1) if sig.is_signed else (0, 2 ** sig.length - 1)
+    if raw[0] < lo - 0.5 or raw[1] > hi + 0.5:
+        return (f"{sig.length} bits{' signed' if sig.is_signed else ''} at scale {sig.scale:g} cannot carry its range "
+                f"[{sig.minimum:g}, {sig.maximum:g}]")
+    return None
+
+
 # A receive timeout is TIMEOUT_CYCLES of the message's GenMsgCycleTime, as opendbc's CAN parser
 # judges a message (10 cycle times), but never below TIMEOUT_FLOOR: a rig PC without real-time
 # priority stalls a process for tens of milliseconds now and then (a 20.7 ms stall was measured
@@ -218,6 +262,27 @@ def contract_problems(db, messages) -> list[str]:
 # timeouts").
 TIMEOUT_CYCLES = 10
 TIMEOUT_FLOOR = 0.02  # s
+
+
+def pin_range(sig) -> tuple[float, float]:
+    """The range a saturating encode pins a signal to: the DBC's [min, max], narrowed to the
+    values whose raw step decodes inside it. A bound off the signal's grid in floating point
+    (HeldFor's 0.65535 s is raw 65535 x 1e-5 = 0.6553500000000001) would otherwise go out as
+    a frame that the receiver's range check refuses: a pinned value would be a lost frame."""
+    lo, hi = sig.minimum, sig.maximum
+    if sig.conversion.is_float or lo is None or hi is None:
+        return lo, hi
+
+    def value(raw):
+        return sig.raw_to_scaled(raw, decode_choices=False)
+
+    step = 1 if sig.scale > 0 else -1  # the raw step that raises the value
+    raw_lo, raw_hi = sig.scaled_to_raw(lo), sig.scaled_to_raw(hi)
+    if value(raw_lo) < lo:  # rounding is at most one step off
+        raw_lo += step
+    if value(raw_hi) > hi:
+        raw_hi -= step
+    return value(raw_lo), value(raw_hi)
 
 
 def receive_timeout(cycle_time: float) -> float:
@@ -252,12 +317,20 @@ class CounterCheck:
     def __init__(self) -> None:
         self.last: int | None = None
         self.fails = 0
+        self.step: int | None = None  # the step of the latest frame; None for the first one
+
+    @property
+    def gap(self) -> int:
+        """Frames the latest step skipped: k - 1 for a step of k from 2 to 15, else 0 (a repeat
+        loses nothing; a gap of 16 or more aliases to a shorter one, modulo 16)."""
+        return self.step - 1 if self.step is not None and self.step >= 2 else 0
 
     def accept(self, counter: int) -> bool:
         if self.last is None:
             self.last = counter
+            self.step = None
             return True
-        step = (counter - self.last) % 16
+        step = self.step = (counter - self.last) % 16
         self.last = counter
         if step == 1:
             self.fails = max(self.fails - 1, 0)
@@ -292,8 +365,19 @@ class Codec:
         self._tx = {name: self.db.get_message_by_name(name) for name in produce}
         self._tx_ranges = {name: {s.name: (s.minimum, s.maximum) for s in m.signals if s.minimum is not None}
                            for name, m in self._tx.items()}
+        self._tx_pins = {name: {s.name: pin_range(s) for s in m.signals if s.minimum is not None}
+                         for name, m in self._tx.items()}
         self._tx_counter = {name: 0 for name in produce}
         self.rejected: Counter[Reason] = Counter()
+        # frames lost by consumed message, from the gaps in its alive counter (CounterCheck.gap)
+        self.lost: Counter[str] = Counter()
+        self._lost_untaken = 0
+
+    def take_lost(self) -> int:
+        """Frames lost, all consumed messages together, since the last call (Codec.lost keeps
+        the running counts by message)."""
+        n, self._lost_untaken = self._lost_untaken, 0
+        return n
 
     def frame_id(self, name: str) -> int:
         return self.db.get_message_by_name(name).frame_id
@@ -320,7 +404,11 @@ class Codec:
         if not check_profile2_crc(data, rx.data_id):
             return self._reject(t, rx, Reason.CRC)
         # the CRC is good, so the counter is the sender's: check it before the content
-        if not rx.counter.accept(data[1] & 0x0F):
+        accepted = rx.counter.accept(data[1] & 0x0F)
+        if gap := rx.counter.gap:  # counted whether or not this frame is accepted
+            self.lost[rx.name] += gap
+            self._lost_untaken += gap
+        if not accepted:
             return self._reject(t, rx, Reason.COUNTER, f"counter {data[1] & 0x0F}")
         try:
             signals = rx.msg.decode(data, decode_choices=False)
@@ -350,24 +438,31 @@ class Codec:
         name, signals, saturate = OUTGOING[type(message)]
         return self.encode(name, signals(message), saturate)
 
-    def encode(self, name: str, signals: dict, saturate: bool = False) -> Frame:
+    def encode(self, name: str, signals: dict, saturate: bool | tuple[str, ...] = False) -> Frame:
         """The frame of message `name` with these signals, the next alive counter and the CRC.
 
         `saturate` clips values to the DBC ranges (for diagnostics such as the trace, where a
-        pinned value beats a lost frame); without it a value out of range raises.
+        pinned value beats a lost frame), every signal with True or the named ones with a
+        tuple; any other value out of range raises.
         """
         msg = self._tx[name]
-        ranges = self._tx_ranges[name]
+        ranges, pins = self._tx_ranges[name], self._tx_pins[name]
         for k, v in signals.items():
             if not math.isfinite(v):
                 raise ValueError(f"{name}.{k} = {v}: not finite; refusing to send it")
-        if saturate:
-            signals = {k: min(max(v, ranges[k][0]), ranges[k][1]) if k in ranges else v for k, v in signals.items()}
+        if saturate is True:
+            signals = {k: min(max(v, pins[k][0]), pins[k][1]) if k in pins else v for k, v in signals.items()}
         else:
+            clip, pinned = saturate or (), {}
             for k, v in signals.items():
+                if k in clip and k in pins:
+                    pinned[k] = min(max(v, pins[k][0]), pins[k][1])
+                    continue
                 lo, hi = ranges.get(k, (v, v))
                 if not lo <= v <= hi:
                     raise ValueError(f"{name}.{k} = {v:g}: outside the DBC range [{lo:g}, {hi:g}]")
+            if pinned:
+                signals = {**signals, **pinned}
         counter = self._tx_counter[name]
         self._tx_counter[name] = (counter + 1) % 16
         # ranges are checked above against the same DBC numbers; cantools' strict check would

@@ -240,3 +240,160 @@ def test_the_last_frames_sent_are_in_the_record_when_the_port_closes(tmp_path, m
     port.send(Frame(0x140, bytes([0] * 8)))
     port.close()
     assert [f.data[0] for f in read_log(str(tmp_path / "run.log"))] == [1, 0]
+
+
+# --- frames the kernel dropped on the receive queue -------------------------------------------
+def _overflowed_udp_socket(frames: int = 400):
+    """A UDP socket on loopback with a small receive buffer and more datagrams sent to it than
+    the buffer holds: the kernel drops the rest, and counts them (sk_drops)."""
+    import socket
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+    rx.bind(("127.0.0.1", 0))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for _ in range(frames):
+            tx.sendto(bytes(16), rx.getsockname())
+    return rx
+
+
+def test_the_kernels_drop_count_of_a_socket_is_read_with_so_meminfo():
+    rx = _overflowed_udp_socket()
+    try:
+        dropped = busmod.socket_drops(rx)
+        if dropped is None:
+            pytest.skip("this kernel has no SO_MEMINFO (Linux < 4.12)")
+        assert 0 < dropped < 400
+        rx.recv(64)  # reading does not change the count; it only makes room
+        assert busmod.socket_drops(rx) == dropped
+    finally:
+        rx.close()
+    assert busmod.socket_drops(rx) is None  # a closed socket: nothing to tell, no exception
+
+
+def test_python_can_socketcan_has_room_for_its_timestamp_only_so_so_rxq_ovfl_would_be_cut_off():
+    """Why the port does not set SO_RXQ_OVFL on python-can's socket (docs/bus.md): its recvmsg()
+    asks for ancillary room for one struct timespec, the kernel puts the timestamp first and
+    truncates the drop count away (MSG_CTRUNC). If python-can makes room one day, look again."""
+    import socket
+
+    from can.interfaces.socketcan import socketcan
+
+    assert socketcan.RECEIVED_ANCILLARY_BUFFER_SIZE == socket.CMSG_SPACE(socketcan.RECEIVED_TIMESTAMP_STRUCT.size)
+    assert not hasattr(socketcan.constants, "SO_RXQ_OVFL")
+
+
+class SocketBus(FlakyBus):
+    """A SocketCAN-like bus that names its receive socket, as python-can's does (`bus.socket`)."""
+
+    sockets: list = []
+
+    def __init__(self, channel=None, **kw):
+        super().__init__(channel=channel, **kw)
+        self.socket = SocketBus.sockets.pop(0)
+
+
+def test_the_port_counts_kernel_drops_over_reopens_and_hands_out_each_once(flaky, monkeypatch):
+    port, clock = flaky
+    first, second = _overflowed_udp_socket(), _overflowed_udp_socket()
+    try:
+        if busmod.socket_drops(first) is None:
+            pytest.skip("this kernel has no SO_MEMINFO (Linux < 4.12)")
+        SocketBus.sockets = [first, second]
+        monkeypatch.setattr(busmod, "open_bus", lambda *a, **kw: SocketBus("can0"))
+        # a socket opened on an already-overflowed queue: what it dropped before the port took it
+        # is not the port's, so the count starts from its reading at open
+        assert port.open() and port.stats.kernel_drops_available
+        assert port.take_dropped() == 0
+        with socket_sender() as send:
+            send(first, 50)  # the queue is still full: all 50 dropped
+        assert port.take_dropped() == 50 and port.take_dropped() == 0
+        FlakyBus.gone = True
+        assert not port.send(Frame(0x140, bytes(8))) and not port.up  # the port closes that socket
+        FlakyBus.gone = False
+        clock["t"] += 1.0
+        assert port.open() and port.stats.reopens == 1
+        with socket_sender() as send:
+            send(second, 7)
+        assert port.take_dropped() == 7
+        assert port.stats.kernel_dropped == 57
+    finally:
+        first.close(), second.close()
+
+
+class socket_sender:
+    def __enter__(self):
+        import socket
+
+        self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        def send(to, n):
+            for _ in range(n):
+                self.tx.sendto(bytes(16), to.getsockname())
+        return send
+
+    def __exit__(self, *exc):
+        self.tx.close()
+
+
+def test_a_virtual_bus_cannot_tell_kernel_drops():
+    port = BusPort("virtual", "drops-test")
+    assert port.open()
+    assert port.take_dropped() == 0 and not port.stats.kernel_drops_available
+    port.close()
+
+
+def test_udp_multicast_drops_are_read_from_its_socket_and_the_duplicate_closed_with_it():
+    """udp_multicast gives its socket's descriptor only: the port reads the count through a
+    duplicate of it, and closes that with the bus (else the socket would live on, and fill)."""
+    from ptdamp.sim.demo import free_udp_port
+
+    n = free_udp_port()
+    quiet, loud = BusPort("udp_multicast", "239.74.163.9", None, n), BusPort("udp_multicast", "239.74.163.9", None, n)
+    assert quiet.open() and loud.open()
+    try:
+        if not quiet.stats.kernel_drops_available:
+            pytest.skip("this kernel has no SO_MEMINFO (Linux < 4.12)")
+        dup = quiet._drops_sock
+        assert dup.fileno() != quiet._bus.fileno()
+        for _ in range(3000):  # a burst, never read by `quiet`: far past its default receive buffer
+            loud.send(Frame(0x110, bytes(8)))
+        assert quiet.take_dropped() > 0
+        assert quiet.take_dropped() == 0
+    finally:
+        quiet.close(), loud.close()
+    assert dup.fileno() == -1 and quiet._drops_sock is None  # closed with the bus
+
+
+@pytest.mark.parametrize("interface", ["udp_multicast", "virtual"])
+def test_draining_with_a_zero_timeout_passes_over_frames_the_filters_refuse(interface):
+    """python-can filters these interfaces in software, and its recv(timeout=0) returned None at
+    the first queued frame that did not match, with matching ones queued behind it: the
+    daemon's catch-up after a reload stopped at its own looped-back trace frames and answered
+    the triggers behind them on a stale sample (fallback, tests/test_daemon.py's SIGHUP test)."""
+    from ptdamp.sim.demo import free_udp_port
+
+    channel = "239.74.163.10" if interface == "udp_multicast" else "filters"
+    n = free_udp_port()
+    rx = BusPort(interface, channel, [{"can_id": 0x110, "can_mask": 0x7FF, "extended": False}], n)
+    tx = BusPort(interface, channel, None, n)
+    assert rx.open() and tx.open()
+    try:
+        for fid in (0x160, 0x161, 0x110, 0x162, 0x110, 0x110):
+            assert tx.send(Frame(fid, bytes(8)))
+        time.sleep(0.2)
+        got = []
+        while (frame := rx.recv(0.0)) is not None:
+            got.append(frame.arbitration_id)
+        assert got == [0x110] * 3
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_the_filter_rule_is_python_cans():
+    f = [{"can_id": 0x110, "can_mask": 0x7F0, "extended": False}]
+    assert busmod.matches(can.Message(arbitration_id=0x11F, is_extended_id=False), f)
+    assert not busmod.matches(can.Message(arbitration_id=0x120, is_extended_id=False), f)
+    assert not busmod.matches(can.Message(arbitration_id=0x110, is_extended_id=True), f)
+    assert busmod.matches(can.Message(arbitration_id=0x7FF, is_extended_id=True), None)

@@ -7,7 +7,8 @@ from hypothesis import strategies as st
 
 from dataclasses import replace
 
-from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, CommandSample, Codec, CounterCheck,
+from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, RIG_RX,
+                                  RIG_TX, ActuatorFeedbackOut, ActuatorReport, CommandSample, Codec, CounterCheck,
                                   DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut,
                                   TraceCommandsOut, TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger, data_id)
 from ptdamp.drivers.frame import Frame
@@ -216,3 +217,108 @@ def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data)
         assert 0 <= got.crank_angle <= 720 and 0 <= got.latch_delay <= 0.0255
     else:
         assert got.reason is Reason.RANGE
+
+
+# --- ActuatorFeedback (0x170): the actuator's report of each update, rig -> controller --------
+def test_actuator_feedback_goes_from_the_rig_to_the_controller_as_a_typed_report(pair):
+    ctrl, rig = pair
+    assert "ActuatorFeedback" in CONTROLLER_RX and "ActuatorFeedback" in RIG_TX
+    assert (LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED) == (0, 1, 2)
+    assert rig.frame_id("ActuatorFeedback") == 0x170
+    sent = [ActuatorFeedbackOut(-12.346, 200, LATCH_ON_TIME, 0.03712),
+            ActuatorFeedbackOut(64.998, 201, LATCH_LATE, 0.0),
+            ActuatorFeedbackOut(-65.0, 255, LATCH_MISSED, 0.65535)]
+    for i, message in enumerate(sent):
+        frame = rig.pack(message)
+        assert frame.arbitration_id == 0x170 and len(frame.data) == 8
+        assert check_profile2_crc(frame.data, 0x70)  # E2E profile 2, data ID = the ID's low byte
+        assert frame.data[1] & 0x0F == i  # its own alive counter
+        got = ctrl.decode(at(frame, 3.0 + i))
+        assert type(got) is ActuatorReport
+        assert got == ActuatorReport(3.0 + i, pytest.approx(message.torque, abs=0.001), message.event, message.latch,
+                                     pytest.approx(message.held_for, abs=1.1e-5))  # 0.65535: pinned, below
+    assert not ctrl.rejected and ctrl.take_lost() == 0
+    assert rig.decode(at(rig.pack(sent[0]), 0.0)) is None  # the rig itself does not consume it
+    name, signals = ctrl.decode_any(rig.pack(sent[1]))  # a log reader sees it by name
+    assert name == "ActuatorFeedback" and signals["Latch"] == LATCH_LATE and signals["Event"] == 201
+
+
+def test_actuator_feedback_pins_held_for_and_refuses_anything_else_out_of_range(pair):
+    """HeldFor is pinned to the largest value the receiver accepts: raw 65535 decodes to
+    0.6553500000000001 s, past the DBC's 0.65535, so a hold pinned there would be refused by
+    range; it goes out as 0.65534 s. Anything else out of range is not sent at all."""
+    ctrl, rig = pair
+    for held, pinned in ((3.5, 0.65534), (0.655349, 0.65534), (0.65535, 0.65534), (-1.0, 0.0)):
+        got = ctrl.decode(rig.pack(ActuatorFeedbackOut(1.0, 7, LATCH_MISSED, held)))
+        assert isinstance(got, ActuatorReport), (held, got)
+        assert got.held_for == pytest.approx(pinned, abs=1e-9) and got.latch == LATCH_MISSED
+        assert got.torque == pytest.approx(1.0)
+    for bad in (ActuatorFeedbackOut(65.5, 7, LATCH_ON_TIME, 0.01), ActuatorFeedbackOut(0.0, 256, LATCH_ON_TIME, 0.01),
+                ActuatorFeedbackOut(0.0, 7, 3, 0.01), ActuatorFeedbackOut(0.0, -1, LATCH_ON_TIME, 0.01)):
+        with pytest.raises(ValueError, match="outside the DBC range"):
+            rig.pack(bad)
+    with pytest.raises(ValueError, match="not finite"):
+        rig.pack(ActuatorFeedbackOut(0.0, 7, LATCH_ON_TIME, math.inf))  # not even a pinned signal
+    assert not ctrl.rejected
+
+
+def test_a_pinned_trace_value_is_one_the_receiver_accepts(pair):
+    """The same for the trace's pinned Hold and TStar (ControllerTrace) on a listener's codec."""
+    ctrl, _ = pair
+    listener = Codec(consume=("ControllerTrace",), produce=())
+    got = listener.decode(ctrl.pack(TraceTickOut(1.0, 5.0)))
+    assert isinstance(got, TraceTickOut) and got.hold == pytest.approx(0.65534, abs=1e-9)
+    got = listener.decode(ctrl.pack(TraceTimingOut(0.9, 0.0)))
+    assert isinstance(got, TraceTimingOut) and got.t_star == pytest.approx(0.65534, abs=1e-9)
+
+
+def test_actuator_feedback_is_checked_like_every_consumed_frame(pair):
+    """A Latch of 3 (the 2-bit field holds it, the DBC's range does not) is refused by range,
+    a flipped bit by the CRC."""
+    ctrl, rig = pair
+    fid = rig.frame_id("ActuatorFeedback")
+    good = rig.pack(ActuatorFeedbackOut(2.5, 9, LATCH_ON_TIME, 0.03))
+    bad = bytearray(good.data)
+    bad[2] ^= 0x04  # a bit of AppliedTorque flipped in transit
+    assert ctrl.decode(Frame(fid, bytes(bad))).reason is Reason.CRC
+    latch3 = bytearray(rig.pack(ActuatorFeedbackOut(2.5, 10, LATCH_ON_TIME, 0.03)).data)
+    latch3[5] |= 0x03
+    got = ctrl.decode(Frame(fid, bytes(apply_profile2_crc(bytes(latch3), data_id(fid)))))
+    assert got.reason is Reason.RANGE and "Latch = 3" in got.detail
+    assert ctrl.rejected == {Reason.CRC: 1, Reason.RANGE: 1}
+
+
+def test_frames_lost_are_counted_per_message_from_the_alive_counter_gaps(pair):
+    """A step of k (2..15) is k - 1 frames lost, whether or not the check then accepts the frame;
+    a repeat loses none. What is accepted or refused is the check's as before."""
+    ctrl, rig = pair
+    frames = [_encoder_frame(rig) for _ in range(40)]  # counters 0..15, 0..15, 0..7
+    keep = [0, 1, 3, 4, 8]  # steps 1, 2 (1 lost), 1, 4 (3 lost)
+    assert all(isinstance(ctrl.decode(frames[i]), EncoderSample) for i in keep)
+    assert ctrl.lost == {"BodyEncoder": 4} and ctrl.take_lost() == 4 and ctrl.take_lost() == 0
+    assert ctrl.decode(frames[8]).reason is Reason.COUNTER  # a repeat: refused, nothing lost
+    assert ctrl.take_lost() == 0
+    # the wrap: counter 15 -> 1 is a step of 2
+    assert isinstance(ctrl.decode(frames[15]), EncoderSample)  # 9..14 lost: 6
+    assert isinstance(ctrl.decode(frames[17]), EncoderSample)  # 16 lost: 1
+    demand = rig.encode("DriverDemand", {"Force": 1.0})
+    for _ in range(4):
+        rig.encode("DriverDemand", {"Force": 1.0})  # four demand frames never sent
+    assert isinstance(ctrl.decode(demand), DemandSample)  # the first of its message: no gap to judge
+    assert isinstance(ctrl.decode(rig.encode("DriverDemand", {"Force": 1.0})), DemandSample)  # step 5
+    assert ctrl.lost == {"BodyEncoder": 11, "DriverDemand": 4}
+    assert ctrl.take_lost() == 11
+    # a frame refused for its CRC never reaches the counter: the next good one shows the gap
+    corrupt = bytearray(frames[18].data)
+    corrupt[4] ^= 0x10
+    assert ctrl.decode(Frame(frames[18].arbitration_id, bytes(corrupt))).reason is Reason.CRC
+    assert isinstance(ctrl.decode(frames[19]), EncoderSample)
+    assert ctrl.take_lost() == 1 and ctrl.lost["BodyEncoder"] == 12
+
+
+def test_frames_lost_are_counted_even_while_the_counter_check_refuses_every_frame():
+    ctrl, rig = Codec(CONTROLLER_RX, CONTROLLER_TX), Codec(RIG_RX, RIG_TX)
+    frames = [_encoder_frame(rig) for _ in range(16)]
+    got = [ctrl.decode(frames[i]) for i in (0, 3, 6, 9, 12, 15)]  # five jumps of 3: invalid after five
+    assert [isinstance(g, EncoderSample) for g in got] == [True, True, True, True, True, False]
+    assert ctrl.take_lost() == 10 and ctrl.rejected == {Reason.COUNTER: 1}
