@@ -26,8 +26,20 @@ def record_problem(path: str) -> str | None:
     folder = p.parent if str(p.parent) else Path(".")
     if not folder.is_dir():
         return f"folder {folder} does not exist"
+    if p.is_dir():
+        return f"{p} is a folder"
     if not os.access(folder, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
         return f"{p if p.exists() else folder} is not writable by this user"
+    # the permission bits are not the whole story (root in /proc, a read-only mount): try it,
+    # leaving no file behind that was not there
+    existed = p.exists()
+    try:
+        with open(p, "ab"):
+            pass
+    except OSError as exc:
+        return f"cannot be written: {exc.strerror}"
+    if not existed:
+        p.unlink()
     return None
 
 

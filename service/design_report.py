@@ -6,14 +6,18 @@ import json
 
 import numpy as np
 
-from .config import Config
+from .config import Config, ConfigError
+from .control.controller import ControllerDesign, DesignError
 from .control.model import modes
-from .control.sdc import design
 
 
 def report(cfg: Config) -> dict:
+    """Raises ConfigError, one line naming the file, for a design that does not solve."""
     c = cfg.controller
-    d = design(cfg.plant, c.weights, c.noise, c.period)
+    try:
+        d = ControllerDesign.solve(cfg.plant, c).sdc
+    except DesignError as exc:
+        raise ConfigError(f"{cfg.path}: {exc}") from None
     poles = lambda z: [{"hz": round(f, 4), "zeta": round(zeta, 4), "abs_z": round(r, 5)}
                        for f, zeta, r in d.continuous_equivalent(z)]
     out = {

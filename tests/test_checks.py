@@ -35,6 +35,8 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
     e2e = _dbc(tmp, "e2e", ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" Controller',
                ' SG_ Counter : 12|4@1+ (1,0) [0|15] "" Controller')
     short = _dbc(tmp, "short", "BO_ 272 BodyEncoder: 8 Rig", "BO_ 272 BodyEncoder: 6 Rig")
+    folder = tmp / "run.blf"
+    folder.mkdir()
     rows = {
         "no_such_dbc": ('[bus]\ndbc = "/nonexistent.dbc"\n', "[bus] dbc = '/nonexistent.dbc': no such file"),
         "renamed_message": (f'[bus]\ndbc = "{_dbc(tmp, "renamed", "BO_ 320 TorqueCommand", "BO_ 320 TorqueCmd")}"\n',
@@ -53,6 +55,11 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
         "record_folder_missing": ('[bus]\nrecord = "/nonexistent/run.blf"\n',
                                   "[bus] record = '/nonexistent/run.blf': folder /nonexistent does not exist"),
         "record_format_unknown": (f'[bus]\nrecord = "{tmp / "run.pcap"}"\n', "no log format for .pcap"),
+        "signal_too_short": (f'[bus]\ndbc = "{_dbc(tmp, "short_torque", " SG_ Torque : 16|16@1- ", " SG_ Torque : 16|8@1- ")}"\n',
+                             "TorqueCommand.Torque: 8 bits signed at scale 0.002 cannot carry its range [-65, 65]"),
+        "record_is_a_folder": (f'[bus]\nrecord = "{folder}"\n', f"[bus] record = '{folder}': {folder} is a folder"),
+        "record_not_writable": ('[bus]\nrecord = "/proc/run.blf"\n', "[bus] record = '/proc/run.blf': "),
+        "unknown_interface": ('[bus]\ninterface = "pcan"\n', "[bus] interface = 'pcan': must be one of"),
         "design_does_not_solve": ("[plant]\nK_G = 1e9\nm_G = 1e-4\n",
                                   "[plant] [weights] [noise] [controller] period: the SDC's control and estimator "
                                   "Riccati equations have no solution"),
@@ -154,3 +161,11 @@ def test_the_service_on_a_socketcan_channel_that_does_not_exist_waits_for_it(tmp
         service.close()
     log = service.log_path.read_text()
     assert "Traceback" not in log and "bus socketcan:ptdampnone0 down" in log, log
+
+
+def test_design_reports_a_design_that_does_not_solve_in_one_line(tmp_path):
+    text, needle = bad_cases(tmp_path)["design_does_not_solve"]
+    path = _write(tmp_path, "design", text)
+    out = _cli("design", "--config", str(path))
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert any(line.startswith(f"ptdamp: {path}: ") and needle in line for line in out.stderr.splitlines())

@@ -14,28 +14,50 @@ def _sources(*folders):
         yield from (ROOT / folder).rglob("*.py")
 
 
-def _imports(path: Path, depth: int = 1) -> set[str]:
-    """Absolute imports of a file, each cut to its first `depth` dotted parts."""
+def _package(path: Path) -> list[str]:
+    """The dotted package a source file is installed in: every folder is ptdamp.FOLDER."""
+    parts = list(path.relative_to(ROOT).parent.parts)
+    return parts if parts[:1] == ["ptdamp"] else ["ptdamp", *parts]
+
+
+def _imports(path: Path, depth: int = 99, package: list[str] | None = None) -> set[str]:
+    """Every module a file imports, relative imports resolved, each cut to its first `depth`
+    dotted parts. `from ptdamp import sim` counts as ptdamp.sim: the names imported from a
+    package may be its modules."""
     tree = ast.parse(path.read_text())
+    package = package or _package(path)
     names = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            names |= {".".join(a.name.split(".")[:depth]) for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(".".join(node.module.split(".")[:depth]))
-    return names
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = [*base, *(node.module.split(".") if node.module else [])]
+            names.add(".".join(module))
+            names |= {".".join([*module, a.name]) for a in node.names if a.name != "*"}
+    return {".".join(n.split(".")[:depth]) for n in names}
+
+
+def test_imports_are_resolved_relative_and_from_packages(tmp_path):
+    f = ROOT / "service" / "control" / "controller.py"
+    assert "ptdamp.service.control.safety" in _imports(f) and "ptdamp.service.control.latches" in _imports(f)
+    probe = tmp_path / "probe.py"  # as if it were a module of ptdamp.service
+    probe.write_text("from ..sim import study\nfrom ptdamp import sim\n")
+    assert {"ptdamp.sim", "ptdamp.sim.study"} <= _imports(probe, package=["ptdamp", "service"])
 
 
 def test_control_core_imports_only_numerics():
     allowed = {"numpy", "scipy", "filterpy", "__future__", "dataclasses", "enum", "functools",
                "math", "typing", "bisect", "collections"}
+    core = "ptdamp.service.control"
     for f in (ROOT / "service" / "control").glob("*.py"):
-        assert _imports(f) <= allowed, (f.name, _imports(f) - allowed)
+        outside = {n for n in _imports(f) if n != core and not n.startswith(core + ".")}
+        assert {n.split(".")[0] for n in outside} <= allowed, (f.name, outside)
 
 
 def test_only_drivers_import_python_can_and_cantools():
     for f in _sources(*(d for d in FOLDERS if d not in ("drivers", "tests"))):
-        assert not _imports(f) & {"can", "cantools"}, f.relative_to(ROOT)
+        assert not _imports(f, 1) & {"can", "cantools"}, f.relative_to(ROOT)
 
 
 def test_the_service_package_does_not_import_the_simulator():
@@ -48,7 +70,7 @@ def test_every_import_names_the_installed_package():
     as two modules with two sets of classes (a Mode from one is not a Mode of the other)."""
     bare = {"service", "drivers", "sim", "configs"}
     for f in _sources(*FOLDERS):
-        assert not _imports(f) & bare, (f.relative_to(ROOT), _imports(f) & bare)
+        assert not _imports(f, 1) & bare, (f.relative_to(ROOT), _imports(f, 1) & bare)
 
 
 def test_the_daemon_does_not_load_the_study_or_plotting():
