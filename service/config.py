@@ -21,6 +21,7 @@ from ptdamp.drivers.interfaces import INTERFACES
 from .control import strategies
 from .control.controller import ControllerSettings
 from .control.model import PlantParams
+from .control.supervisor import SupervisorSettings
 
 
 class ConfigError(ValueError):
@@ -39,6 +40,12 @@ class ActuatorSpec:
     latch_delay: float = 0.002  # s from the crank trigger to the latch instant
     latch_window: float = 0.005  # s after the trigger in which a command is still taken
     command_timeout: float = 0.2  # s without a latched command -> zero force
+    # timing faults the simulator plays between the service and the engine (sim/actuator.py)
+    faults: str = "none"
+
+
+# the timing faults of [actuator] faults; the model that plays them is sim/actuator.py
+ACTUATOR_FAULTS = ("none", "miss10", "miss30", "burst", "late30")
 
 
 @dataclass(frozen=True)
@@ -114,7 +121,12 @@ RULES: dict[str, dict[str, tuple]] = {
     },
     "encoder": {"rate": (10.0, 10000.0, "Hz"), "resolution": (0.0, 1e-2, "m"), "noise": (0.0, 1e-2, "m")},
     "actuator": {"latch_delay": (0.0, 0.02, "s"), "latch_window": (1e-4, 0.05, "s"),
-                 "command_timeout": (0.01, 10.0, "s")},
+                 "command_timeout": (0.01, 10.0, "s"), "faults": ACTUATOR_FAULTS},
+    "supervisor": {"enabled": None, "window": (2, 1000, "updates"), "miss_trip": (0.0, 1.0, ""),
+                   "miss_clear": (0.0, 1.0, ""), "latency_trip": (0.01, 1.0, "of the latch window"),
+                   "loss_trip": (1, 100000, "frames"), "loss_span": (0.01, 60.0, "s"),
+                   "envelope": (1e-5, 1.0, "m"), "limited_for": (0.0, 60.0, "s"),
+                   "recover_after": (0.0, 60.0, "s"), "gentle_gain": (0.0, 1.0, "")},
     "scenario": {
         "force_before": (-1e3, 1e3, "N"), "force_after": (-1e3, 1e3, "N"), "t_step": (0.0, 3600.0, "s"),
         "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 7, ""),
@@ -175,6 +187,10 @@ def _cross_checks(cfg: Config) -> None:
     if act.latch_delay >= act.latch_window:
         raise ConfigError(f"{p}: [actuator] latch_delay = {act.latch_delay!r}: must be below latch_window = "
                           f"{act.latch_window!r}, or no command could ever be latched")
+    sup = c.supervisor
+    if sup.miss_clear > sup.miss_trip:
+        raise ConfigError(f"{p}: [supervisor] miss_clear = {sup.miss_clear!r}: must not exceed miss_trip = "
+                          f"{sup.miss_trip!r}, or the timing rule could never clear")
     if lim.encoder_timeout * cfg.encoder.rate < 2:
         raise ConfigError(f"{p}: [limits] encoder_timeout = {lim.encoder_timeout!r}: must span at least two "
                           f"encoder samples at [encoder] rate = {cfg.encoder.rate!r}")
@@ -185,6 +201,7 @@ def _cross_checks(cfg: Config) -> None:
 SECTIONS: dict[str, tuple[str, ...]] = {
     "plant": ("plant",), "controller": ("controller",), "weights": ("controller", "weights"),
     "noise": ("controller", "noise"), "estimator": ("controller", "estimator"), "limits": ("controller", "limits"),
+    "supervisor": ("controller", "supervisor"),
     # a strategy's own section (strategies.py) holds its settings in the controller's
     **{spec.section: ("controller", spec.settings_field) for spec in strategies.STRATEGIES.values() if spec.section},
     "encoder": ("encoder",), "actuator": ("actuator",), "scenario": ("scenario",), "bus": ("bus",),
@@ -227,6 +244,8 @@ def from_dict(data: dict, path: str = "<dict>") -> Config:
     inner = {where[1]: read[name] for name, where in SECTIONS.items() if len(where) == 2}
     top = {where[0]: read[name] for name, where in SECTIONS.items() if len(where) == 1}
     inner["limits"] = replace(inner["limits"], **_derived_timeouts(path, data, top["bus"]))
+    # the supervisor judges answers against the actuator's latch window, [actuator] latch_window
+    inner["supervisor"] = replace(inner["supervisor"], latch_window=top["actuator"].latch_window)
     top["controller"] = replace(top["controller"], **inner)
     cfg = Config(path=path, **top)
     _cross_checks(cfg)

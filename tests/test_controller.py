@@ -6,6 +6,7 @@ import pytest
 
 from ptdamp.service.control.controller import Controller, ControllerDesign, ControllerSettings
 from ptdamp.service.control.safety import Fault, Limits, Mode, effective_demand, limit
+from ptdamp.service.control.supervisor import SupervisorSettings
 
 
 def feed(ctrl, t0, t1, x_b=-0.02, force=-3.0, h=0.03, encoder=True, demand=True):
@@ -71,7 +72,9 @@ def test_open_loop_sends_the_demand(plant):
 
 
 def test_commands_are_slew_limited_and_clamped(plant):
-    settings = ControllerSettings(limits=Limits(u_min=-4.0, u_max=4.0, slew=0.5))
+    # without the supervisor, whose envelope rule would take 10 mm off target for divergence
+    settings = ControllerSettings(limits=Limits(u_min=-4.0, u_max=4.0, slew=0.5),
+                                  supervisor=SupervisorSettings(enabled=False))
     c = Controller.from_settings(plant, settings)
     feed(c, 0.0, 0.2)
     c.update(0.19)

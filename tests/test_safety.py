@@ -18,7 +18,8 @@ class TestSafety:
     DEMAND_RAMP = 20.0  # N/s
     LIMITS = Limits(U_MIN, U_MAX, SLEW, ENCODER_TIMEOUT, DEMAND_TIMEOUT, DEMAND_RAMP)
     # the wire contract of ControllerStatus.Faults (docs/bus.md)
-    FAULT_BITS = {"ENCODER_TIMEOUT": 1, "DEMAND_TIMEOUT": 2, "CLAMPED": 4, "SLEW_LIMITED": 8, "BUS": 16, "OVERRUN": 32}
+    FAULT_BITS = {"ENCODER_TIMEOUT": 1, "DEMAND_TIMEOUT": 2, "CLAMPED": 4, "SLEW_LIMITED": 8, "BUS": 16, "OVERRUN": 32,
+                  "TIMING": 64, "DIVERGED": 128}
 
     def test_the_built_in_and_shipped_limits_are_these(self):
         assert Limits() == self.LIMITS

@@ -6,19 +6,20 @@ two run the same code and a number in a study table is a number of the shipped c
 """
 from __future__ import annotations
 
-from bisect import bisect_right
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import compensation, safety, strategies
+from . import compensation, safety, strategies, supervisor
 from .estimator import SwitchedKalman
+from .latches import Latches
 from .model import PlantParams
 from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Limits, Mode
 from .sdc import H2Weights, NoiseModel, SampledH2, SDCState, design
 from .strategies import Law
+from .supervisor import Degrade, Supervisor, SupervisorSettings
 
 FALLBACK = strategies.FeedForward()  # the law while feedback is not allowed (safety.feedback_allowed)
 from .timing_aware import HoldPredictor, TimingAwareSettings
@@ -27,6 +28,9 @@ from .timing_aware import HoldPredictor, TimingAwareSettings
 # the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
 # gap kicked the settling plant: -3.7 N in one step for a 25 ms gap at 3 s (sim, `none`).
 RESUME_WITHIN = 0.5  # s
+# Without an actuator report for this long the controller judges its updates by its own answer
+# time against the latch window (an engine ECU that sends no ActuatorFeedback)
+FEEDBACK_SILENT = 0.5  # s
 
 @dataclass(frozen=True)
 class ControllerSettings:
@@ -43,6 +47,7 @@ class ControllerSettings:
     estimator: NoiseModel = field(default_factory=lambda: NoiseModel(0.01, 0.01, 1.2e-11))
     limits: Limits = field(default_factory=Limits)
     timing: TimingAwareSettings = field(default_factory=TimingAwareSettings)
+    supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
 
 
 @dataclass(frozen=True)
@@ -59,6 +64,7 @@ class Trace:
     u_comp: float  # the strategy's output, before the safety limits
     r: float
     hold: float = 0.0  # the predicted hold of this command (s); every strategy logs it
+    degrade: Degrade = Degrade.NONE  # what the supervisor allowed of the law (supervisor.py)
 
 
 @dataclass(frozen=True)
@@ -95,6 +101,7 @@ class ControllerDesign:
     settings: ControllerSettings
     sdc: SampledH2
     law: Law
+    held: Law  # the held-input state feedback, the supervisor's law while updates are missed
 
     @classmethod
     def solve(cls, plant: PlantParams, settings: ControllerSettings) -> "ControllerDesign":
@@ -107,10 +114,11 @@ class ControllerDesign:
                               f"the SDC's control and estimator Riccati equations have no solution: {exc}") from exc
         try:
             law = spec.build(plant, settings)
+            held = law if isinstance(law, strategies.HeldStateFeedback) else strategies.HeldStateFeedback(plant, settings)
         except (ValueError, ArithmeticError) as exc:
             raise DesignError(f"[{spec.section or 'controller'}]",
                               f"the {spec.name} law does not solve: {exc}") from exc
-        return cls(plant, settings, sdc, law)
+        return cls(plant, settings, sdc, law, held)
 
 
 @dataclass
@@ -123,18 +131,20 @@ class ControllerState:
     x_b: float = 0.0
     demand_t: float | None = None
     demand: float = 0.0
-    # latched commands as two parallel lists (instants, forces), oldest first
-    latch_t: list[float] = field(default_factory=list)
-    latch_u: list[float] = field(default_factory=list)
+    latches: Latches = field(default_factory=Latches)  # the forces the actuator held
+    events: dict[int, float] = field(default_factory=dict)  # trigger Event -> its planned latch instant
+    feedback_t: float | None = None  # the last actuator report
     last_u: float | None = None
     tick: TickResult | None = None
     tick_valid: bool = False
     # the parts' own states, filled in by Controller.state(): the Kalman filter (t, x, P), the
-    # SDC's x_c, the target (t, r, dr, target) and the hold predictor (mean, last update)
+    # SDC's x_c, the target (t, r, dr, target), the hold predictor (mean, last update) and the
+    # supervisor (its evidence goes on under new thresholds)
     filter: tuple[float | None, np.ndarray, np.ndarray] | None = None
     sdc_x: np.ndarray | None = None
     reference: tuple[float | None, float, float, float] | None = None
     holds: tuple[float, float | None] | None = None
+    supervisor: Supervisor | None = None
 
 
 class Controller:
@@ -146,6 +156,7 @@ class Controller:
         self.predictor = Predictor(self.plant, self.settings.predict_step)
         self.reference = ReferenceModel(self.plant.K_B, self.settings.reference_frequency)
         self.holds = HoldPredictor(self.settings.timing)
+        self.supervisor = Supervisor(self.settings.supervisor)
         self._law = design.law
         self._s = ControllerState()
         if state is not None:
@@ -158,13 +169,16 @@ class Controller:
     def state(self) -> ControllerState:
         """A copy of everything learnt so far, for a controller of another design to carry on."""
         est, ref = self.estimator, self.reference
-        return replace(self._s, latch_t=list(self._s.latch_t), latch_u=list(self._s.latch_u),
+        return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events),
                        filter=(est.t, est.kf.x.copy(), est.kf.P.copy()), sdc_x=self.sdc.x.copy(),
-                       reference=(ref.t, ref.r, ref.dr, ref.target), holds=(self.holds.mean, self.holds.last_update))
+                       reference=(ref.t, ref.r, ref.dr, ref.target), holds=(self.holds.mean, self.holds.last_update),
+                       supervisor=self.supervisor.copy())
 
     def _restore(self, s: ControllerState) -> None:
-        self._s = replace(s, latch_t=list(s.latch_t), latch_u=list(s.latch_u), filter=None, sdc_x=None,
-                          reference=None, holds=None)
+        self._s = replace(s, latches=s.latches.copy(), events=dict(s.events), filter=None, sdc_x=None,
+                          reference=None, holds=None, supervisor=None)
+        if s.supervisor is not None:
+            self.supervisor.carry(s.supervisor)
         if s.filter is not None:
             self.estimator.t, x, p = s.filter
             self.estimator.kf.x, self.estimator.kf.P = x.copy(), p.copy()
@@ -198,7 +212,8 @@ class Controller:
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
         self._s.encoder_t, self._s.x_b = t, x_b
-        self._forget_latches_before(t)
+        self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
+        self.supervisor.sample(t, x_b - self.reference.at(t))
         return True
 
     def demand(self, t: float, force: float) -> None:
@@ -210,36 +225,74 @@ class Controller:
         return safety.effective_demand(self._s.demand, self._s.demand_t, t, self.settings.limits)
 
     def applied_force(self, t: float) -> float:
-        """The force the actuator holds at t, as far as the controller's own commands say."""
-        i = bisect_right(self._s.latch_t, t)
-        return self._s.latch_u[i - 1] if i else self.demand_at(t)
+        """The force the actuator holds at t: its reports, else the controller's own commands."""
+        u = self._s.latches.at(t)
+        return self.demand_at(t) if u is None else u
 
     def predicted_state(self, t: float):
         """The model's state at t from the filter's estimate, under the forces the actuator held
         (each latched command from its instant on)."""
         t_from, x = self.estimator.t, self.estimator.x
-        i = bisect_right(self._s.latch_t, t_from)
-        u = self._s.latch_u[i - 1] if i else self.demand_at(t_from)
-        for t_latch, u_next in zip(self._s.latch_t[i:], self._s.latch_u[i:]):
+        u = self.applied_force(t_from)
+        for t_latch, u_next in zip(*self._s.latches.after(t_from)):
             if t_latch >= t:
                 break
             x = self.predictor.state(x, u, t_from, t_latch)
             t_from, u = t_latch, u_next
         return self.predictor.state(x, u, t_from, t)
 
-    def _forget_latches_before(self, t: float) -> None:
-        """Drop commands superseded before t. Only the filter's time is safe for this: it never
-        goes back (older samples are refused), while other callers may ask about later instants
-        than a sample still waiting to be learnt."""
-        i = bisect_right(self._s.latch_t, t)
-        if i > 1:
-            del self._s.latch_t[: i - 1], self._s.latch_u[: i - 1]
-
     def mode(self, t: float) -> Mode:
         return safety.mode(self._s.encoder_t, t, self.settings.limits)
 
     def faults(self, t: float) -> Fault:
-        return safety.input_faults(self._s.encoder_t, self._s.demand_t, t, self.settings.limits)
+        return (safety.input_faults(self._s.encoder_t, self._s.demand_t, t, self.settings.limits)
+                | safety.supervisor_faults(self.supervisor.active()))
+
+    # --- what became of the commands (supervisor.py) ----------------------------------------
+    def answered(self, event: int, t_trigger: float, t_sent: float) -> None:
+        """The answer to the trigger received at t_trigger went out at t_sent. Without actuator
+        reports, this is all the controller knows of the update: an answer past the latch window
+        missed it (the force before it held), one past the latch instant was latched on arrival."""
+        self.supervisor.answered(t_sent, t_sent - t_trigger)
+        planned = self._s.events.get(event)
+        silent = self._s.feedback_t is None or t_sent - self._s.feedback_t > FEEDBACK_SILENT
+        if planned is None or not silent:
+            return
+        if t_sent - t_trigger > self.settings.supervisor.latch_window:
+            self._missed(planned)
+            self.supervisor.outcome(t_sent, missed=True)
+        else:
+            late = t_sent > planned
+            if late:
+                self._s.latches.latched(planned, t_sent)
+            self.supervisor.outcome(t_sent, missed=False, late=late)
+
+    def _missed(self, planned: float, held: float | None = None) -> None:
+        """The update planned for `planned` did not happen. If it was the latest, the next
+        command is slew-limited against the force really held."""
+        latches = self._s.latches
+        if held is None:  # inferred: the force before it, or the demand before the first command
+            held = latches.before(planned)
+            held = self.demand_at(planned) if held is None else held
+        latest = bool(latches.t) and latches.t[-1] == planned
+        if latches.missed(planned, held) and latest:
+            self._s.last_u = self._s.latches.u[-1]
+
+    def actuator(self, t: float, event: int, u: float, latch: int) -> None:
+        """The actuator's report at t of the update of trigger `event`: the force it applies and
+        whether it latched that update on time (0), late (1, at t) or missed it (2, holding u)."""
+        self._s.feedback_t = t
+        planned = self._s.events.get(event)
+        if planned is not None:
+            if latch == 2:
+                self._missed(planned, u)
+            else:
+                self._s.latches.latched(planned, t if latch == 1 else planned, u)
+        self.supervisor.outcome(t, missed=latch == 2, late=latch == 1)
+
+    def lost(self, t: float, frames: int) -> None:
+        """Frames lost on the way in (alive-counter gaps, the kernel's drops) since the last call."""
+        self.supervisor.lost(t, frames)
 
     # --- the period -------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:
@@ -259,9 +312,11 @@ class Controller:
         self._s.tick_valid = True
         return self._s.tick
 
-    def update(self, t: float, crank_angle: float | None = None, engine_speed: float | None = None) -> Command:
+    def update(self, t: float, crank_angle: float | None = None, engine_speed: float | None = None,
+               event: int | None = None) -> Command:
         """The command for an actuator update that latches at t (t* = t - t_k). The trigger's
-        crank angle (deg) and engine speed (rpm), when given, say how long it will be held."""
+        crank angle (deg) and engine speed (rpm), when given, say how long it will be held; its
+        Event names the update in the actuator's report of it."""
         h = self.settings.period
         mode = self.mode(t)
         tick = self._s.tick
@@ -270,16 +325,29 @@ class Controller:
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
         weights = compensation.rule_weights(s, v)
         hold = self.holds.predict(crank_angle, engine_speed)
+        degrade = self.supervisor.degrade()
+        if self.supervisor.expects_longer_holds():
+            hold = supervisor.expected_hold(hold, self.supervisor.miss_share(), self.settings.timing.hold_max)
         self.holds.observe(t)
-        law = self._law if safety.feedback_allowed(mode, self._s.tick_valid) else FALLBACK
-        u_comp = law.command(self, t, tick, s, v, hold)
+        feedback = safety.feedback_allowed(mode, self._s.tick_valid)
+        # while updates are being missed, the SDC's own observer (which assumes its commands
+        # were applied) is not to be trusted: the held-input state feedback on the filter's
+        # estimate, which integrates the forces really held, takes over (supervisor.py)
+        law = self._law
+        if degrade is Degrade.EXPECTED_HOLD and not isinstance(law, strategies.FeedForward):  # open loop stays open
+            law = self.design.held
+        u_comp = (law if feedback else FALLBACK).command(self, t, tick, s, v, hold)
+        if feedback:
+            u_comp = supervisor.blend(degrade, u_comp, self.demand_at(t), self.settings.supervisor)
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
+        self.supervisor.limited(t, bool(limited))
         self._s.last_u = u
-        self._s.latch_t.append(t)
-        self._s.latch_u.append(u)
+        self._s.latches.add(t, u)
+        if event is not None:
+            self._s.events[event] = t
         trace = Trace(t_k, t - t_k, s, v, weights,
                       tick.u_k if tick else u_comp, tick.u_k1 if tick else u_comp, u_comp,
-                      self.reference.at(t), hold)
+                      self.reference.at(t), hold, degrade)
         return Command(t, u, mode, self.faults(t) | limited, trace)
 
     def off(self, t: float) -> Command:

@@ -19,7 +19,8 @@ class Mode(IntEnum):
 
 class Fault(IntFlag):
     """The fault bits of ControllerStatus.Faults (docs/bus.md). The controller decides the
-    first four; the daemon, which owns the bus and the clock, sets BUS and OVERRUN."""
+    input and limit bits and the supervisor's; the daemon, which owns the bus and the clock,
+    sets BUS and OVERRUN."""
 
     NONE = 0
     ENCODER_TIMEOUT = 1
@@ -28,6 +29,13 @@ class Fault(IntFlag):
     SLEW_LIMITED = 8
     BUS = 16  # a send failed, or the interface was down, since the last status
     OVERRUN = 32  # a deadline was missed by a whole period since the last status
+    TIMING = 64  # the supervisor's timing, latency or receive-loss rule holds: gentle gain
+    DIVERGED = 128  # the supervisor's envelope or limit rule holds: feed-forward only
+
+
+# which supervisor rule (supervisor.RULE_MODES) sets which bit
+SUPERVISOR_BITS = {"timing": Fault.TIMING, "latency": Fault.TIMING, "loss": Fault.TIMING,
+                   "envelope": Fault.DIVERGED, "limited": Fault.DIVERGED}
 
 
 @dataclass(frozen=True)
@@ -56,6 +64,13 @@ def input_faults(encoder_t: float | None, demand_t: float | None, t: float, limi
         f |= Fault.ENCODER_TIMEOUT
     if not fresh(demand_t, t, limits.demand_timeout):
         f |= Fault.DEMAND_TIMEOUT
+    return f
+
+
+def supervisor_faults(active_rules) -> Fault:
+    f = Fault.NONE
+    for rule in active_rules:
+        f |= SUPERVISOR_BITS[rule]
     return f
 
 

@@ -1,0 +1,229 @@
+"""The supervisor: it watches whether the timing contract and the loop hold, and backs the
+law off when they do not (docs/control.md, "Supervisor").
+
+Every result of the scheme assumes that each command reaches the actuator inside its latch
+window. When that stops being true (a busy machine answers late, a bus drops frames) a loop
+that keeps its full gain on a wrong picture of the applied force can do far worse than open
+loop. So each rule below is one plain function of the evidence handed in; each leads to a
+defined degraded mode, sets its own fault bit, and clears with hysteresis once the evidence
+has been healthy for `recover_after`:
+
+- timing: the share of missed updates over the last `window` updates -> expected hold (a late
+  latch inside the window is within the contract: it is counted, and the latency rule watches
+  the service's own share of the lateness);
+- latency: the median answer latency over the last `window` answers against the latch window -> gentle;
+- receive loss: frames lost (alive-counter gaps, kernel drops) within `loss_span` -> gentle;
+- envelope: the body error |X_B - r| outside `envelope` -> feed-forward;
+- limited: commands held at the clamp or slew limit for longer than `limited_for` -> feed-forward.
+
+Missed updates that the controller knows of (reported by the actuator, or inferred from its
+own late answers) do not falsify the switched Kalman filter: the applied forces it integrates
+are corrected (latches.py). They do falsify the SDC's own observer, which assumes that each of
+its commands was applied; after a burst of misses at a tip-in it has wound up, and the next
+latched command overshoots (six_rule: 9.6 mm and 1.17x open loop's norm, case 3 seed 0,
+bursts). So the timing rule's mode is the held-input state feedback on the filter's estimate
+(timing_aware's law, the same H2 derivation), with the gain for the hold a command can expect
+when a share p of the updates is missed, T / (1 - p). A gentler gain was measured for this rule
+instead and made both cases worse (docs/control.md, "Supervisor").
+Gentle, for the rules whose evidence says the picture itself may be wrong (the service's own
+lateness, lost frames), blends the law's command towards the feed-forward,
+u = F + gentle_gain (u_law - F): less gain, so a wrong estimate is amplified less.
+Feed-forward is the demand alone, what open loop does, for a loop that has diverged.
+Nothing here reads a clock: every call carries its instant.
+"""
+from __future__ import annotations
+
+from collections import Counter, deque
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class Degrade(IntEnum):
+    """The degraded modes, weakest first: with several rules active the strongest applies."""
+
+    NONE = 0
+    # the held-input state feedback on the filter's estimate (timing_aware's law, whatever the
+    # strategy), with the gain for the hold a command can expect, T / (1 - missed share)
+    EXPECTED_HOLD = 1
+    GENTLE = 2  # u = F + gentle_gain (u_law - F)
+    FEED_FORWARD = 3  # u = F: what open loop does
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    enabled: bool = True
+    window: int = 20  # updates (and answers) the timing and latency rules look back over
+    miss_trip: float = 0.2  # share of missed updates in the window that trips the timing rule
+    miss_clear: float = 0.05  # ... and the share at or below which it may clear
+    latency_trip: float = 0.8  # median answer latency, as a fraction of the latch window, that trips
+    loss_trip: int = 3  # frames lost within loss_span that trip the receive-loss rule
+    loss_span: float = 1.0  # s
+    # m of |X_B - r| beyond which the loop has diverged: 4x the largest error of a fault-free run
+    # (7.3 mm, `none`), and above the 17 mm of open loop whose tip-in updates were missed
+    envelope: float = 0.025
+    limited_for: float = 0.2  # s of commands held at a limit that counts as divergence
+    recover_after: float = 1.0  # s of healthy evidence before a rule clears
+    gentle_gain: float = 0.5  # the share of the law's feedback kept in the gentle mode
+    # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
+    # [actuator] latch_window, the contract the rig and the engine ECU keep
+    latch_window: float = 0.005
+
+
+# --- the rules: one plain function each ----------------------------------------------------
+def timing_bad(outcomes: deque, s: SupervisorSettings) -> bool:
+    """Too many of the recent updates were missed: the force was held through them."""
+    return len(outcomes) >= s.window and sum(outcomes) / len(outcomes) >= s.miss_trip
+
+
+def timing_good(outcomes: deque, s: SupervisorSettings) -> bool:
+    return not outcomes or sum(outcomes) / len(outcomes) <= s.miss_clear
+
+
+def latency_bad(latencies: deque, s: SupervisorSettings) -> bool:
+    """The service itself answers too close to the end of the latch window, typically (the
+    median; of an even count, the upper one)."""
+    return len(latencies) >= s.window and sorted(latencies)[len(latencies) // 2] > s.latency_trip * s.latch_window
+
+
+def loss_bad(losses: deque, t: float, s: SupervisorSettings) -> bool:
+    """Frames the controller should have had were lost: its picture of the plant has holes."""
+    return sum(n for ts, n in losses if t - ts <= s.loss_span) >= s.loss_trip
+
+
+def envelope_bad(body_error: float, s: SupervisorSettings) -> bool:
+    return abs(body_error) > s.envelope
+
+
+def limited_bad(limited_since: float | None, t: float, s: SupervisorSettings) -> bool:
+    """Every command since `limited_since` was changed by the clamp or the slew limit."""
+    return limited_since is not None and t - limited_since > s.limited_for
+
+
+RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
+              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.FEED_FORWARD}
+
+
+class Hysteresis:
+    """Active from the first bad evidence until the evidence has been good for `recover_after`."""
+
+    def __init__(self) -> None:
+        self.active = False
+        self.good_since: float | None = None
+
+    def update(self, t: float, bad: bool, good: bool, recover_after: float) -> bool:
+        """True when it has just tripped."""
+        if bad:
+            tripped = not self.active
+            self.active, self.good_since = True, None
+            return tripped
+        if self.active:
+            if not good:
+                self.good_since = None
+            elif self.good_since is None:
+                self.good_since = t
+            elif t - self.good_since >= recover_after:
+                self.active, self.good_since = False, None
+        return False
+
+
+def expected_hold(hold: float, missed_share: float, hold_max: float) -> float:
+    """The hold a command can expect when a share of the updates is missed (counted at most as
+    half: a longer expectation is an outage, not a hold)."""
+    return min(hold / (1.0 - min(missed_share, 0.5)), hold_max)
+
+
+def blend(degrade: Degrade, u_law: float, u_ff: float, s: SupervisorSettings) -> float:
+    """The command the degraded mode allows, from the law's and the feed-forward's."""
+    if degrade is Degrade.FEED_FORWARD:
+        return u_ff
+    if degrade is Degrade.GENTLE:
+        return u_ff + s.gentle_gain * (u_law - u_ff)
+    return u_law
+
+
+class Supervisor:
+    """The evidence, the rules' states and the counts. Fed by the controller at each update,
+    answer, actuator report and encoder sample."""
+
+    def __init__(self, s: SupervisorSettings):
+        self.s = s
+        self.outcomes: deque[int] = deque(maxlen=s.window)  # 1: missed, per update
+        self.latencies: deque[float] = deque(maxlen=s.window)
+        self.losses: deque[tuple[float, int]] = deque()
+        self.body_error = 0.0
+        self.limited_since: float | None = None
+        self.rules = {name: Hysteresis() for name in RULE_MODES}
+        self.trips: Counter[str] = Counter()  # rule -> times it tripped
+        self.counts: Counter[str] = Counter()  # missed, late, lost frames, answers judged late
+
+    def copy(self) -> "Supervisor":
+        twin = Supervisor(self.s)
+        twin.carry(self)
+        return twin
+
+    def carry(self, old: "Supervisor") -> None:
+        """Go on from `old`'s evidence, rule states and counts, under this one's thresholds."""
+        self.outcomes.extend(old.outcomes)
+        self.latencies.extend(old.latencies)
+        self.losses.extend(old.losses)
+        self.body_error, self.limited_since = old.body_error, old.limited_since
+        for name, rule in old.rules.items():
+            self.rules[name].active, self.rules[name].good_since = rule.active, rule.good_since
+        self.trips, self.counts = Counter(old.trips), Counter(old.counts)
+
+    # --- evidence -----------------------------------------------------------------------
+    def outcome(self, t: float, missed: bool, late: bool = False) -> None:
+        """What became of one update: missed (the force was held), or latched late."""
+        self.counts["missed"] += missed
+        self.counts["late"] += late and not missed
+        self.outcomes.append(int(missed))
+        self._judge(t)
+
+    def answered(self, t: float, latency: float) -> None:
+        self.latencies.append(latency)
+        self._judge(t)
+
+    def lost(self, t: float, frames: int) -> None:
+        if frames > 0:
+            self.counts["lost frames"] += frames
+            self.losses.append((t, frames))
+        while self.losses and t - self.losses[0][0] > self.s.loss_span:
+            self.losses.popleft()
+        self._judge(t)
+
+    def sample(self, t: float, body_error: float) -> None:
+        self.body_error = body_error
+        self._judge(t)
+
+    def limited(self, t: float, limited: bool) -> None:
+        if not limited:
+            self.limited_since = None
+        elif self.limited_since is None:
+            self.limited_since = t
+        self._judge(t)
+
+    # --- decisions ----------------------------------------------------------------------
+    def _judge(self, t: float) -> None:
+        s = self.s
+        bad = {"timing": timing_bad(self.outcomes, s), "latency": latency_bad(self.latencies, s),
+               "loss": loss_bad(self.losses, t, s), "envelope": envelope_bad(self.body_error, s),
+               "limited": limited_bad(self.limited_since, t, s)}
+        good = {"timing": timing_good(self.outcomes, s)}
+        for name, rule in self.rules.items():
+            if rule.update(t, bad[name], good.get(name, not bad[name]), s.recover_after):
+                self.trips[name] += 1
+
+    def miss_share(self) -> float:
+        """The share of the recent updates that were missed (0 before any is known)."""
+        return sum(self.outcomes) / len(self.outcomes) if self.outcomes else 0.0
+
+    def expects_longer_holds(self) -> bool:
+        return self.s.enabled and self.rules["timing"].active
+
+    def active(self) -> tuple[str, ...]:
+        return tuple(name for name, rule in self.rules.items() if rule.active)
+
+    def degrade(self) -> Degrade:
+        if not self.s.enabled:
+            return Degrade.NONE
+        return max((RULE_MODES[name] for name in self.active()), default=Degrade.NONE)

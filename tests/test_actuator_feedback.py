@@ -1,0 +1,172 @@
+"""What became of a command: the actuator's report, or the controller's own inference from its
+answer time when there is none. Both correct the force history that the estimator, the
+predictor and timing_aware integrate (service/control/latches.py)."""
+import numpy as np
+import pytest
+
+from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller, ControllerSettings
+from ptdamp.service.control.latches import Latches
+
+LATCH_DELAY, WINDOW = 0.002, 0.005  # the shipped [actuator] contract
+
+
+def feed(c: Controller, t0: float, t1: float, x_b: float = -0.02, demand: float = -3.0) -> None:
+    for t in np.arange(t0, t1, 0.001):
+        c.encoder(float(t), x_b)
+        if round(t * 1000) % 10 == 0:
+            c.demand(float(t), demand)
+        if round(t * 1000) % 30 == 0:
+            c.tick(float(t))
+
+
+@pytest.fixture
+def ctrl(plant):
+    c = Controller.from_settings(plant, ControllerSettings())
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)  # 3 mm off target (inside the envelope): commands differ from the demand
+    return c
+
+
+def answer(c: Controller, t_trig: float, event: int, latency: float):
+    cmd = c.update(t_trig + LATCH_DELAY, event=event)
+    c.answered(event, t_trig, t_trig + latency)
+    return cmd
+
+
+# --- the history itself ---------------------------------------------------------------------
+def test_the_force_before_a_latch_is_known_while_it_is_kept():
+    h = Latches([0.1, 0.2, 0.3], [1.0, 2.0, 3.0])
+    assert h.before(0.2) == 1.0 and h.before(0.1) is None
+    h.forget_before(0.35)
+    assert h.t == [0.2, 0.3] and h.before(0.3) == 2.0  # one more than the force held is kept
+
+
+def test_a_missed_latch_holds_the_given_force_from_its_instant():
+    h = Latches([0.1, 0.2], [1.0, 2.0])
+    assert h.missed(0.2, held=1.0) and h.at(0.25) == 1.0 and h.at(0.15) == 1.0
+    assert not h.missed(0.25, held=0.0)  # no latch planned then
+
+
+def test_a_late_latch_moves_the_command_to_its_real_instant():
+    h = Latches([0.1, 0.2], [1.0, 2.0])
+    assert h.latched(0.2, 0.204)
+    assert h.at(0.203) == 1.0 and h.at(0.204) == 2.0
+    assert not h.latched(0.2, 0.205)  # already corrected: no such planned instant any more
+
+
+# --- inferred from the controller's own answer time ----------------------------------------------
+def test_without_reports_an_answer_past_the_window_is_a_miss(ctrl):
+    before = ctrl.applied_force(0.29)
+    cmd = answer(ctrl, 0.30, 7, WINDOW + 0.001)
+    assert cmd.u != before and ctrl.applied_force(0.31) == before  # the actuator held what it had
+    assert ctrl.supervisor.counts["missed"] == 1
+
+
+def test_without_reports_an_answer_past_the_latch_instant_latches_on_arrival(ctrl):
+    cmd = answer(ctrl, 0.30, 7, LATCH_DELAY + 0.002)
+    assert cmd.u != -3.0
+    assert ctrl.applied_force(0.3035) != cmd.u and ctrl.applied_force(0.304) == cmd.u
+    assert ctrl.supervisor.counts["late"] == 1 and ctrl.supervisor.counts["missed"] == 0
+
+
+def test_without_reports_an_answer_in_time_changes_nothing(ctrl):
+    cmd = answer(ctrl, 0.30, 7, 0.0003)
+    assert ctrl.applied_force(0.302) == cmd.u and sum(ctrl.supervisor.counts.values()) == 0
+
+
+# --- reported by the actuator ------------------------------------------------------------------------
+def test_a_reported_miss_holds_the_reported_force(ctrl):
+    answer(ctrl, 0.30, 7, 0.0003)
+    ctrl.actuator(0.305, 7, -2.5, latch=2)
+    assert ctrl.applied_force(0.306) == -2.5 and ctrl.supervisor.counts["missed"] == 1
+
+
+def test_a_reported_latch_records_the_force_really_applied(ctrl):
+    cmd = answer(ctrl, 0.30, 7, 0.0003)
+    ctrl.actuator(0.302, 7, cmd.u + 0.004, latch=0)  # the ECU's own rounding
+    assert ctrl.applied_force(0.302) == pytest.approx(cmd.u + 0.004)
+
+
+def test_a_reported_late_latch_starts_at_the_report(ctrl):
+    cmd = answer(ctrl, 0.30, 7, 0.0003)
+    before = ctrl.applied_force(0.299)
+    assert before != cmd.u
+    ctrl.actuator(0.304, 7, cmd.u, latch=1)
+    assert ctrl.applied_force(0.303) == before and ctrl.applied_force(0.304) == cmd.u
+    assert ctrl.supervisor.counts["late"] == 1
+
+
+def test_while_reports_come_the_answer_time_is_not_used_to_guess(ctrl):
+    answer(ctrl, 0.30, 7, 0.0003)
+    ctrl.actuator(0.302, 7, -3.0, latch=0)
+    cmd = answer(ctrl, 0.34, 8, WINDOW + 0.001)  # late by its own clock, but the ECU will say
+    assert ctrl.applied_force(0.343) == cmd.u and ctrl.supervisor.counts["missed"] == 0
+    # ... until the reports have been silent for FEEDBACK_SILENT
+    t = 0.302 + FEEDBACK_SILENT + 0.01
+    feed(ctrl, 0.343, t)
+    answer(ctrl, t, 9, WINDOW + 0.001)
+    assert ctrl.supervisor.counts["missed"] == 1
+
+
+def test_a_report_of_an_unknown_event_is_counted_but_changes_no_force(ctrl):
+    cmd = answer(ctrl, 0.30, 7, 0.0003)
+    ctrl.actuator(0.305, 99, 10.0, latch=2)
+    assert ctrl.applied_force(0.306) == cmd.u and ctrl.supervisor.counts["missed"] == 1
+
+
+def test_after_a_reported_miss_the_next_command_is_slew_limited_against_the_held_force(plant):
+    from ptdamp.service.control.safety import Limits
+    c = Controller.from_settings(plant, ControllerSettings(limits=Limits(slew=0.5)))
+    feed(c, 0.0, 0.3)
+    first = answer(c, 0.30, 7, 0.0003)
+    c.actuator(0.305, 7, first.u - 10.0, latch=2)  # the actuator held a force 10 N away
+    nxt = answer(c, 0.34, 8, 0.0003)
+    assert abs(nxt.u - (first.u - 10.0)) <= 0.5 + 1e-9
+
+
+def test_the_estimate_follows_the_applied_force_not_the_commanded_one(plant):
+    """Two controllers fed the same samples; one is told its commands were missed (the force
+    stayed at the demand): their predictions of the body part as the forces they integrate do."""
+    told, untold = (Controller.from_settings(plant, ControllerSettings()) for _ in range(2))
+    for c in (told, untold):
+        feed(c, 0.0, 0.3)
+    for k, t in enumerate(np.arange(0.30, 0.60, 0.04)):
+        for c in (told, untold):
+            answer(c, float(t), k, 0.0003)
+        told.actuator(float(t) + WINDOW, k, -3.0, latch=2)
+    assert all(told.applied_force(float(t)) == -3.0 for t in np.arange(0.31, 0.6, 0.01))
+    assert any(untold.applied_force(float(t)) != -3.0 for t in np.arange(0.31, 0.6, 0.01))
+    assert told.predicted_state(0.7)[0] != pytest.approx(untold.predicted_state(0.7)[0], abs=1e-7)
+
+
+# --- the supervisor's degraded modes in the controller --------------------------------------------
+def _miss_many(c: Controller, t0: float, n: int) -> float:
+    t = t0
+    for k in range(n):
+        answer(c, t, k % 256, 0.0003)
+        c.actuator(t + WINDOW, k % 256, -3.0, latch=2)
+        t += 0.04
+        feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
+    return t
+
+
+@pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
+def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_law(plant, strategy):
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 20)
+    assert c.supervisor.active() == ("timing",)
+    cmd = c.update(t + LATCH_DELAY, event=200)
+    r, dr = c.reference.state(t + LATCH_DELAY)
+    expected = c.design.held.law.command(c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY), r, dr,
+                                         cmd.trace.hold)
+    assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(expected)
+    assert cmd.trace.hold == pytest.approx(min(0.04 / 0.5, 0.06))  # all missed: counted as half
+
+
+def test_open_loop_stays_open_loop_whatever_is_missed(plant):
+    c = Controller.from_settings(plant, ControllerSettings(strategy="open_loop"))
+    feed(c, 0.0, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 20)
+    assert c.update(t + LATCH_DELAY, event=200).u == c.demand_at(t + LATCH_DELAY)

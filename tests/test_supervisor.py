@@ -1,0 +1,187 @@
+"""Every supervisor rule as plain calls, in the manner of panda's safety tests: the thresholds
+are class constants, so a change to a threshold or a rule fails a test that names it."""
+import pytest
+
+from ptdamp import configs
+from ptdamp.service.config import load
+from ptdamp.service.control import safety, supervisor
+from ptdamp.service.control.safety import Fault
+from ptdamp.service.control.supervisor import Degrade, Supervisor, SupervisorSettings
+
+
+class TestSupervisor:
+    WINDOW = 20  # updates
+    MISS_TRIP, MISS_CLEAR = 0.2, 0.05
+    LATENCY_TRIP = 0.8  # of the latch window
+    LATCH_WINDOW = 0.005  # s, [actuator] latch_window
+    LOSS_TRIP, LOSS_SPAN = 3, 1.0
+    ENVELOPE = 0.025  # m
+    LIMITED_FOR = 0.2  # s
+    RECOVER_AFTER = 1.0  # s
+    GENTLE_GAIN = 0.5
+    SETTINGS = SupervisorSettings(True, WINDOW, MISS_TRIP, MISS_CLEAR, LATENCY_TRIP, LOSS_TRIP, LOSS_SPAN, ENVELOPE,
+                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, LATCH_WINDOW)
+    DT = 0.04  # s between updates
+
+    def sup(self) -> Supervisor:
+        return Supervisor(self.SETTINGS)
+
+    def updates(self, s: Supervisor, n: int, missed_every: int = 0, t0: float = 0.0) -> float:
+        """n updates, every `missed_every`-th missed; returns the instant after the last."""
+        t = t0
+        for i in range(n):
+            s.outcome(t, missed=bool(missed_every) and i % missed_every == 0)
+            t += self.DT
+        return t
+
+    def test_the_built_in_and_shipped_thresholds_are_these(self):
+        assert SupervisorSettings() == self.SETTINGS
+        assert load(configs.path("rig.toml")).controller.supervisor == self.SETTINGS
+
+    def test_fault_bits_of_the_rules(self):
+        assert safety.supervisor_faults(("timing",)) == Fault.TIMING
+        assert safety.supervisor_faults(("latency", "loss")) == Fault.TIMING
+        assert safety.supervisor_faults(("envelope", "limited")) == Fault.DIVERGED
+        assert safety.supervisor_faults(()) == Fault.NONE
+
+    # --- timing: the share of missed updates -------------------------------------------------
+    def test_a_fifth_of_the_window_missed_trips_the_expected_hold_law(self):
+        s = self.sup()
+        self.updates(s, self.WINDOW, missed_every=5)  # 4 of 20 = 0.2
+        assert s.active() == ("timing",) and s.degrade() is Degrade.EXPECTED_HOLD
+        assert s.expects_longer_holds() and s.miss_share() == pytest.approx(0.2)
+        assert s.trips["timing"] == 1 and s.counts["missed"] == 4
+
+    def test_just_under_a_fifth_does_not(self):
+        s = self.sup()
+        for i in range(self.WINDOW):
+            s.outcome(i * self.DT, missed=i in (3, 9, 15))  # 3 of 20 = 0.15
+        assert s.active() == ()
+
+    def test_a_short_history_does_not_trip(self):
+        s = self.sup()
+        for i in range(self.WINDOW - 1):
+            s.outcome(i * self.DT, missed=True)
+        assert s.active() == ()
+
+    def test_late_latches_inside_the_window_are_counted_but_do_not_trip(self):
+        s = self.sup()
+        for i in range(self.WINDOW):
+            s.outcome(i * self.DT, missed=False, late=True)
+        assert s.active() == () and s.counts["late"] == self.WINDOW
+
+    def test_timing_clears_only_below_the_clear_share_held_for_recover_after(self):
+        s = self.sup()
+        t = self.updates(s, self.WINDOW, missed_every=1)
+        # 19 good updates: the share falls to 1/20 = MISS_CLEAR at the last, good from then on
+        t = self.updates(s, self.WINDOW - 1, t0=t)
+        assert s.active() == ("timing",)
+        t = self.updates(s, int(self.RECOVER_AFTER / self.DT) - 1, t0=t)
+        assert s.active() == ("timing",)  # good for less than RECOVER_AFTER
+        self.updates(s, 2, t0=t)
+        assert s.active() == ()
+
+    def test_misses_above_the_clear_share_during_recovery_restart_it(self):
+        s = self.sup()
+        t = self.updates(s, self.WINDOW, missed_every=2)
+        t = self.updates(s, self.WINDOW + 10, t0=t)  # good for 0.4 s of its recovery
+        t = self.updates(s, 2, missed_every=1, t0=t)  # 2 of 20 > MISS_CLEAR: recovery starts again
+        self.updates(s, int(self.RECOVER_AFTER / self.DT) - 2, t0=t)
+        assert s.active() == ("timing",)  # without the restart it would have cleared by now
+
+    # --- latency: the service's own answer time ----------------------------------------------
+    def test_median_latency_above_the_trip_share_of_the_window_trips_gentle(self):
+        s = self.sup()
+        for i in range(self.WINDOW):
+            s.answered(i * self.DT, self.LATENCY_TRIP * self.LATCH_WINDOW * (1.2 if i % 2 else 1.01))
+        assert s.active() == ("latency",) and s.degrade() is Degrade.GENTLE
+
+    def test_a_few_slow_answers_do_not_trip_latency(self):
+        s = self.sup()
+        for i in range(self.WINDOW):
+            s.answered(i * self.DT, 10 * self.LATCH_WINDOW if i < self.WINDOW // 2 - 1 else 1e-4)
+        assert s.active() == ()
+
+    def test_latency_clears_after_recover_after_of_fast_answers(self):
+        s = self.sup()
+        t = 0.0
+        for _ in range(self.WINDOW):
+            s.answered(t, self.LATCH_WINDOW)
+            t += self.DT
+        for _ in range(self.WINDOW // 2 + 1 + int(self.RECOVER_AFTER / self.DT) + 1):
+            s.answered(t, 1e-4)
+            t += self.DT
+        assert s.active() == ()
+
+    # --- receive loss ---------------------------------------------------------------------------
+    def test_lost_frames_within_the_span_trip_gentle(self):
+        s = self.sup()
+        s.lost(0.0, 1)
+        s.lost(0.5, self.LOSS_TRIP - 1)
+        assert s.active() == ("loss",) and s.counts["lost frames"] == self.LOSS_TRIP
+
+    def test_lost_frames_spread_wider_than_the_span_do_not(self):
+        s = self.sup()
+        for i in range(5):
+            s.lost(i * (self.LOSS_SPAN + 0.01) / (self.LOSS_TRIP - 1), 1)
+        assert s.active() == ()
+
+    # --- divergence ------------------------------------------------------------------------------
+    def test_body_error_outside_the_envelope_falls_back_to_feed_forward(self):
+        s = self.sup()
+        s.sample(0.0, self.ENVELOPE * 0.99)
+        assert s.active() == ()
+        s.sample(0.001, -self.ENVELOPE * 1.01)
+        assert s.active() == ("envelope",) and s.degrade() is Degrade.FEED_FORWARD
+
+    def test_envelope_clears_after_recover_after_inside_it(self):
+        s = self.sup()
+        s.sample(0.0, 2 * self.ENVELOPE)
+        s.sample(0.1, 0.0)
+        s.sample(0.1 + self.RECOVER_AFTER - 0.01, 0.0)
+        assert s.active() == ("envelope",)
+        s.sample(0.1 + self.RECOVER_AFTER, 0.0)
+        assert s.active() == ()
+
+    def test_commands_held_at_a_limit_longer_than_limited_for_fall_back(self):
+        s = self.sup()
+        for i in range(int(self.LIMITED_FOR / self.DT) + 1):
+            s.limited(i * self.DT, True)
+        assert s.active() == ()  # exactly LIMITED_FOR is not longer
+        s.limited((int(self.LIMITED_FOR / self.DT) + 1) * self.DT, True)
+        assert s.active() == ("limited",) and s.degrade() is Degrade.FEED_FORWARD
+
+    def test_one_unlimited_command_resets_the_limit_clock(self):
+        s = self.sup()
+        for i in range(20):
+            s.limited(i * self.DT, i % 5 != 4)
+        assert s.active() == ()
+
+    # --- the degraded modes ----------------------------------------------------------------------
+    def test_the_strongest_degraded_mode_wins(self):
+        s = self.sup()
+        self.updates(s, self.WINDOW, missed_every=2)
+        s.sample(1.0, 1.0)
+        assert set(s.active()) == {"timing", "envelope"} and s.degrade() is Degrade.FEED_FORWARD
+
+    def test_the_expected_hold_is_the_hold_over_the_share_not_missed_at_most_twice_it(self):
+        assert supervisor.expected_hold(0.04, 0.2, 0.06) == pytest.approx(0.05)
+        assert supervisor.expected_hold(0.025, 0.9, 0.06) == pytest.approx(0.05)  # counted as half at most
+        assert supervisor.expected_hold(0.05, 0.3, 0.06) == 0.06  # the gain table's end
+
+    def test_gentle_keeps_gentle_gain_of_the_feedback(self):
+        assert supervisor.blend(Degrade.GENTLE, 10.0, 2.0, self.SETTINGS) == pytest.approx(2.0 + self.GENTLE_GAIN * 8)
+        assert supervisor.blend(Degrade.FEED_FORWARD, 10.0, 2.0, self.SETTINGS) == 2.0
+        assert supervisor.blend(Degrade.NONE, 10.0, 2.0, self.SETTINGS) == 10.0
+
+    def test_disabled_it_counts_and_judges_but_never_degrades(self):
+        s = Supervisor(SupervisorSettings(enabled=False))
+        self.updates(s, self.WINDOW, missed_every=1)
+        assert s.active() == ("timing",) and s.degrade() is Degrade.NONE
+
+    def test_a_carried_supervisor_keeps_its_evidence_under_new_thresholds(self):
+        s = self.sup()
+        self.updates(s, self.WINDOW, missed_every=2)
+        twin = Supervisor(SupervisorSettings(miss_trip=0.6, window=10))
+        twin.carry(s)
+        assert twin.active() == ("timing",) and len(twin.outcomes) == 10 and twin.counts["missed"] == 10
