@@ -17,6 +17,7 @@ from ptdamp.service.config import load
 
 def cmd_study(args) -> int:
     from . import executors, figures, study
+    from .actuator import FAULTS
     from .closed_loop import METHODS
     from .timing import CASES
 
@@ -28,8 +29,9 @@ def cmd_study(args) -> int:
         cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 8, args.periods or [30.0, 40.0], \
             args.plants or list(study.PLANTS)
     methods = args.strategies or list(METHODS)
+    faults = args.faults or ["none"]
     check_choices("study", ("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
-                   ("--cases", CASES, cases))
+                   ("--cases", CASES, cases), ("--faults", FAULTS, faults))
     variants = {}
     for path in args.tuned or []:  # each tuned file runs its own strategy beside the hand-tuned one
         tuned = load(path)
@@ -37,9 +39,11 @@ def cmd_study(args) -> int:
         if label in variants:
             raise SystemExit(f"ptdamp study: --tuned: two files tune {tuned.controller.strategy}")
         variants[label] = tuned
-    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods + list(variants))
+    run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods + list(variants),
+                            faults=faults, unsupervised=args.unsupervised)
     print(f"study: {len(run_specs)} runs ({len(methods) + len(variants)} methods, cases {cases}, {seeds} seeds, "
-          f"periods {periods} ms, plants {plants})", flush=True)
+          f"periods {periods} ms, plants {plants}, timing faults {faults}"
+          f"{', with and without the supervisor' if args.unsupervised else ''})", flush=True)
     with executors.executor(args.scheduler, args.workers) as pool:
         rows = study.run_study(cfg, run_specs, pool, variants=variants)
     out = Path(args.out)
@@ -227,6 +231,10 @@ def register(sub) -> None:
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--tuned", type=csv(str), help="tuned config files (ptdamp tune): each runs its strategy "
                                                     "as STRATEGY@tuned beside the hand-tuned one")
+    p.add_argument("--faults", type=csv(str), help="actuator timing faults (sim/actuator.py): none,miss10,miss30,"
+                                                     "burst,late30; default none")
+    p.add_argument("--unsupervised", action="store_true",
+                   help="run every method also without the supervisor, labelled METHOD unsupervised")
     add_executor(p)
     p.set_defaults(func=cmd_study)
 

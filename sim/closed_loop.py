@@ -2,6 +2,9 @@
 
 Events at the same instant are ordered by a fixed rule (physics.schedule): the encoder
 samples first, then the demand, the SDC tick, a crank trigger, and last the actuator latch.
+The actuator plays the timing faults of sim/actuator.py, as the virtual rig does on the bus,
+and reports each update to the controller as the rig's ActuatorFeedback frame does: at the
+latch instant, or for a missed update when its latch window closes.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from ptdamp.service.control.controller import Command, Controller
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 
+from .actuator import FaultPlan
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, engine_speeds
 
@@ -31,6 +35,7 @@ class RunResult:
     updates: int
     missed: int  # updates whose command the actuator never latched
     limited: int  # commands changed by the clamp or the slew limit
+    late: int = 0  # updates latched after their latch instant
     # recorded only when asked: 1 kHz time series and the commands with their trace
     t: np.ndarray | None = None
     y: np.ndarray | None = None
@@ -40,20 +45,45 @@ class RunResult:
 
 
 def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantParams | None = None,
-             noise_seed: int = 0, record: bool = False, tick_phase: float = 0.0) -> RunResult:
-    """Run `method` (a controller strategy or `ideal_timing`) on the crank `events`."""
+             noise_seed: int = 0, record: bool = False, tick_phase: float = 0.0, faults: str = "none",
+             supervised: bool = True, feedback: bool = True) -> RunResult:
+    """Run `method` (a controller strategy or `ideal_timing`) on the crank `events`, with the
+    actuator's timing `faults` drawn from `noise_seed`; `supervised` False switches the
+    supervisor off, `feedback` False plays an actuator that sends no reports."""
     ideal = method == "ideal_timing"
-    ctrl = Controller.from_settings(cfg.plant, replace(cfg.controller, strategy="none" if ideal else method))
+    settings = replace(cfg.controller, strategy="none" if ideal else method)
+    if not supervised:
+        settings = replace(settings, supervisor=replace(settings.supervisor, enabled=False))
+    ctrl = Controller.from_settings(cfg.plant, settings)
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
+    act = cfg.actuator
+    plan = FaultPlan("none" if ideal else faults, len(events), noise_seed, act.latch_delay, act.latch_window)
+    reports: list[tuple[int, int, int, float]] = []  # (grid index, event, latch kind, force)
+    late: list[tuple[int, int, float]] = []  # (grid index, event, force) of late latches to come
     rig = RigPhysics(cfg, true_plant, noise_seed, int(np.count_nonzero(sched[:, 1] == ENCODER)))
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay
     # what each CrankTrigger frame carries; the ideal timing has no crank events
     crank = None if ideal else list(zip(crank_angles(events).tolist(), engine_speeds(events).tolist()))
     n_trig = 0
-    pending: list[Command] = []
+    pending: list[tuple[int, Command]] = []
     commands: list[Command] = []
-    updates = limited = 0
+    updates = limited = n_late = 0
+
+    def latch(index: int, event: int, u: float, kind: int) -> None:
+        nonlocal updates, n_late
+        rig.advance_to(index)
+        rig.u = u
+        updates += 1
+        n_late += kind == 1
+        reports.append((index, event, kind, u))
+        reports.sort()
+
     for index, kind in sched:
+        while late and late[0][0] <= index:  # a late latch falls between two events
+            latch(*late.pop(0), 1)
+        while feedback and reports and reports[0][0] <= index:
+            at, event, how, u = reports.pop(0)
+            ctrl.actuator(at * DT, event, u, how)
         rig.advance_to(index)
         t = index * DT
         if kind == ENCODER:
@@ -64,20 +94,30 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
             ctrl.tick(t)
         elif kind == TRIGGER:
             angle, speed = crank[n_trig] if crank else (None, None)
-            cmd = ctrl.update(round((t + latch_delay) / DT) * DT, angle, speed)
+            cmd = ctrl.update(round((t + latch_delay) / DT) * DT, angle, speed, event=n_trig % 256)
+            ctrl.answered(n_trig % 256, t, t)  # offline the answer takes no time
+            pending.append((n_trig, cmd))
             n_trig += 1
-            pending.append(cmd)
             limited += bool(cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED))
             if record:
                 commands.append(cmd)
-        else:  # the actuator latches the command answering its trigger
-            rig.u = pending.pop(0).u
-            updates += 1
+        else:  # the latch instant of the oldest open update: its fate says what happens
+            n, cmd = pending.pop(0)
+            fate = plan.fate(n)
+            trig = index - int(round(latch_delay / DT))
+            if fate.missed:  # reported when its window closes, with the force held
+                reports.append((trig + int(round(act.latch_window / DT)), n % 256, 2, rig.u))
+                reports.sort()
+            elif fate.late(latch_delay):
+                late.append((trig + int(round(fate.delay / DT)), n % 256, cmd.u))
+                late.sort()
+            else:
+                latch(index, n % 256, cmd.u, 0)
     e2, e2_late = rig.norms()
     # a trigger whose command never reached the actuator, the ones still waiting for a latch
     # instant past the end of the run aside
-    missed = n_trig - updates - len(pending)
-    result = RunResult(method, e2, e2_late, updates, missed, limited)
+    missed = n_trig - updates - len(pending) - len(late)
+    result = RunResult(method, e2, e2_late, updates, missed, limited, n_late)
     if record:
         n = rig.n
         result.t, result.y, result.r, result.u, result.commands = rig.t[:n], rig.y[:n], rig.r[:n], rig.u_log[:n], commands

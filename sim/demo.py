@@ -110,9 +110,10 @@ def echo(cfg: Config):
 
 
 def offline(cfg: Config, strategy: str, plant_name: str, tick_phase: float = 0.0) -> float:
-    """The same run offline: same case, seed, noise, plant and the service's own tick phase."""
+    """The same run offline: same case, seed, noise, plant, timing faults and the service's own
+    tick phase."""
     sc = cfg.scenario
-    spec = study.RunSpec(strategy, sc.case, sc.seed, cfg.controller.period, plant_name)
+    spec = study.RunSpec(strategy, sc.case, sc.seed, cfg.controller.period, plant_name, fault=cfg.actuator.faults)
     return study.run_one(cfg, spec, phase=tick_phase).e2
 
 

@@ -12,6 +12,13 @@ is held. With no command latched for command_timeout the force falls to zero.
 trigger's send stamp (docs/bus.md, "Timestamps"), never the moment this process got round to
 reading the frame. So `ptdamp report` on the rig's log counts the same missed updates.
 
+Between the service and the engine sit the timing faults of `[actuator] faults`, one seeded
+FaultPlan (sim/actuator.py) over the run's updates: an update the plan misses is not latched
+whatever the service answered (an injected miss, counted apart from the service's own), and one
+it delays latches no earlier than trigger + its delay (an injected late latch). As an engine ECU
+reports the torque it applies, the actuator sends one ActuatorFeedback frame per update: at its
+latch, or when its window closes unlatched.
+
 It measures how late it ran itself, so a result spoiled by an overloaded machine says so.
 """
 from __future__ import annotations
@@ -23,11 +30,13 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
+from ptdamp.drivers.codec import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, RIG_RX, RIG_TX, ActuatorFeedbackOut,
+                                  CommandSample, Codec)
 from ptdamp.drivers.frame import Frame
 from ptdamp.service.config import Config
 from ptdamp.service.control.model import PlantParams
 
+from .actuator import Fate, FaultPlan
 from .canary import CpuWatch
 
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
@@ -42,7 +51,7 @@ class RigReport:
     e2: float
     e2_late: float
     updates: int
-    missed: int
+    missed: int  # all the updates the actuator missed: the service's and the fault plan's
     late_latches: int  # latched after trigger + latch_delay, within the window
     rejected: dict = field(default_factory=dict)
     zero_force_timeouts: int = 0
@@ -64,14 +73,22 @@ class RigReport:
     # service more than SPOILED_US after it was sent; the service heard it in time but answered
     # too late (past the window, or after the rig had closed it); or no answer came at all
     missed_by_cause: dict = field(default_factory=dict)
+    # the timing faults played ([actuator] faults) and what they did: updates the plan missed,
+    # whatever the service answered (part of `missed`; missed - injected_missed are the
+    # service's), and late latches the plan's delay made late (part of `late_latches`)
+    faults: str = "none"
+    injected_missed: int = 0
+    injected_late: int = 0
 
     def line(self) -> str:
         lat = self.lateness_us
+        injected = (f"; faults {self.faults}: {self.injected_missed} missed, {self.injected_late} late injected"
+                    if self.faults != "none" else "")
         return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
                 f"missed {self.missed} ({self.missed_in_stalls} while the machine stalled), late latches "
                 f"{self.late_latches}"
                 + (f" (missed: {', '.join(f'{k} {v}' for k, v in self.missed_by_cause.items() if v)})"
-                   if self.missed else "") + "; rejected frames "
+                   if self.missed else "") + injected + "; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us" + (f"; watch on the service's {self.service_cpu}" if self.service_cpu else "")
                 + ("; SPOILED: the machine could not keep real time" if self.spoiled else ""))
@@ -101,16 +118,26 @@ class VirtualRig:
         self.angles = crank_angles(events)
         self.speeds = engine_speeds(events)
         self._event_by_index = {int(i): n % 256 for n, i in enumerate(np.round(events / DT).astype(int))}
+        act = cfg.actuator
+        self.faults = FaultPlan(act.faults, len(events), noise_seed, act.latch_delay, act.latch_window)
+        self._fate: dict[int, Fate] = {}  # event -> the plan's fate of its update, from its trigger on
         self.waiting: dict[int, float] = {}  # event -> its trigger's send stamp (bus clock), not yet answered
         self.answers: dict[int, float] = {}  # event -> commanded force that has arrived in time
+        # event -> the instant (bus clock) before which the plan holds its answer back: a late fate
+        self._due: dict[int, float] = {}
+        # event -> trigger sent, of updates the plan misses whose answer came in time: their miss
+        # is judged when the window closes, as an unanswered one's is
+        self._dropped: dict[int, float] = {}
         # events whose latch instant came (in the schedule) before their answer, still in its window:
         # with a latch delay under the schedule's 1 ms step, or a rig that ran late, that is common
         self._latch_passed: set[int] = set()
         self.last_latch = 0.0
         self.updates = self.missed = self.late = self.timeouts = 0
+        self.injected_missed = self.injected_late = 0
         self.lateness: list[float] = []
         self._stalls: list[tuple[float, float]] = []  # (from, to) on the bus clock, rig > SPOILED_US late
-        self._missed_windows: list[tuple[float, float]] = []  # (trigger sent, window end) of missed updates
+        # (trigger sent, window end) of updates the service missed (the plan's are counted apart)
+        self._missed_windows: list[tuple[float, float]] = []
         self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
         # (trigger sent, its way to the service, the service's answer back), from the answer's trace
         self.answer_split: list[tuple[float, float, float]] = []
@@ -154,11 +181,25 @@ class VirtualRig:
         after = frame.timestamp - sent
         self.rtt.append(after)
         self._answered = (sent, frame.timestamp)  # the trace that follows says when the service heard it
-        if after > self.cfg.actuator.latch_window:
-            self._miss(sent)  # too late: the update is missed and the force held
+        act = self.cfg.actuator
+        fate = self._fate.get(got.event, Fate(False, act.latch_delay))
+        if after > act.latch_window:
+            self._miss(got.event, sent, injected=fate.missed)  # too late: missed, the force held
+            return
+        if fate.missed:  # lost between the service and the engine: missed when the window closes
+            self._dropped[got.event] = sent
+            self._latch_passed.discard(got.event)
             return
         self.answers[got.event] = got.torque
-        late = after > self.cfg.actuator.latch_delay
+        if fate.late(act.latch_delay):  # held up on the way: latched at its instant, or on arrival if later
+            self._latch_passed.discard(got.event)
+            due = max(frame.timestamp, sent + fate.delay)
+            if due <= time.time():
+                self._latch(got.event, late=True)
+            else:
+                self._due[got.event] = due  # _settle latches it
+            return
+        late = after > act.latch_delay
         if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
             self._latch(got.event, late=late)
 
@@ -183,13 +224,31 @@ class VirtualRig:
     def _latch(self, event: int, late: bool = False) -> None:
         self._latch_passed.discard(event)
         self.physics.u = self.answers.pop(event)
-        self.last_latch = self.physics.index * DT
+        now = self.physics.index * DT
+        held, self.last_latch = now - self.last_latch, now
         self.updates += 1
         self.late += late
+        self._due.pop(event, None)
+        fate = self._fate.get(event)
+        if late and fate is not None and fate.late(self.cfg.actuator.latch_delay):
+            self.injected_late += 1  # late by the plan's delay, whenever the answer came
+        self._feedback(event, LATCH_LATE if late else LATCH_ON_TIME, held)
 
-    def _miss(self, sent: float) -> None:
+    def _miss(self, event: int, sent: float, injected: bool = False) -> None:
+        """The update of `event` is missed, its force held: the plan's miss if `injected`, else
+        the service's (its window goes into the stall and cause accounting)."""
         self.missed += 1
-        self._missed_windows.append((sent, sent + self.cfg.actuator.latch_window))
+        if injected:
+            self.injected_missed += 1
+        else:
+            self._missed_windows.append((sent, sent + self.cfg.actuator.latch_window))
+        self._feedback(event, LATCH_MISSED, self.physics.index * DT - self.last_latch)
+
+    def _feedback(self, event: int, latch: int, held_for: float) -> None:
+        """The actuator's report of one update: the force it applies from now (the latched one,
+        or the held one after a miss) and how long the force before it was held, on the rig's
+        0.1 ms grid (the physics' time; HeldFor pins at 0.655 s)."""
+        self.port.send(self.codec.pack(ActuatorFeedbackOut(self.physics.u, event, latch, max(held_for, 0.0))))
 
     def _settle(self, until: float | None = None) -> None:
         """Take in every frame received so far, then close the latch windows that had closed by
@@ -197,13 +256,25 @@ class VirtualRig:
         now = time.time() if until is None else until
         while (frame := self.port.recv(0.0)) is not None:
             self._on_frame(frame)
+        # answers the plan held back whose instant has come. The loop passes here at every event
+        # of the schedule, the encoder's at least (every 1 ms at [encoder] rate = 1 kHz), and the
+        # waits between events end on the frames they receive: a late latch is taken at the
+        # first pass after its instant, at most about one encoder period after it (more only
+        # when the rig itself runs late, which its lateness records)
+        for event, due in list(self._due.items()):
+            if now >= due:
+                self._latch(event, late=True)
         window = self.cfg.actuator.latch_window
         for event, sent in list(self.waiting.items()):
             if now > sent + window:
                 del self.waiting[event]
                 self._closed[event] = sent
                 self._latch_passed.discard(event)
-                self._miss(sent)
+                self._miss(event, sent, injected=self._fate[event].missed)
+        for event, sent in list(self._dropped.items()):
+            if now > sent + window:
+                del self._dropped[event]
+                self._miss(event, sent, injected=True)
 
     def _command_timeout(self, now_rig: float) -> None:
         if now_rig - self.last_latch > self.cfg.actuator.command_timeout and self.physics.u != 0.0:
@@ -241,13 +312,14 @@ class VirtualRig:
                                             "EngineSpeed": float(self.speeds[n_trig]),
                                             "LatchDelay": act.latch_delay, "Event": event})
                 self.waiting[event] = self.port.last_send_at
+                self._fate[event] = self.faults.fate(n_trig)
                 n_trig += 1
             else:  # the latch instant of the trigger latch_ticks ago
                 event = self._event_by_index[index - latch_ticks]
-                if event in self.answers:
+                if event in self.answers and event not in self._due:
                     self._latch(event)
-                elif event in self.waiting:  # its answer, still in its window, is taken on arrival
-                    self._latch_passed.add(event)
+                elif event in self.waiting and not self._fate[event].late(act.latch_delay):
+                    self._latch_passed.add(event)  # its answer, still in its window, is taken on arrival
         # drain the last answers' window, then judge
         end = time.monotonic() + act.latch_window
         while (left := end - time.monotonic()) > 0:
@@ -279,6 +351,8 @@ class VirtualRig:
         by_window = {w: int(np.sum(rtt > w * 1e3)) + (n_trig - len(self.rtt)) for w in (1, 2, 5)}
         return RigReport(answer_rtt_us=rtt_stats, missed_at_window=by_window, case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
                          updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
+                         faults=self.cfg.actuator.faults, injected_missed=self.injected_missed,
+                         injected_late=self.injected_late,
                          missed_in_stalls=sum(any(a < w1 and w0 < b for a, b in stalls)
                                               for w0, w1 in self._missed_windows),
                          service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
@@ -289,7 +363,8 @@ class VirtualRig:
 
     def miss_causes(self) -> dict[str, int]:
         split = {sent: (way, back) for sent, way, back in self.answer_split}
-        causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0}
+        causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0,
+                  "injected by the fault plan": self.injected_missed}
         for sent, _ in self._missed_windows:
             if sent not in split:
                 causes["no answer at all"] += 1

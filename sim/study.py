@@ -21,6 +21,7 @@ from scipy import stats
 from ptdamp.service.config import Config
 
 from . import executors
+from .actuator import FAULTS
 from .closed_loop import METHODS, simulate
 from .timing import crank_events
 
@@ -43,20 +44,23 @@ class RunSpec:
     period: float
     plant: str
     variant: str = ""  # a named other configuration (a tuned one), run beside the study's own
-
-    @property
-    def group(self) -> tuple[float, str]:
-        return self.period, self.plant
+    fault: str = "none"  # the actuator's timing fault (sim/actuator.py)
+    supervised: bool = True  # False: the supervisor switched off, to show what it does
 
     @property
     def label(self) -> str:
-        return f"{self.method}@{self.variant}" if self.variant else self.method
+        label = f"{self.method}@{self.variant}" if self.variant else self.method
+        return label if self.supervised else label + UNSUPERVISED
+
+
+UNSUPERVISED = " unsupervised"  # the label suffix of a run without the supervisor
 
 
 def specs(cases, seeds: int, periods, plants, methods, robust_period: float | None = None,
-          first_seed: int = 0) -> list[RunSpec]:
-    """The nominal plant at every period; perturbed plants at `robust_period` (the first period).
-    A method given as `method@variant` runs on that variant's configuration."""
+          first_seed: int = 0, faults=("none",), unsupervised: bool = False) -> list[RunSpec]:
+    """The nominal plant at every period; perturbed plants at `robust_period` (the first period);
+    every one under each timing fault. A method given as `method@variant` runs on that
+    variant's configuration; with `unsupervised`, each also runs without the supervisor."""
     robust_period = periods[0] if robust_period is None else robust_period
     labels = [m.partition("@")[::2] for m in methods]
     out = []
@@ -64,7 +68,10 @@ def specs(cases, seeds: int, periods, plants, methods, robust_period: float | No
         for period in periods if plant == "nominal" else (robust_period,):
             for case in cases:
                 for seed in range(first_seed, first_seed + seeds):
-                    out.extend(RunSpec(m, case, seed, period, plant, v) for m, v in labels)
+                    for fault in faults:
+                        for sup in (True, False) if unsupervised else (True,):
+                            out.extend(RunSpec(m, case, seed, period, plant, v, fault, sup) for m, v in labels
+                                       if sup or m != "ideal_timing")
     return out
 
 
@@ -90,13 +97,14 @@ def run_one(cfg: Config, spec: RunSpec, record: bool = False, phase: float | Non
     events = crank_events(spec.case, cfg.scenario.duration, spec.seed)
     plant = cfg.plant.scaled(**PLANTS[spec.plant])
     phase = tick_phase(spec) if phase is None else phase
-    return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, phase)
+    return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, phase,
+                    faults=spec.fault, supervised=spec.supervised)
 
 
 def _row(cfg: Config, spec: RunSpec) -> dict:
     res = run_one(cfg, spec)
     return {**asdict(spec), "method": spec.label, "e2": res.e2, "e2_late": res.e2_late, "updates": res.updates,
-            "missed": res.missed, "limited": res.limited}
+            "missed": res.missed, "late": res.late, "limited": res.limited}
 
 
 def _progress(done: int, total: int) -> None:
@@ -130,8 +138,9 @@ def run_study(cfg: Config, run_specs: list[RunSpec], executor: Executor | None =
 def method_order(labels) -> list[str]:
     """The study's methods in METHODS order, each variant right after its method."""
     def key(label: str):
-        method, _, variant = label.partition("@")
-        return (METHODS.index(method) if method in METHODS else len(METHODS), variant)
+        bare = label.removesuffix(UNSUPERVISED)
+        method, _, variant = bare.partition("@")
+        return (METHODS.index(method) if method in METHODS else len(METHODS), variant, bare != label)
     return sorted(set(labels), key=key)
 
 
@@ -178,11 +187,13 @@ def _fmt(x: float, digits: int = 4) -> str:
 
 
 def summarise(rows: list[dict]) -> str:
-    """results.md: per (period, plant) the method x case means, paired differences and gap closed."""
+    """results.md: per (period, plant, timing fault) the method x case means, paired differences
+    and gap closed."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
-        groups[(r["period"], r["plant"])].append(r)
-    order = lambda key: (key[1] != "nominal", key[0], list(PLANTS).index(key[1]) if key[1] in PLANTS else 99)
+        groups[(r["period"], r["plant"], r.get("fault", "none"))].append(r)
+    order = lambda key: (key[1] != "nominal", key[0], list(PLANTS).index(key[1]) if key[1] in PLANTS else 99,
+                         FAULTS.index(key[2]) if key[2] in FAULTS else 99)
     out = ["# Offline study", "",
            "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
            "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "
@@ -191,12 +202,12 @@ def summarise(rows: list[dict]) -> str:
            "profile). Paired differences are `method - six_rule` (negative: better than six_rule) with a "
            "95 % t-interval over the seeds.", ""]
     out += overview(groups, order)
-    for (period, plant), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
+    for (period, plant, fault), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
         methods = method_order(r["method"] for r in grp)
         cases = sorted({r["case"] for r in grp})
         by_case = {c: [r for r in grp if r["case"] == c] for c in cases}
         compared = [m for m in methods if m not in ("none", "ideal_timing", "open_loop")]
-        out += [f"## period {period * 1e3:.0f} ms, plant {plant}", ""]
+        out += [f"## period {period * 1e3:.0f} ms, plant {plant}" + _fault_tag(fault), ""]
         for metric, title in (("e2", "||e||_2, whole run"), ("e2_late", "||e||_2, t >= 2.5 s")):
             out += _table(f"{title} (mean over seeds)", methods, cases,
                           lambda m, c, k=metric: _fmt(mean(r[k] for r in by_case[c] if r["method"] == m)))
@@ -246,8 +257,12 @@ def overview(groups: dict, order) -> list[str]:
         means = {m: mean(mean(r["e2"] for r in grp if r["method"] == m and r["case"] == c) for c in cases)
                  for m in methods}
         cells = [_fmt(means[m]) for m in methods] + [f"{100 * gap_closed(means, m):.0f} %" for m in gap_of]
-        lines.append(f"| {key[0] * 1e3:.0f} ms, {key[1]} | " + " | ".join(cells) + " |")
+        lines.append(f"| {key[0] * 1e3:.0f} ms, {key[1]}{_fault_tag(key[2])} | " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+def _fault_tag(fault: str) -> str:
+    return "" if fault == "none" else f", faults {fault}"
 
 
 def write(rows: list[dict], out_dir: Path) -> tuple[Path, Path]:

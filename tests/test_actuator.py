@@ -1,0 +1,90 @@
+"""The actuator's timing faults (sim/actuator.py) and what the offline loop makes of them."""
+import numpy as np
+import pytest
+
+from ptdamp.sim.actuator import BURST_LENGTHS, FAULTS, LATE_SHARE, FaultPlan
+from ptdamp.sim.closed_loop import simulate
+from ptdamp.sim.timing import crank_events
+
+DELAY, WINDOW = 0.002, 0.005
+N = 20000  # updates: enough for the shares to sit within a percent of their value
+
+
+def plan(fault: str, seed: int = 0, n: int = N) -> FaultPlan:
+    return FaultPlan(fault, n, seed, DELAY, WINDOW)
+
+
+@pytest.mark.parametrize("fault, share", [("miss10", 0.1), ("miss30", 0.3)])
+def test_random_misses_come_at_their_rate_and_independently(fault, share):
+    m = plan(fault).missed
+    assert abs(m.mean() - share) < 0.01
+    # independent: after a miss, the next is missed at the same rate
+    assert abs(m[1:][m[:-1]].mean() - share) < 0.02
+
+
+def test_bursts_are_3_to_5_long_and_separated():
+    m = plan("burst").missed.astype(int)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], m, [0]])))
+    runs = edges[1::2] - edges[::2]
+    assert set(runs) <= set(range(BURST_LENGTHS[0], BURST_LENGTHS[1] + 1))
+    assert set(runs) == {3, 4, 5}
+    gaps = edges[2::2] - edges[1:-1:2]
+    assert gaps.min() >= 1
+    assert 0.1 < m.mean() < 0.25
+
+
+def test_late_latches_fall_inside_the_window_and_nothing_is_missed():
+    p = plan("late30")
+    late = p.delay > DELAY
+    assert not p.missed.any()
+    assert abs(late.mean() - LATE_SHARE) < 0.01
+    assert p.delay.min() >= DELAY and p.delay.max() <= WINDOW
+    assert p.fate(int(np.flatnonzero(late)[0])).late(DELAY)
+
+
+def test_none_is_on_time_always_and_past_the_plan_too():
+    p = plan("none", n=10)
+    assert all(p.fate(n).missed is False and p.fate(n).delay == DELAY for n in range(12))
+
+
+def test_plans_are_seeded_and_differ_between_faults_and_seeds():
+    assert np.array_equal(plan("miss30", 3).missed, plan("miss30", 3).missed)
+    assert not np.array_equal(plan("miss30", 3).missed, plan("miss30", 4).missed)
+    assert not np.array_equal(plan("miss10", 3).missed, plan("miss30", 3).missed)
+
+
+def test_an_unknown_fault_names_the_choices():
+    with pytest.raises(ValueError, match="one of " + ", ".join(FAULTS)):
+        plan("miss50")
+
+
+# --- in the offline loop ------------------------------------------------------------------------
+@pytest.mark.parametrize("fault", ["miss30", "burst"])
+def test_the_loop_misses_exactly_the_planned_updates(cfg, fault):
+    ev = crank_events(3, cfg.scenario.duration, 1)
+    r = simulate(cfg, "six_rule", ev, noise_seed=5, faults=fault)
+    p = FaultPlan(fault, len(ev), 5, cfg.actuator.latch_delay, cfg.actuator.latch_window)
+    planned = int(p.missed[: r.updates + r.missed].sum())
+    assert r.missed == planned > 0
+    assert r.updates + r.missed in (len(ev), len(ev) - 1)  # the last latch may fall past the end
+
+
+def test_late_latches_are_counted_and_none_missed(cfg):
+    ev = crank_events(3, cfg.scenario.duration, 1)
+    r = simulate(cfg, "six_rule", ev, noise_seed=5, faults="late30")
+    assert r.missed == 0 and 0.2 * r.updates < r.late < 0.4 * r.updates
+
+
+@pytest.mark.parametrize("fault", ["miss30", "burst"])
+@pytest.mark.parametrize("method", ["none", "six_rule", "timing_aware"])
+def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cfg, fault, method):
+    """The issue's bar (issue 10): under 30 % random misses and under bursts, supervised, every
+    strategy at or below open loop on the same faults, as the study judges it: the mean over a
+    case's seeds (case 3, seeds 0-3). A single run can be worse: a burst that begins just after
+    a large feedback command at the tip-in holds it for 200 ms (case 3 seed 0: `none` 1.23x)."""
+    e2 = {m: [] for m in ("open_loop", method)}
+    for seed in range(4):
+        ev = crank_events(3, cfg.scenario.duration, seed)
+        for m in e2:
+            e2[m].append(simulate(cfg, m, ev, noise_seed=seed, faults=fault).e2)
+    assert np.mean(e2[method]) <= np.mean(e2["open_loop"])
