@@ -27,8 +27,8 @@ import time
 from dataclasses import dataclass
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import (DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut,
-                                  TraceCommandsOut, TraceTickOut, TraceTimingOut,
+from ptdamp.drivers.codec import (ActuatorReport, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
+                                  TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
                                   TraceWeightsOut, Trigger)
 from ptdamp.drivers.frame import Frame
 
@@ -97,6 +97,8 @@ class Daemon:
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
         self._limited = Fault.NONE  # clamp and slew-limit bits of the commands since the last status
         self.latency = LatencyRing()
+        self._supervised: set[str] = set()  # the supervisor rules active at the last tick
+        self._held_triggers: list[Trigger] | None = None  # while catching up after a reload
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
         self.controller = Controller(checked.design)
@@ -157,19 +159,25 @@ class Daemon:
         elif isinstance(sample, EncoderSample):
             self._samples.append(sample)
         elif isinstance(sample, Trigger):
-            self.answer(sample)
+            if self._held_triggers is None:
+                self.answer(sample)
+            else:
+                self._held_triggers.append(sample)
         elif isinstance(sample, DemandSample):
             self.controller.demand(sample.t, sample.force)
+        elif isinstance(sample, ActuatorReport):
+            self.controller.actuator(sample.t, sample.event, sample.torque, sample.latch)
 
     def answer(self, trig: Trigger) -> Command:
         """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches."""
         self.counts.triggers += 1
         self._last_event = trig.event
-        cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
+        cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
             self.latency.add(self.port.last_send_at - trig.t)  # the stamps a log of the run holds
+            self.controller.answered(trig.event, trig.t, self.port.last_send_at)
         self._last_hold = cmd.trace.hold
         self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
         return cmd
@@ -192,6 +200,12 @@ class Daemon:
     # --- the period -----------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:
         self.learn()  # u(k) from the latest sample
+        # frames lost on the way: the consumed messages' alive-counter gaps. The kernel's own drop
+        # count is polled for the status line only: its drops show as gaps too, and on
+        # udp_multicast it also counts every other ID on the port (docs/bus.md)
+        self.port.take_dropped()
+        self.controller.lost(t_k, self.codec.take_lost())
+        self._supervision_changes()
         res = self.controller.tick(t_k)
         self.counts.ticks += 1
         last_u = self.controller.applied_force(t_k)
@@ -200,6 +214,22 @@ class Daemon:
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self._status(t_k)
         return res
+
+    def _supervision_changes(self) -> None:
+        """Each rule the supervisor trips or clears goes to the journal, once."""
+        active = set(self.controller.supervisor.active())
+        for rule in sorted(active - self._supervised):
+            log.warning("supervisor: %s rule tripped, %s (%s)", rule, self.controller.supervisor.degrade().name.lower(),
+                        self._supervisor_counts())
+        for rule in sorted(self._supervised - active):
+            log.info("supervisor: %s rule cleared", rule)
+        self._supervised = active
+
+    def _supervisor_counts(self) -> str:
+        sup = self.controller.supervisor
+        trips = ", ".join(f"{k} {v}" for k, v in sorted(sup.trips.items())) or "none"
+        seen = ", ".join(f"{k} {sup.counts[k]}" for k in ("missed", "late", "lost frames"))
+        return f"{seen}; trips {trips}"
 
     def _rejected(self) -> dict[str, int]:
         return {r.value: self.codec.rejected[r] for r in Reason if self.codec.rejected[r]}
@@ -229,9 +259,11 @@ class Daemon:
         send_errors = f"{s.send_errors} [{causes}]" if causes else f"{s.send_errors}"
         return (f"STATUS=mode {mode}; strategy {self.cfg.controller.strategy}; commands {self.counts.commands}; "
                 f"rejected {rej}; overruns {self.counts.overruns}; internal errors {self.counts.internal_errors}; "
-                f"reloads {self.counts.reloads} (refused {self.counts.reloads_refused}); bus "
+                f"reloads {self.counts.reloads} (refused {self.counts.reloads_refused}); supervisor "
+                f"{self.controller.supervisor.degrade().name.lower()} ({self._supervisor_counts()}); bus "
                 f"{'up' if self.port.up else 'down'} (send errors {send_errors}, receive errors "
-                f"{s.receive_errors}, reopens {s.reopens})")
+                f"{s.receive_errors}, kernel drops {s.kernel_dropped if s.kernel_drops_available else 'n/a'}, "
+                f"reopens {s.reopens})")
 
     # --- the loop -------------------------------------------------------------------------
     def run(self) -> int:
@@ -263,6 +295,7 @@ class Daemon:
                 next_deadline += h
                 if self._reload:
                     self._reload_now()
+                    self._guarded(self._catch_up)
                     next_deadline = max(next_deadline, self.mono())
                 if watchdog and now - last_watchdog >= watchdog:
                     self.notifier.send("WATCHDOG=1")
@@ -284,6 +317,22 @@ class Daemon:
                 log.info("ready: bus open and encoder frames valid")
                 self.notifier.send("READY=1", self._status_line())
         return self.shutdown()
+
+    def _catch_up(self) -> None:
+        """After a reload, which holds the loop for longer than the encoder timeout (a design is
+        two Riccati equations plus the held-input gain grid, about 25 ms), learn the samples that
+        queued meanwhile before answering the triggers that did: answered first, they would find
+        the last learnt sample stale and go out in fallback."""
+        self._held_triggers = []
+        try:
+            while (frame := self.port.recv(0.0)) is not None:
+                self.on_frame(frame)
+            self.learn()
+            held, self._held_triggers = self._held_triggers, None
+            for trig in held:
+                self.answer(trig)
+        finally:
+            self._held_triggers = None
 
     def _guarded(self, fn, *args) -> None:
         """A bug met by one frame or one tick is logged and counted; the loop, its fallback and

@@ -24,5 +24,8 @@ class FakePort:
     def open(self):
         return True
 
+    def take_dropped(self) -> int:
+        return 0  # a list drops nothing
+
     def close(self):
         pass
