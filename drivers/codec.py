@@ -12,128 +12,16 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Any, Callable
 
-import cantools
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
-from ptdamp import configs
-
+from .dbc import DbcError, load_dbc, pin_range, unrepresentable
 from .frame import Frame
-
-
-class Reason(str, Enum):
-    CRC = "crc"
-    COUNTER = "counter"
-    LENGTH = "length"
-    RANGE = "range"
-    NON_FINITE = "non_finite"
-    UNDECODABLE = "undecodable"
-    FD = "fd"  # a CAN FD frame on a consumed ID: the contract is classic CAN, whatever its bytes
-
-
-@dataclass(frozen=True)
-class Rejection:
-    t: float
-    message: str
-    reason: Reason
-    detail: str = ""
-
-
-@dataclass(frozen=True)
-class EncoderSample:
-    t: float
-    x_b: float
-
-
-@dataclass(frozen=True)
-class Trigger:
-    t: float
-    crank_angle: float
-    engine_speed: float
-    latch_delay: float
-    event: int
-
-
-@dataclass(frozen=True)
-class DemandSample:
-    t: float
-    force: float
-
-
-@dataclass(frozen=True)
-class CommandSample:
-    t: float
-    torque: float
-    mode: int
-    event: int
-
-
-# ActuatorFeedback's Latch: how the update it reports went
-LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED = 0, 1, 2
-
-
-@dataclass(frozen=True)
-class ActuatorReport:
-    """The actuator's report of one update (ActuatorFeedback), as the controller receives it."""
-    t: float
-    torque: float  # N: the force applied from the report's instant (the latched or the held one)
-    event: int  # the Event of the trigger whose update this reports
-    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
-    held_for: float  # s the previous force was held before this instant (pinned at 0.65534)
-
-
-# --- outgoing: what the controller service sends ------------------------------------------
-@dataclass(frozen=True)
-class TorqueOut:
-    torque: float  # N
-    mode: int  # 0 off, 1 active, 2 fallback
-    event: int  # the answered trigger's Event
-
-
-@dataclass(frozen=True)
-class StatusOut:
-    mode: int
-    faults: int  # the Fault bits
-    rejected_crc: int  # running counts; the frame carries them modulo 256
-    rejected_counter: int
-    rejected_other: int
-    missed_deadlines: int
-
-
-@dataclass(frozen=True)
-class TraceCommandsOut:  # ControllerTrace page 0
-    u_k: float
-    u_k1: float
-    u_cmd: float
-
-
-@dataclass(frozen=True)
-class TraceTimingOut:  # page 1
-    t_star: float  # s into the period
-    r: float  # m
-
-
-@dataclass(frozen=True)
-class TraceWeightsOut:  # page 2
-    weights: tuple[float, float, float, float, float, float]
-
-
-@dataclass(frozen=True)
-class TraceTickOut:  # page 3
-    t_k: float  # s on the bus clock; the frame carries microseconds modulo 2^32
-    hold: float  # s
-
-
-# --- outgoing: what the rig sends (its periodic frames go by name through Codec.encode) ------
-@dataclass(frozen=True)
-class ActuatorFeedbackOut:
-    torque: float  # N: the latched force, or the held one after a miss
-    event: int  # the Event of the trigger whose update this reports
-    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
-    held_for: float  # s since the previous latch; the frame pins it to [0, 0.65534] (pin_range)
+from .messages import (ActuatorFeedbackOut, ActuatorReport, CommandSample, DemandSample, EncoderSample, Reason,
+                       Rejection, StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
+                       TraceWeightsOut, Trigger)
 
 
 # outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
@@ -200,20 +88,6 @@ E2E_LAYOUT = {"CRC": (0, 8), "Counter": (8, 4)}  # signal -> (start bit, length)
 FRAME_LENGTH = 8
 
 
-class DbcError(ValueError):
-    """A DBC that does not load, or lacks what the codec relies on; the text says what."""
-
-
-def load_dbc(dbc: str | Path | None = None):
-    path = str(dbc or default_dbc())
-    try:
-        return cantools.database.load_file(path)
-    except FileNotFoundError:
-        raise DbcError("no such file") from None
-    except Exception as exc:  # cantools' parse errors share no base class
-        raise DbcError(f"does not load: {exc}") from None
-
-
 def contract_problems(db, messages) -> list[str]:
     """What `messages` of `db` lack of CONTRACT, one line each; empty if the codec can use them."""
     problems = []
@@ -242,65 +116,9 @@ def contract_problems(db, messages) -> list[str]:
     return problems
 
 
-def unrepresentable(sig) -> str | None:
-    """Why a signal cannot carry its own DBC range in its bits, or None: a Torque cut to 8 bits
-    still loads, and every command beyond 0.25 N would then fail to encode."""
-    if sig.minimum is None or sig.maximum is None or not sig.scale:
-        return None
-    raw = sorted(((sig.minimum - sig.offset) / sig.scale, (sig.maximum - sig.offset) / sig.scale))
-    lo, hi = (-(2 ** (sig.length - 1)), 2 ** (sig.length - 1) - 1) if sig.is_signed else (0, 2 ** sig.length - 1)
-    if raw[0] < lo - 0.5 or raw[1] > hi + 0.5:
-        return (f"{sig.length} bits{' signed' if sig.is_signed else ''} at scale {sig.scale:g} cannot carry its range "
-                f"[{sig.minimum:g}, {sig.maximum:g}]")
-    return None
-
-
-# A receive timeout is TIMEOUT_CYCLES of the message's GenMsgCycleTime, as opendbc's CAN parser
-# judges a message (10 cycle times), but never below TIMEOUT_FLOOR: a rig PC without real-time
-# priority stalls a process for tens of milliseconds now and then (a 20.7 ms stall was measured
-# on the development VM), and a 1 kHz encoder would then read as dead (docs/bus.md, "Receive
-# timeouts").
-TIMEOUT_CYCLES = 10
-TIMEOUT_FLOOR = 0.02  # s
-
-
-def pin_range(sig) -> tuple[float, float]:
-    """The range a saturating encode pins a signal to: the DBC's [min, max], narrowed to the
-    values whose raw step decodes inside it. A bound off the signal's grid in floating point
-    (HeldFor's 0.65535 s is raw 65535 x 1e-5 = 0.6553500000000001) would otherwise go out as
-    a frame that the receiver's range check refuses: a pinned value would be a lost frame."""
-    lo, hi = sig.minimum, sig.maximum
-    if sig.conversion.is_float or lo is None or hi is None:
-        return lo, hi
-
-    def value(raw):
-        return sig.raw_to_scaled(raw, decode_choices=False)
-
-    step = 1 if sig.scale > 0 else -1  # the raw step that raises the value
-    raw_lo, raw_hi = sig.scaled_to_raw(lo), sig.scaled_to_raw(hi)
-    if value(raw_lo) < lo:  # rounding is at most one step off
-        raw_lo += step
-    if value(raw_hi) > hi:
-        raw_hi -= step
-    return value(raw_lo), value(raw_hi)
-
-
-def receive_timeout(cycle_time: float) -> float:
-    return max(TIMEOUT_CYCLES * cycle_time, TIMEOUT_FLOOR)
-
-
-def cycle_times(dbc: str | Path | None = None) -> dict[str, float]:
-    """GenMsgCycleTime of every periodic message of a DBC, in seconds (DbcError if it does not load)."""
-    return {m.name: m.cycle_time / 1000.0 for m in load_dbc(dbc).messages if m.cycle_time}
-
-
 def data_id(frame_id: int) -> int:
     """The E2E data ID of a message: the low 8 bits of its CAN ID (docs/bus.md, "E2E protection"). The one place."""
     return frame_id & 0xFF
-
-
-def default_dbc() -> Path:
-    return configs.path("rig.dbc")
 
 
 class CounterCheck:

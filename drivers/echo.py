@@ -16,8 +16,9 @@ import signal
 
 import can
 
-from .bus import open_bus
-from .codec import CONTROLLER_RX, CONTROLLER_TX, Codec, TorqueOut
+from .codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from .messages import TorqueOut
+from .open_bus import open_bus
 
 
 def replies(dbc: str | None = None) -> dict[int, bytes]:

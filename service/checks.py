@@ -10,11 +10,12 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass
 
-from ptdamp.drivers import bus, record
-from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec, DbcError, default_dbc
+from ptdamp.drivers import open_bus, record
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from ptdamp.drivers.dbc import DbcError, default_dbc
 
 from .config import Config, ConfigError, load
-from .control.controller import ControllerDesign, DesignError
+from .control.design import ControllerDesign, DesignError
 
 
 class CheckFailed(ConfigError):
@@ -46,7 +47,7 @@ def check(path: str) -> Checked:
         problems.append(f"{where} dbc = {cfg.bus.dbc or str(default_dbc())!r}: {exc}")
     if codec is not None:
         problems += limits_against_dbc(cfg, codec)
-    errors, notes = bus.interface_problems(cfg.bus.interface, cfg.bus.channel)
+    errors, notes = open_bus.interface_problems(cfg.bus.interface, cfg.bus.channel)
     problems += [f"{where} {e}" for e in errors]
     if cfg.bus.record and (why := record.record_problem(cfg.bus.record)):
         problems.append(f"{where} record = {cfg.bus.record!r}: {why}")

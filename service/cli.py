@@ -9,7 +9,7 @@ import sys
 
 from ptdamp.options import add_config
 
-from .config import load
+from .config import ConfigError, load
 
 
 def cmd_check_config(args) -> int:
@@ -26,9 +26,28 @@ def cmd_check_config(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from . import daemon
+    """Exit 1 with one line per problem for a bad file, DBC or design; a bus that is not there
+    yet is no reason to stop (the port waits for it, READY comes with the first valid frames)."""
+    import logging
 
-    return daemon.main(args.config)
+    from ptdamp.drivers.bus import BusPort
+
+    from . import checks
+    from .daemon import Daemon
+
+    logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
+    log = logging.getLogger("ptdamp.daemon")
+    try:
+        checked = checks.check(args.config)
+    except ConfigError as exc:
+        for line in str(exc).splitlines():
+            log.error("%s", line)
+        return 1
+    for warning in checked.warnings:
+        log.warning("%s", warning)
+    b, codec = checked.cfg.bus, checked.codec
+    port = BusPort(b.interface, b.channel, codec.filters(), b.port, b.record, tx_ids=codec.tx_ids())
+    return Daemon(checked, port).run()
 
 
 def cmd_design(args) -> int:

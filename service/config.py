@@ -15,11 +15,11 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from ptdamp.drivers import codec
+from ptdamp.drivers import dbc
 from ptdamp.drivers.interfaces import INTERFACES
 
 from .control import strategies
-from .control.controller import ControllerSettings
+from .control.design import ControllerSettings
 from .control.model import PlantParams
 from .control.supervisor import SupervisorSettings
 
@@ -78,7 +78,7 @@ class ServiceSpec:
     # at SCHED_FIFO 40 it missed 3. Each habit is reported at start as granted or not; where it is
     # refused the service runs anyway.
     realtime_priority: int = 40  # SCHED_FIFO priority; 0: do not ask
-    cpu: int = -1  # CPU to pin the loop to; -1: do not pin
+    cpu: int = -2  # CPU to pin the loop to; -2: the last one it may run on; -1: do not pin
     lock_memory: bool = True
     freeze_gc: bool = True
 
@@ -135,7 +135,7 @@ RULES: dict[str, dict[str, tuple]] = {
     "bus": {"interface": INTERFACES, "channel": None, "port": (1024, 65535, ""),
             "record": None, "dbc": None},
     "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
-                "realtime_priority": (0, 99, ""), "cpu": (-1, 1023, ""), "lock_memory": None,
+                "realtime_priority": (0, 99, ""), "cpu": (-2, 1023, ""), "lock_memory": None,
                 "freeze_gc": None},
 }
 
@@ -218,7 +218,7 @@ def _get(cfg: Config, where: tuple[str, ...]):
 
 
 # [limits] field -> the message whose silence it times: unless the file sets it, each is
-# derived from the message's cycle time in the DBC (codec.receive_timeout; docs/bus.md)
+# derived from the message's cycle time in the DBC (dbc.receive_timeout; docs/bus.md)
 RECEIVE_TIMEOUTS = {"encoder_timeout": "BodyEncoder", "demand_timeout": "DriverDemand"}
 
 
@@ -228,10 +228,10 @@ def _derived_timeouts(path: str, data: dict, bus: BusSpec) -> dict[str, float]:
     if not missing:
         return {}
     try:
-        cycles = codec.cycle_times(bus.dbc or None)
-    except codec.DbcError as exc:
-        raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(codec.default_dbc())!r}: {exc}") from None
-    return {f: codec.receive_timeout(cycles[RECEIVE_TIMEOUTS[f]]) for f in missing if RECEIVE_TIMEOUTS[f] in cycles}
+        cycles = dbc.cycle_times(bus.dbc or None)
+    except dbc.DbcError as exc:
+        raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(dbc.default_dbc())!r}: {exc}") from None
+    return {f: dbc.receive_timeout(cycles[RECEIVE_TIMEOUTS[f]]) for f in missing if RECEIVE_TIMEOUTS[f] in cycles}
 
 
 def from_dict(data: dict, path: str = "<dict>") -> Config:

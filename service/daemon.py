@@ -21,61 +21,26 @@ from __future__ import annotations
 
 import logging
 import signal
-from array import array
-import sys
 import time
-from dataclasses import dataclass
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import (ActuatorReport, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
-                                  TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
-                                  TraceWeightsOut, Trigger)
 from ptdamp.drivers.frame import Frame
+from ptdamp.drivers.messages import (ActuatorReport, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
+                                     TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
+                                     TraceWeightsOut, Trigger)
 
 from . import checks, realtime
 from .checks import Checked
 from .config import Config, ConfigError
-from .control.controller import Command, Controller, TickResult, Trace
+from .control.controller import Controller
+from .control.design import Command, TickResult, Trace
 from .control.safety import Fault, Mode
+from .counts import Counts, LatencyRing
 from .notify import Notifier
 
 log = logging.getLogger("ptdamp.daemon")
 
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
-
-
-class LatencyRing:
-    """The last N answer latencies (trigger receive timestamp -> the instant before the command
-    was handed to the bus, its stamp in a recording),
-    in a fixed array, so the record costs the same on the first trigger and the millionth."""
-
-    def __init__(self, size: int = 65536):
-        self._a = array("d", bytes(8 * size))
-        self._n = 0
-
-    def add(self, seconds: float) -> None:
-        self._a[self._n % len(self._a)] = seconds
-        self._n += 1
-
-    def summary(self) -> str:
-        n = min(self._n, len(self._a))
-        if not n:
-            return "no triggers"
-        v = sorted(self._a[:n])
-        pick = lambda q: v[min(n - 1, int(q * n))] * 1e6
-        return f"p50 {pick(0.5):.0f} us, p99 {pick(0.99):.0f} us, p99.9 {pick(0.999):.0f} us over {n} triggers"
-
-
-@dataclass
-class Counts:
-    triggers: int = 0
-    commands: int = 0
-    ticks: int = 0
-    overruns: int = 0
-    out_of_order: int = 0
-    reloads: int = 0
-    reloads_refused: int = 0
-    internal_errors: int = 0
 
 
 class Daemon:
@@ -357,20 +322,3 @@ class Daemon:
             log.warning("%d sd_notify messages dropped (the manager read too slowly)", self.notifier.dropped)
         self.port.close()
         return 0
-
-
-def main(config_path: str) -> int:
-    """Exit 1 with one line per problem for a bad file, DBC or design; a bus that is not there
-    yet is no reason to stop (the port waits for it, READY comes with the first valid frames)."""
-    logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
-    try:
-        checked = checks.check(config_path)
-    except ConfigError as exc:
-        for line in str(exc).splitlines():
-            log.error("%s", line)
-        return 1
-    for warning in checked.warnings:
-        log.warning("%s", warning)
-    b, codec = checked.cfg.bus, checked.codec
-    port = BusPort(b.interface, b.channel, codec.filters(), b.port, b.record, tx_ids=codec.tx_ids())
-    return Daemon(checked, port).run()

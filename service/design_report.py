@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from .config import Config, ConfigError
-from .control.controller import ControllerDesign, DesignError
+from .control.design import ControllerDesign, DesignError
 from .control.model import modes
 
 

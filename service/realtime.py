@@ -8,6 +8,7 @@ import os
 from contextlib import contextmanager
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+LAST_CPU = -2  # [service] cpu: the last CPU this process may run on
 
 
 def apply(priority: int, cpu: int, lock_memory: bool) -> list[str]:
@@ -21,6 +22,8 @@ def apply(priority: int, cpu: int, lock_memory: bool) -> list[str]:
             out.append(f"SCHED_FIFO priority {priority}: not granted ({exc})")
     else:
         out.append("SCHED_FIFO: not asked")
+    if cpu == LAST_CPU:
+        cpu = max(os.sched_getaffinity(0))
     if cpu >= 0:
         try:
             os.sched_setaffinity(0, {cpu})

@@ -14,7 +14,8 @@ import numpy as np
 
 from ptdamp.service.config import Config
 from ptdamp.service.control import strategies
-from ptdamp.service.control.controller import Command, Controller
+from ptdamp.service.control.controller import Controller
+from ptdamp.service.control.design import Command
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 

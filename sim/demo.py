@@ -18,7 +18,8 @@ from ptdamp.service import realtime
 from ptdamp.service.config import Config
 
 from . import canary, study
-from .rig import RigReport, VirtualRig
+from .rig import VirtualRig
+from .rig_report import RigReport
 from .service_process import ServiceProcess
 
 

@@ -7,8 +7,9 @@ import time
 from dataclasses import dataclass, field
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec, Rejection
+from ptdamp.drivers.codec import RIG_RX, RIG_TX, Codec
 from ptdamp.drivers.frame import Frame
+from ptdamp.drivers.messages import CommandSample, Rejection
 from ptdamp.sim.demo import free_udp_port  # noqa: F401  (the tests' too)
 from ptdamp.sim.service_process import ServiceProcess  # noqa: F401  (the tests' too)
 

@@ -4,7 +4,8 @@ predictor and timing_aware integrate (service/control/latches.py)."""
 import numpy as np
 import pytest
 
-from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller, ControllerSettings
+from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller
+from ptdamp.service.control.design import ControllerSettings
 from ptdamp.service.control.latches import Latches
 
 LATCH_DELAY, WINDOW = 0.002, 0.005  # the shipped [actuator] contract

@@ -5,6 +5,7 @@ import can
 import pytest
 
 import ptdamp.drivers.bus as busmod
+import ptdamp.drivers.open_bus as openmod
 from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.record import read_log
@@ -101,7 +102,7 @@ def test_a_port_whose_bus_fails_to_close_still_goes_down_and_comes_back(flaky):
 
 def test_an_unknown_interface_is_refused_by_name():
     with pytest.raises(ValueError, match="unknown bus interface 'serial'"):
-        busmod.open_bus("serial", "ttyS0")
+        openmod.open_bus("serial", "ttyS0")
 
 
 class _Socket:
@@ -119,12 +120,12 @@ def test_the_receive_buffer_is_raised_with_force_where_allowed_else_as_far_as_th
     from types import SimpleNamespace
 
     as_root = SimpleNamespace(socket=_Socket(refuse=()))
-    busmod._raise_receive_buffer(as_root)
-    assert as_root.socket.set == [(busmod.SO_RCVBUFFORCE, busmod.RCVBUF_BYTES)]
-    unprivileged = SimpleNamespace(socket=_Socket(refuse=(busmod.SO_RCVBUFFORCE,)))
-    busmod._raise_receive_buffer(unprivileged)
-    assert unprivileged.socket.set == [(socket.SO_RCVBUF, busmod.RCVBUF_BYTES)]
-    busmod._raise_receive_buffer(SimpleNamespace())  # a bus with no socket of its own: nothing to do
+    openmod._raise_receive_buffer(as_root)
+    assert as_root.socket.set == [(openmod.SO_RCVBUFFORCE, openmod.RCVBUF_BYTES)]
+    unprivileged = SimpleNamespace(socket=_Socket(refuse=(openmod.SO_RCVBUFFORCE,)))
+    openmod._raise_receive_buffer(unprivileged)
+    assert unprivileged.socket.set == [(socket.SO_RCVBUF, openmod.RCVBUF_BYTES)]
+    openmod._raise_receive_buffer(SimpleNamespace())  # a bus with no socket of its own: nothing to do
 
 
 def test_receive_failure_takes_the_port_down_without_raising(flaky):
@@ -180,9 +181,9 @@ def test_a_socketcan_channel_that_is_down_is_not_opened_so_an_outage_costs_one_r
     (tmp_path / "vcan9").mkdir()
     flags = tmp_path / "vcan9" / "flags"
     flags.write_text("0x80\n")  # IFF_NOARP, not IFF_UP: `ip link set vcan9 down`
-    monkeypatch.setattr(busmod, "SYS_NET", str(tmp_path))
+    monkeypatch.setattr(openmod, "SYS_NET", str(tmp_path))
     opened = []
-    monkeypatch.setattr(busmod.can, "Bus", lambda **kw: opened.append(kw) or FlakyBus(kw["channel"]))
+    monkeypatch.setattr(openmod.can, "Bus", lambda **kw: opened.append(kw) or FlakyBus(kw["channel"]))
     clock = {"t": 0.0}
     port = BusPort("socketcan", "vcan9", clock=lambda: clock["t"])
     for _ in range(10):
@@ -393,7 +394,7 @@ def test_draining_with_a_zero_timeout_passes_over_frames_the_filters_refuse(inte
 
 def test_the_filter_rule_is_python_cans():
     f = [{"can_id": 0x110, "can_mask": 0x7F0, "extended": False}]
-    assert busmod.matches(can.Message(arbitration_id=0x11F, is_extended_id=False), f)
-    assert not busmod.matches(can.Message(arbitration_id=0x120, is_extended_id=False), f)
-    assert not busmod.matches(can.Message(arbitration_id=0x110, is_extended_id=True), f)
-    assert busmod.matches(can.Message(arbitration_id=0x7FF, is_extended_id=True), None)
+    assert openmod.matches(can.Message(arbitration_id=0x11F, is_extended_id=False), f)
+    assert not openmod.matches(can.Message(arbitration_id=0x120, is_extended_id=False), f)
+    assert not openmod.matches(can.Message(arbitration_id=0x110, is_extended_id=True), f)
+    assert openmod.matches(can.Message(arbitration_id=0x7FF, is_extended_id=True), None)

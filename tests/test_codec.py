@@ -7,11 +7,12 @@ from hypothesis import strategies as st
 
 from dataclasses import replace
 
-from ptdamp.drivers.codec import (CONTROLLER_RX, CONTROLLER_TX, LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, RIG_RX,
-                                  RIG_TX, ActuatorFeedbackOut, ActuatorReport, CommandSample, Codec, CounterCheck,
-                                  DemandSample, EncoderSample, Reason, Rejection, StatusOut, TorqueOut,
-                                  TraceCommandsOut, TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger, data_id)
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, Codec, CounterCheck, data_id
 from ptdamp.drivers.frame import Frame
+from ptdamp.drivers.messages import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, ActuatorReport,
+                                     CommandSample, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
+                                     TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut, TraceWeightsOut,
+                                     Trigger)
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 

@@ -73,9 +73,9 @@ def test_to_toml_round_trips(tmp_path):
 def test_receive_timeouts_come_from_the_dbc_cycle_times_unless_the_file_sets_them(tmp_path):
     """10 cycle times (opendbc's rule), at least 20 ms; the controller's built-in defaults are
     what that rule gives for the shipped DBC, so Config() and an empty file agree."""
-    from ptdamp.drivers import codec
+    from ptdamp.drivers import dbc
 
-    cycles = codec.cycle_times()
+    cycles = dbc.cycle_times()
     assert cycles["BodyEncoder"] == 0.001 and cycles["DriverDemand"] == 0.01
     derived = from_dict({}).controller.limits
     assert derived.encoder_timeout == 0.02 and derived.demand_timeout == pytest.approx(0.1)

@@ -4,7 +4,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ptdamp.service.control.controller import Controller, ControllerDesign, ControllerSettings
+from ptdamp.service.control.controller import Controller
+from ptdamp.service.control.design import ControllerDesign, ControllerSettings
 from ptdamp.service.control.safety import Fault, Limits, Mode, effective_demand, limit
 from ptdamp.service.control.supervisor import SupervisorSettings
 

@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from ptdamp.drivers.codec import Reason
+from ptdamp.drivers.messages import Reason
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.sdc import H2Weights, NoiseModel, design
 from tests.rig_peer import RigPeer, ServiceProcess, free_udp_port

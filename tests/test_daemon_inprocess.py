@@ -1,7 +1,8 @@
 """The daemon in-process, on a fake port: what it puts into ControllerStatus, frame by frame."""
 from dataclasses import replace
 
-from ptdamp.drivers.codec import RIG_TX, Codec, StatusOut
+from ptdamp.drivers.codec import RIG_TX, Codec
+from ptdamp.drivers.messages import StatusOut
 from ptdamp.service import checks
 from ptdamp.service.control.safety import Fault
 from ptdamp.service.daemon import Daemon

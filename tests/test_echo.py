@@ -6,8 +6,9 @@ import sys
 import pytest
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import RIG_RX, RIG_TX, CommandSample, Codec
+from ptdamp.drivers.codec import RIG_RX, RIG_TX, Codec
 from ptdamp.drivers.echo import replies, whole_byte
+from ptdamp.drivers.messages import CommandSample
 from ptdamp.sim.demo import free_udp_port
 
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorReport, Codec, TorqueOut,
-                                  Trigger)
+from ptdamp.drivers.codec import Codec
+from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorReport, TorqueOut, Trigger
 from ptdamp.service.config import Config
 from ptdamp.sim.rig import VirtualRig
 from ptdamp.sim.timing import crank_events

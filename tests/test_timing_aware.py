@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ptdamp.service.config import Config
-from ptdamp.service.control.controller import Controller, ControllerSettings
+from ptdamp.service.control.controller import Controller
+from ptdamp.service.control.design import ControllerSettings
 from ptdamp.service.control.model import EulerModel, derivative, equilibrium
 from ptdamp.service.control.sdc import H2Weights, design, held_input_gain
 from ptdamp.service.control.timing_aware import (HoldGainTable, HoldPredictor, TimingAwareLaw, TimingAwareSettings,

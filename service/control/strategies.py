@@ -17,7 +17,8 @@ from .model import PlantParams
 from .timing_aware import TimingAwareLaw
 
 if TYPE_CHECKING:
-    from .controller import Controller, ControllerSettings, TickResult
+    from .controller import Controller
+    from .design import ControllerSettings, TickResult
 
 
 class Law(Protocol):

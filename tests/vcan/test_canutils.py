@@ -363,7 +363,7 @@ def first_after(seen: list[Seen], t: float, ids: set[int]) -> float | None:
 def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
     """`ip link set vcan0 down`, 0.5 s, `up`, after 25 triggers. While down every send fails and
     is counted; the encoder times out and the service falls back; it reopens once the link is
-    back (one reopen: a channel that is down is not opened, drivers/bus.py) and answers every
+    back (one reopen: a channel that is down is not opened, drivers/open_bus.py) and answers every
     trigger from its first frame after the outage on. The only time limit is the port's
     promise: the next open is tried within its largest back-off, BusPort.BACKOFF_MAX (2 s)."""
     from ptdamp.drivers.bus import BusPort

@@ -1,0 +1,120 @@
+"""The typed values on either side of the codec (codec.py): what a received frame becomes, a
+sample or a Rejection with its Reason, and what the controller service and the rig hand over
+to be sent. Values only: the DBC's names live in the codec (docs/bus.md).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+
+class Reason(str, Enum):
+    CRC = "crc"
+    COUNTER = "counter"
+    LENGTH = "length"
+    RANGE = "range"
+    NON_FINITE = "non_finite"
+    UNDECODABLE = "undecodable"
+    FD = "fd"  # a CAN FD frame on a consumed ID: the contract is classic CAN, whatever its bytes
+
+
+@dataclass(frozen=True)
+class Rejection:
+    t: float
+    message: str
+    reason: Reason
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class EncoderSample:
+    t: float
+    x_b: float
+
+
+@dataclass(frozen=True)
+class Trigger:
+    t: float
+    crank_angle: float
+    engine_speed: float
+    latch_delay: float
+    event: int
+
+
+@dataclass(frozen=True)
+class DemandSample:
+    t: float
+    force: float
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    t: float
+    torque: float
+    mode: int
+    event: int
+
+
+# ActuatorFeedback's Latch: how the update it reports went
+LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ActuatorReport:
+    """The actuator's report of one update (ActuatorFeedback), as the controller receives it."""
+    t: float
+    torque: float  # N: the force applied from the report's instant (the latched or the held one)
+    event: int  # the Event of the trigger whose update this reports
+    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    held_for: float  # s the previous force was held before this instant (pinned at 0.65534)
+
+
+# --- outgoing: what the controller service sends ------------------------------------------
+@dataclass(frozen=True)
+class TorqueOut:
+    torque: float  # N
+    mode: int  # 0 off, 1 active, 2 fallback
+    event: int  # the answered trigger's Event
+
+
+@dataclass(frozen=True)
+class StatusOut:
+    mode: int
+    faults: int  # the Fault bits
+    rejected_crc: int  # running counts; the frame carries them modulo 256
+    rejected_counter: int
+    rejected_other: int
+    missed_deadlines: int
+
+
+@dataclass(frozen=True)
+class TraceCommandsOut:  # ControllerTrace page 0
+    u_k: float
+    u_k1: float
+    u_cmd: float
+
+
+@dataclass(frozen=True)
+class TraceTimingOut:  # page 1
+    t_star: float  # s into the period
+    r: float  # m
+
+
+@dataclass(frozen=True)
+class TraceWeightsOut:  # page 2
+    weights: tuple[float, float, float, float, float, float]
+
+
+@dataclass(frozen=True)
+class TraceTickOut:  # page 3
+    t_k: float  # s on the bus clock; the frame carries microseconds modulo 2^32
+    hold: float  # s
+
+
+# --- outgoing: what the rig sends (its periodic frames go by name through Codec.encode) ------
+@dataclass(frozen=True)
+class ActuatorFeedbackOut:
+    torque: float  # N: the latched force, or the held one after a miss
+    event: int  # the Event of the trigger whose update this reports
+    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    held_for: float  # s since the previous latch; the frame pins it to [0, 0.65534] (pin_range)
