@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from ptdamp.drivers.messages import LATCH_MISSED
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import ActuatorSpec
 
@@ -22,14 +23,17 @@ class LogContents:
     commands: list = field(default_factory=list)  # (t, torque, mode, event)
     ticks: list = field(default_factory=list)  # (t, u_k, u_k1, r)
     updates: list = field(default_factory=list)  # (t, u_k, u_k1, u_cmd, t_star, r, w1..w6)
-    missed: list = field(default_factory=list)  # trigger times with no command in the latch window
+    missed: list = field(default_factory=list)  # trigger times of the updates the actuator missed
+    feedback: list = field(default_factory=list)  # (t, applied torque, event, latch) of ActuatorFeedback
 
 
 def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogContents:
     """Decode a log. The service sends a tick's trace as pages 0, 1, 3 and an update's as pages
     0, 1, 2, in order, and the n-th update trace belongs to the n-th command. A trigger is missed
     when no command with its Event is stamped within `latch_window` after it: the rule the
-    virtual rig applies to the same stamps, so both count the same misses."""
+    virtual rig applies to the same stamps, so both count the same misses. A log that holds the
+    actuator's own reports (ActuatorFeedback) says which updates it missed, the ones it was
+    made to miss between the service and the engine too (sim/actuator.py): those count then."""
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
     out = LogContents()
     groups: list[dict] = []
@@ -45,6 +49,8 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogConte
             out.triggers.append((t, int(s["Event"]), s["LatchDelay"]))
         elif name == "TorqueCommand":
             out.commands.append((t, s["Torque"], int(s["Mode"]), int(s["Event"])))
+        elif name == "ActuatorFeedback":
+            out.feedback.append((t, s["AppliedTorque"], int(s["Event"]), int(s["Latch"])))
         elif name == "ControllerTrace":
             if int(s["Page"]) == 0 or not groups:
                 groups.append({"t": t})
@@ -64,8 +70,13 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogConte
     answered: dict[int, list[float]] = {}
     for t, _, _, ev in out.commands:
         answered.setdefault(ev, []).append(t)
-    out.missed = [t for t, ev, _ in out.triggers
-                  if not any(t < tc <= t + latch_window for tc in answered.get(ev, []))]
+    if out.feedback:  # each report belongs to the latest trigger with its Event before it
+        missed = {max((tt for tt, e, _ in out.triggers if e == ev and tt < tf), default=None)
+                  for tf, _, ev, latch in out.feedback if latch == LATCH_MISSED}
+        out.missed = sorted(missed - {None})
+    else:
+        out.missed = [t for t, ev, _ in out.triggers
+                      if not any(t < tc <= t + latch_window for tc in answered.get(ev, []))]
     return out
 
 
@@ -77,12 +88,21 @@ def series(log: LogContents, label: str) -> figures.Series:
     r = np.interp(enc[:, 0], ticks[:, 0], ticks[:, 3]) if len(ticks) else np.zeros(len(t))
     cmds = np.array([c for c in log.commands if c[2] != 0])
     trig = {ev: (tt, d) for tt, ev, d in log.triggers}
+    if log.feedback:  # the actuator's word: the force it applied, from each report on
+        fb = np.array(log.feedback)
+        idx = np.searchsorted(fb[:, 0], enc[:, 0], side="right") - 1
+        u = np.where(idx >= 0, fb[np.clip(idx, 0, None), 1], np.nan)
+        return _series(log, label, t, enc, r, u, t0)
     # the applied force: each command from its trigger's latch instant on
     latch = np.array([trig[int(ev)][0] + trig[int(ev)][1] if int(ev) in trig else tc
                       for tc, _, _, ev in cmds]) if len(cmds) else np.zeros(0)
     order = np.argsort(latch)
     idx = np.searchsorted(latch[order], enc[:, 0], side="right") - 1
     u = np.where(idx >= 0, cmds[order][np.clip(idx, 0, None), 1], np.nan) if len(cmds) else np.zeros(len(t))
+    return _series(log, label, t, enc, r, u, t0)
+
+
+def _series(log: LogContents, label: str, t, enc, r, u, t0) -> figures.Series:
     upd = np.array(log.updates).reshape(-1, 12)
     return figures.Series(label, t, enc[:, 1], r, u, upd[:, 0] - t0, upd[:, 0] - t0 - upd[:, 4], upd[:, 1],
                           upd[:, 2], upd[:, 3], upd[:, 6:12])

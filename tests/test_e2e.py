@@ -12,14 +12,14 @@ from ptdamp.sim import demo
 pytestmark = pytest.mark.realtime
 
 
-def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = ""):
+def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Config | None = None):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
     A run the rig itself reports as spoiled (it could not keep real time) is run again, up to
     four runs: this VM freezes in bursts (bench/machine_latency.py: a bare SCHED_FIFO loop
     stalled up to 5.3-9.8 ms in some 6 s runs and under 4 ms in others), and a run it froze says
     nothing about the controller. With four spoiled runs in a row there is no result to judge:
     the test is skipped with the machine's numbers, never passed."""
-    cfg = Config()
+    cfg = cfg or Config()
     lines = []
     for attempt in range(4):
         rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
@@ -52,6 +52,29 @@ def test_bus_result_is_within_10_percent_of_offline_and_no_update_is_missed(tmp_
         assert rep.missed == rep.missed_in_stalls, rep.line()
         assert rep.updates >= 150 and rep.zero_force_timeouts == 0
         assert sum(rep.rejected.values()) == 0
+    bus, offline = sum(rep.e2 for rep, _ in pairs), sum(off for _, off in pairs)
+    assert abs(bus - offline) <= 0.10 * offline, [(rep.e2, off, rep.line()) for rep, off in pairs]
+
+
+def test_under_30_percent_missed_updates_the_bus_loop_matches_offline_and_the_supervisor_sees_each(tmp_path):
+    """The whole chain of issue 10: the rig misses the plan's updates (sim/actuator.py) and says
+    so in ActuatorFeedback; the service corrects the forces it integrates and its supervisor
+    changes the law, as offline. So the bus result stays within 10 % of the offline run with the
+    same faults (four runs in sum, as above), and far below open loop's."""
+    from dataclasses import replace
+
+    from ptdamp.sim.actuator import FaultPlan
+    from ptdamp.sim.timing import crank_events
+
+    cfg = replace(Config(), actuator=replace(Config().actuator, faults="miss30"))
+    pairs = [run_pair(tmp_path, "six_rule", "nominal", tag=f"-miss30-{k}", cfg=cfg) for k in range(4)]
+    sc, act = cfg.scenario, cfg.actuator
+    from ptdamp.sim.study import noise_seed
+    events = crank_events(sc.case, sc.duration, sc.seed)
+    plan = FaultPlan("miss30", len(events), noise_seed(sc.case, sc.seed), act.latch_delay, act.latch_window)
+    for rep, _ in pairs:
+        assert rep.injected_missed == int(plan.missed[: rep.updates + rep.missed].sum()) > 30, rep.line()
+        assert rep.missed - rep.injected_missed == rep.missed_in_stalls, rep.line()
     bus, offline = sum(rep.e2 for rep, _ in pairs), sum(off for _, off in pairs)
     assert abs(bus - offline) <= 0.10 * offline, [(rep.e2, off, rep.line()) for rep, off in pairs]
 
