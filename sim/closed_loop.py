@@ -58,11 +58,12 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     ctrl = Controller.from_settings(cfg.plant, settings)
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
     act = cfg.actuator
-    plan = FaultPlan("none" if ideal else faults, len(events), noise_seed, act.latch_delay, act.latch_window)
     reports: list[tuple[int, int, int, float]] = []  # (grid index, event, latch kind, force)
     late: list[tuple[int, int, float]] = []  # (grid index, event, force) of late latches to come
     rig = RigPhysics(cfg, true_plant, noise_seed, int(np.count_nonzero(sched[:, 1] == ENCODER)))
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay
+    # on the loop's own latch delay: the ideal timing latches at the tick itself
+    plan = FaultPlan("none" if ideal else faults, len(events), noise_seed, latch_delay, act.latch_window)
     # what each CrankTrigger frame carries; the ideal timing has no crank events
     crank = None if ideal else list(zip(crank_angles(events).tolist(), engine_speeds(events).tolist()))
     n_trig = 0

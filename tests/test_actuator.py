@@ -88,3 +88,17 @@ def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cf
         for m in e2:
             e2[m].append(simulate(cfg, m, ev, noise_seed=seed, faults=fault).e2)
     assert np.mean(e2[method]) <= np.mean(e2["open_loop"])
+
+
+def test_the_ideal_timing_latches_each_command_at_its_own_tick(cfg):
+    """The reference timing has no latch delay: a fault plan built on the rig's 2 ms delay once
+    latched every ideal update 2 ms late, and ideal_timing's norm rose by 4 % (case 3 seed 0)."""
+    ev = crank_events(3, cfg.scenario.duration, 0)
+    r = simulate(cfg, "ideal_timing", ev, noise_seed=3, record=True)
+    assert r.late == 0
+    latched = np.array([c.t for c in r.commands])
+    forces = np.array([c.u for c in r.commands])
+    # a sample at a latch instant is taken before the latch (physics.schedule's order)
+    i = np.searchsorted(latched, r.t - 1e-9, side="right") - 1
+    held = i >= 0
+    assert np.array_equal(r.u[held], forces[i[held]])
