@@ -70,11 +70,15 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     pending: list[tuple[int, Command]] = []
     commands: list[Command] = []
     updates = limited = n_late = 0
+    # the actuator lets go after command_timeout without a latch, as the rig's does: only a
+    # fault plan's run of misses is that long
+    timeout_ticks, last_latch = int(round(act.command_timeout / DT)), 0
 
     def latch(index: int, event: int, u: float, kind: int) -> None:
-        nonlocal updates, n_late
+        nonlocal updates, n_late, last_latch
         rig.advance_to(index)
         rig.u = u
+        last_latch = index
         updates += 1
         n_late += kind == 1
         reports.append((index, event, kind, u))
@@ -83,6 +87,9 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     for index, kind in sched:
         while late and late[0][0] <= index:  # a late latch falls between two events
             latch(*late.pop(0), 1)
+        if index > last_latch + timeout_ticks and rig.u != 0.0:
+            rig.advance_to(last_latch + timeout_ticks)
+            rig.u = 0.0
         while feedback and reports and reports[0][0] <= index:
             at, event, how, u = reports.pop(0)
             ctrl.actuator(at * DT, event, u, how)
