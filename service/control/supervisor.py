@@ -20,11 +20,10 @@ Missed updates that the controller knows of (reported by the actuator, or inferr
 own late answers) do not falsify the switched Kalman filter: the applied forces it integrates
 are corrected (latches.py). They do falsify the SDC's own observer, which assumes that each of
 its commands was applied; after a burst of misses at a tip-in it has wound up, and the next
-latched command overshoots (six_rule: 9.6 mm and 1.17x open loop's norm, case 3 seed 0,
-bursts). So the timing rule's mode is the held-input state feedback on the filter's estimate
-(timing_aware's law, the same H2 derivation), with the gain for the hold a command can expect
-when a share p of the updates is missed, T / (1 - p). A gentler gain was measured for this rule
-instead and made both cases worse (docs/control.md, "Supervisor").
+latched command overshoots. So the timing rule's mode is the held-input state feedback on the
+filter's estimate (timing_aware's law, the same H2 derivation), with the gain for the hold a
+command can expect when a share p of the updates is missed, T / (1 - p). A gentler gain was
+tried for this rule during development and did worse (docs/control.md, "Supervisor").
 Gentle, for the rules whose evidence says the picture itself may be wrong (the service's own
 lateness, lost frames), blends the law's command towards the feed-forward,
 u = F + gentle_gain (u_law - F): less gain, so a wrong estimate is amplified less.
