@@ -102,3 +102,14 @@ def test_the_ideal_timing_latches_each_command_at_its_own_tick(cfg):
     i = np.searchsorted(latched, r.t - 1e-9, side="right") - 1
     held = i >= 0
     assert np.array_equal(r.u[held], forces[i[held]])
+
+
+def test_the_envelope_leaves_fault_free_runs_three_times_their_largest_error(cfg):
+    """The envelope rule is for a loop that diverges, not for a tip-in: `none`, the least damped
+    feedback strategy, stays under a third of it in fault-free runs (7.3 mm at most measured)."""
+    envelope = cfg.controller.supervisor.envelope
+    for case in (3, 7):
+        for seed in range(3):
+            r = simulate(cfg, "none", crank_events(case, cfg.scenario.duration, seed), noise_seed=seed, record=True)
+            assert np.max(np.abs(r.y - r.r)) < envelope / 3, (case, seed)
+            assert not any(c.trace.degrade for c in r.commands), (case, seed)

@@ -57,8 +57,8 @@ class SupervisorSettings:
     latency_trip: float = 0.8  # median answer latency, as a fraction of the latch window, that trips
     loss_trip: int = 3  # frames lost within loss_span that trip the receive-loss rule
     loss_span: float = 1.0  # s
-    # m of |X_B - r| beyond which the loop has diverged: 4x the largest error of a fault-free run
-    # (7.3 mm, `none`), and above the 17 mm of open loop whose tip-in updates were missed
+    # m of |X_B - r| beyond which the loop has diverged: over 3x the largest error of a fault-free
+    # run (tests/test_actuator.py), and above open loop's whose tip-in updates were missed
     envelope: float = 0.025
     limited_for: float = 0.2  # s of commands held at a limit that counts as divergence
     recover_after: float = 1.0  # s of healthy evidence before a rule clears
