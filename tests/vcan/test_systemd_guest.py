@@ -15,6 +15,7 @@ import os
 import re
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -269,25 +270,33 @@ def test_stop_puts_the_final_off_command_on_the_bus():
     assert show("ptdamp", "ActiveState")["ActiveState"] == "active"
     after = cursor()
     dump = subprocess.Popen(["candump", "-L", "vcan0,140:7FF"], stdout=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(dump.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
-        time.sleep(0.5)
+        # stop while the simulator unit is mid-run: between its repeated runs (ptdamp sim
+        # --repeat, a 1 s pause) no trigger comes, so no command would precede the off command
+        # (it failed so once in CI). A full run and its pause take 7 s.
+        deadline = time.monotonic() + 8.0
+        while len(lines) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
         t0 = time.monotonic()
         run("systemctl", "stop", "ptdamp")
         took = time.monotonic() - t0
         time.sleep(0.3)
     finally:
         dump.send_signal(signal.SIGINT)
-        out, _ = dump.communicate(timeout=5)
+        dump.wait(timeout=5)
+        reader.join(5)
     codec = Codec()
     commands = []
-    for line in out.splitlines():  # "(1765684000.123456) vcan0 140#0011223344556677"
+    for line in lines:  # "(1765684000.123456) vcan0 140#0011223344556677"
         _, _, frame = line.split()
         can_id, data = frame.split("#")
         commands.append(codec.decode_any(Frame(int(can_id, 16), bytes.fromhex(data)))[1])
     offs = [c for c in commands if c["Mode"] == 0]
     p = show("ptdamp", "ActiveState", "Result", "ExecMainStatus")
-    print(f"stop: {took:.2f} s; {len(commands)} TorqueCommands seen by candump in the last "
-          f"{took + 0.8:.1f} s, {len(offs)} off; unit {p}")
+    print(f"stop: {took:.2f} s; {len(commands)} TorqueCommands seen by candump, {len(offs)} off; unit {p}")
     assert len(commands) >= 2 and offs == [commands[-1]], commands[-5:]
     assert offs[0]["Torque"] == 0, offs
     assert p == {"ActiveState": "inactive", "Result": "success", "ExecMainStatus": "0"}, p
