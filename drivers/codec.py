@@ -20,8 +20,8 @@ from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 from .dbc import DbcError, load_dbc, pin_range, unrepresentable
 from .frame import Frame
 from .messages import (ActuatorFeedbackOut, ActuatorReport, CommandSample, DemandSample, EncoderSample, Reason,
-                       Rejection, StatusOut, TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
-                       TraceWeightsOut, Trigger)
+                       Rejection, StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceTickOut,
+                       TraceTimingOut, TraceWeightsOut, Trigger)
 
 
 # outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
@@ -40,6 +40,9 @@ OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool | tuple[str, ...]]] 
                       True),
     TraceTickOut: ("ControllerTrace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32,
                                                  "Hold": m.hold}, True),
+    SupervisorStatusOut: ("SupervisorStatus", lambda m: {
+        "Mode": m.mode, "Rules": m.rules, "MissedUpdates": m.missed % 65536, "LateUpdates": m.late % 256,
+        "LostFrames": m.lost % 256}, False),
     ActuatorFeedbackOut: ("ActuatorFeedback", lambda m: {"AppliedTorque": m.torque, "Event": m.event,
                                                          "Latch": m.latch, "HeldFor": m.held_for}, ("HeldFor",)),
 }
@@ -58,6 +61,8 @@ BUILDERS: dict[str, Callable[[float, dict], Any]] = {
                                                int(s["RejectedCounter"]), int(s["RejectedOther"]),
                                                int(s["MissedDeadlines"])),
     "ControllerTrace": lambda t, s: TRACE_PAGES[int(s["Page"])](s),
+    "SupervisorStatus": lambda t, s: SupervisorStatusOut(int(s["Mode"]), int(s["Rules"]), int(s["MissedUpdates"]),
+                                                         int(s["LateUpdates"]), int(s["LostFrames"])),
 }
 TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     0: lambda s: TraceCommandsOut(s["UK"], s["UK1"], s["UTStar"]),
@@ -66,7 +71,7 @@ TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     3: lambda s: TraceTickOut(s["TickTime"] * 1e-6, s["Hold"]),  # the microseconds modulo 2^32
 }
 CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
-CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace")
+CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace", "SupervisorStatus")
 RIG_RX = ("TorqueCommand",)
 RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
 E2E_SIGNALS = ("CRC", "Counter")
@@ -81,6 +86,7 @@ CONTRACT: dict[str, dict[int | None, tuple[str, ...]]] = {
     "ActuatorFeedback": {None: ("AppliedTorque", "Event", "Latch", "HeldFor")},
     "ControllerStatus": {None: ("Mode", "Faults", "RejectedCrc", "RejectedCounter", "RejectedOther",
                                 "MissedDeadlines")},
+    "SupervisorStatus": {None: ("Mode", "Rules", "MissedUpdates", "LateUpdates", "LostFrames")},
     "ControllerTrace": {0: ("UK", "UK1", "UTStar"), 1: ("TStar", "R"), 2: tuple(f"W{i}" for i in range(1, 7)),
                         3: ("TickTime", "Hold")},
 }

@@ -113,6 +113,19 @@ class TraceTickOut:  # page 3
 
 # --- outgoing: what the rig sends (its periodic frames go by name through Codec.encode) ------
 @dataclass(frozen=True)
+class SupervisorStatusOut:
+    mode: int  # 0 none, 1 expected hold, 2 gentle, 3 feed-forward (service/control/supervisor.py)
+    rules: int  # a bit per rule that holds, in RULE_BITS order
+    missed: int  # running counts; the frame carries them modulo its ranges
+    late: int
+    lost: int
+
+
+# the supervisor's rules as bits of SupervisorStatus.Rules (docs/bus.md)
+RULE_BITS = ("timing", "latency", "loss", "envelope", "limited")
+
+
+@dataclass(frozen=True)
 class ActuatorFeedbackOut:
     torque: float  # N: the latched force, or the held one after a miss
     event: int  # the Event of the trigger whose update this reports

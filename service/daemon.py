@@ -25,9 +25,9 @@ import time
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import (ActuatorReport, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
-                                     TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut,
-                                     TraceWeightsOut, Trigger)
+from ptdamp.drivers.messages import (RULE_BITS, ActuatorReport, DemandSample, EncoderSample, Reason, Rejection,
+                                     StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceTickOut,
+                                     TraceTimingOut, TraceWeightsOut, Trigger)
 
 from . import checks, realtime
 from .checks import Checked
@@ -41,6 +41,7 @@ from .notify import Notifier
 log = logging.getLogger("ptdamp.daemon")
 
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
+SUPERVISOR_STATUS_EVERY = 1.0  # s between SupervisorStatus frames (its GenMsgCycleTime)
 
 
 class Daemon:
@@ -63,6 +64,7 @@ class Daemon:
         self._limited = Fault.NONE  # clamp and slew-limit bits of the commands since the last status
         self.latency = LatencyRing()
         self._supervised: set[str] = set()  # the supervisor rules active at the last tick
+        self._supervisor_sent: float | None = None  # t_k of the last SupervisorStatus
         self._held_triggers: list[Trigger] | None = None  # while catching up after a reload
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
@@ -178,6 +180,7 @@ class Daemon:
                     pages=(0, 1, 3))
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self._status(t_k)
+        self._supervisor_status(t_k)
         return res
 
     def _supervision_changes(self) -> None:
@@ -189,6 +192,17 @@ class Daemon:
         for rule in sorted(self._supervised - active):
             log.info("supervisor: %s rule cleared", rule)
         self._supervised = active
+
+    def _supervisor_status(self, t: float) -> None:
+        """Once a second on the bus: the supervisor's mode, the rules that hold and its counts,
+        for a rig that reads the bus rather than the journal (docs/bus.md)."""
+        if self._supervisor_sent is not None and t - self._supervisor_sent < SUPERVISOR_STATUS_EVERY:
+            return
+        self._supervisor_sent = t
+        sup = self.controller.supervisor
+        rules = sum(1 << i for i, name in enumerate(RULE_BITS) if name in sup.active())
+        self.port.send(self.codec.pack(SupervisorStatusOut(int(sup.degrade()), rules, sup.counts["missed"],
+                                                           sup.counts["late"], sup.counts["lost frames"])))
 
     def _supervisor_counts(self) -> str:
         sup = self.controller.supervisor

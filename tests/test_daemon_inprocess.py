@@ -37,3 +37,42 @@ def test_status_carries_the_clamp_and_slew_bits_of_the_commands_since_the_last_s
     daemon.learn()
     assert Fault(_status(daemon, port, t + 0.050).faults) & Fault.CLAMPED
     assert not Fault(_status(daemon, port, t + 0.051).faults) & Fault.CLAMPED  # since the last status only
+
+
+def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_the_actuators_reports(tmp_path):
+    from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, SupervisorStatusOut
+
+    path = tmp_path / "rig.toml"
+    path.write_text("")
+    port = FakePort()
+    daemon = Daemon(checks.check(str(path)), port)
+    rig = Codec(produce=RIG_TX, consume=())
+    listener = Codec(consume=("SupervisorStatus",), produce=())
+    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
+
+    def sent_status():
+        out = [s for s in map(listener.decode, port.sent) if isinstance(s, SupervisorStatusOut)]
+        port.sent.clear()
+        return out
+
+    t = 100.0
+    for k in range(40):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+        if k % 10 == 0:
+            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
+    daemon.tick(t + 0.040)
+    assert sent_status() == [SupervisorStatusOut(0, 0, 0, 0, 0)]
+    daemon.tick(t + 0.070)
+    assert sent_status() == []  # not again within the second
+    for n in range(20):  # 20 updates, 12 reported missed and 2 late: the timing rule holds
+        tn = t + 0.1 + 0.04 * n
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, tn))
+        daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
+                                              "Event": n}, tn))
+        latch = LATCH_MISSED if n < 12 else (LATCH_LATE if n < 14 else 0)
+        daemon.on_frame(frame("ActuatorFeedback", {"AppliedTorque": -3.0, "Event": n, "Latch": latch,
+                                                   "HeldFor": 0.04}, tn + 0.005))
+        daemon.learn()
+    daemon.tick(t + 1.05)
+    (status,) = sent_status()
+    assert (status.mode, status.rules, status.missed, status.late, status.lost) == (1, 1, 12, 2, 0)

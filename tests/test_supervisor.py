@@ -38,6 +38,10 @@ class TestSupervisor:
         assert SupervisorSettings() == self.SETTINGS
         assert load(configs.path("rig.toml")).controller.supervisor == self.SETTINGS
 
+    def test_the_rules_are_the_bits_of_supervisor_status_in_order(self):
+        from ptdamp.drivers.messages import RULE_BITS
+        assert tuple(supervisor.RULE_MODES) == RULE_BITS
+
     def test_fault_bits_of_the_rules(self):
         assert safety.supervisor_faults(("timing",)) == Fault.TIMING
         assert safety.supervisor_faults(("latency", "loss")) == Fault.TIMING
