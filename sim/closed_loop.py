@@ -8,6 +8,7 @@ latch instant, or for a missed update when its latch window closes.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -15,7 +16,7 @@ import numpy as np
 from ptdamp.service.config import Config
 from ptdamp.service.control import strategies
 from ptdamp.service.control.controller import Controller
-from ptdamp.service.control.design import Command
+from ptdamp.service.control.design import Command, ControllerDesign
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 
@@ -26,6 +27,13 @@ from .timing import crank_angles, engine_speeds
 # every strategy of the controller, and `ideal_timing`: `none` with the actuator updated at every
 # t_k, a timing rather than a law (the paper's reference)
 METHODS = (*strategies.NAMES, "ideal_timing")
+
+
+@functools.lru_cache(maxsize=64)
+def solved(plant: PlantParams, settings) -> ControllerDesign:
+    """A design is solved once per process for each (plant, settings): the seeds and cases of a
+    study share it, and a design is never changed by the controllers that run it."""
+    return ControllerDesign.solve(plant, settings)
 
 
 @dataclass
@@ -55,7 +63,7 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     settings = replace(cfg.controller, strategy="none" if ideal else method)
     if not supervised:
         settings = replace(settings, supervisor=replace(settings.supervisor, enabled=False))
-    ctrl = Controller.from_settings(cfg.plant, settings)
+    ctrl = Controller(solved(cfg.plant, settings))
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
     act = cfg.actuator
     reports: list[tuple[int, int, int, float]] = []  # (grid index, event, latch kind, force)

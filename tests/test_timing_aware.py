@@ -42,8 +42,9 @@ def test_hold_predictor_blends_the_crank_with_the_mean_of_past_holds():
     trusting, doubting, half = HoldPredictor(s), HoldPredictor(replace(s, trust=0.0)), HoldPredictor(replace(s, trust=0.5))
     for hp in (trusting, doubting, half):
         for k in range(200):  # holds of 45 ms, one 2 s outage that must not count as a hold
-            hp.observe(0.045 * k + (2.0 if k > 100 else 0.0))
+            hp.observe(0.045 * k + (2.0 if k > 100 else 0.0), 0.045)
         assert hp.mean == pytest.approx(0.045, rel=1e-6)
+        assert hp.spread == pytest.approx(0.0, abs=1e-9)  # every prediction came true, the outage is no hold
     assert trusting.predict(0.0, 1000.0) == pytest.approx(0.030)
     assert doubting.predict(0.0, 1000.0) == pytest.approx(0.045)
     assert half.predict(0.0, 1000.0) == pytest.approx(0.0375)
@@ -65,9 +66,9 @@ def test_gain_table_matches_direct_solves_and_the_sdc(plant):
               np.linalg.norm(held_input_gain(plant, w, h)[2][0]) for h in mids)
     assert err < 1e-3  # 21 points over 20-60 ms: interpolation costs < 0.1 % of the gain
     # longer holds call for gentler feedback (each command acts for longer)
-    assert np.all(np.diff(np.abs(table.gains[:, 0])) < 0)
-    np.testing.assert_array_equal(table.gain(0.001), table.gains[0])
-    np.testing.assert_array_equal(table.gain(1.0), table.gains[-1])
+    assert np.all(np.diff(np.abs(table.gains[0, :, 0])) < 0)
+    np.testing.assert_array_equal(table.gain(0.001), table.gains[0, 0])
+    np.testing.assert_array_equal(table.gain(1.0), table.gains[0, -1])
 
 
 @pytest.mark.parametrize("force", [-3.0, 0.5, 3.0])

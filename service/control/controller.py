@@ -50,12 +50,12 @@ class ControllerState:
     tick: TickResult | None = None
     tick_valid: bool = False
     # the parts' own states, filled in by Controller.state(): the Kalman filter (t, x, P), the
-    # SDC's x_c, the target (t, r, dr, target), the hold predictor (mean, last update) and the
+    # SDC's x_c, the target (t, r, dr, target), the hold predictor (mean, last update, last prediction, its error) and the
     # supervisor (its evidence goes on under new thresholds)
     filter: tuple[float | None, np.ndarray, np.ndarray] | None = None
     sdc_x: np.ndarray | None = None
     reference: tuple[float | None, float, float, float] | None = None
-    holds: tuple[float, float | None] | None = None
+    holds: tuple[float, float | None, float | None, float] | None = None
     supervisor: Supervisor | None = None
 
 
@@ -83,7 +83,7 @@ class Controller:
         est, ref = self.estimator, self.reference
         return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events),
                        filter=(est.t, est.kf.x.copy(), est.kf.P.copy()), sdc_x=self.sdc.x.copy(),
-                       reference=(ref.t, ref.r, ref.dr, ref.target), holds=(self.holds.mean, self.holds.last_update),
+                       reference=(ref.t, ref.r, ref.dr, ref.target), holds=self.holds.learnt(),
                        supervisor=self.supervisor.copy())
 
     def _restore(self, s: ControllerState) -> None:
@@ -100,7 +100,7 @@ class Controller:
             ref = self.reference
             ref.t, ref.r, ref.dr, ref.target = s.reference
         if s.holds is not None:
-            self.holds.mean, self.holds.last_update = s.holds
+            self.holds.resume(s.holds)
 
     # --- inputs -----------------------------------------------------------------------
     def encoder(self, t: float, x_b: float) -> bool:
@@ -240,7 +240,7 @@ class Controller:
         degrade = self.supervisor.degrade()
         if self.supervisor.expects_longer_holds():
             hold = supervisor.expected_hold(hold, self.supervisor.miss_share(), self.settings.timing.hold_max)
-        self.holds.observe(t)
+        self.holds.observe(t, hold)
         feedback = safety.feedback_allowed(mode, self._s.tick_valid)
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's

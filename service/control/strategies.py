@@ -44,14 +44,15 @@ class Blend:
 
 
 class HeldStateFeedback:
-    """u = F - K(hold) (x(t) - x_ref(t)), with the state predicted to the latch instant."""
+    """u = F - K(hold, spread) (x(t) - x_ref(t)), with the state predicted to the latch instant
+    and the gain planned for how far off the hold predictions have been."""
 
     def __init__(self, plant: PlantParams, settings: "ControllerSettings"):
         self.law = TimingAwareLaw(plant, settings.weights, settings.timing)
 
     def command(self, ctrl, t, tick, s, v, hold) -> float:
         r, dr = ctrl.reference.state(t)
-        return self.law.command(ctrl.predicted_state(t), ctrl.demand_at(t), r, dr, hold)
+        return self.law.command(ctrl.predicted_state(t), ctrl.demand_at(t), r, dr, hold, ctrl.holds.spread)
 
 
 @dataclass(frozen=True)

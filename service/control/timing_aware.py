@@ -17,11 +17,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .hold_robust import held_intervals, hold_distribution, robust_gain
 from .model import N_STATES, XB, XE, XG, VB, VE, PlantParams, equilibrium
 from .sdc import H2Weights, held_input_gain
 
-# How fast the running mean of the observed holds follows them (per update).
+# How fast the running mean of the observed holds, and of the prediction's squared error,
+# follow them (per update).
 MEAN_HOLD_GAIN = 0.1
+# The prediction's rms errors the gains are solved for, as shares of hold_max - hold_min; a
+# larger error is counted as the last (at 0.4 the distribution of the hold is nearly flat)
+SPREAD_LEVELS = np.linspace(0.0, 0.4, 5)
 
 
 @dataclass(frozen=True)
@@ -46,20 +51,36 @@ def crank_hold(crank_angle: float, engine_speed_rpm: float, event_angle: float) 
 
 
 class HoldPredictor:
-    """The hold a command will get: the crank's word, blended with what the holds have been."""
+    """The hold a command will get: the crank's word, blended with what the holds have been;
+    and how far off that prediction has been (rms), which the gain plans for."""
 
     def __init__(self, s: TimingAwareSettings):
         self.s = s
         self.mean = 0.5 * (s.hold_min + s.hold_max)
         self.last_update: float | None = None
+        self.predicted: float | None = None  # the prediction for the command now held
+        self.error_ms = 0.0  # running mean of the prediction's squared error (s^2)
 
-    def observe(self, t: float) -> None:
-        """An update latches at t: the previous command was held from the last one until now."""
+    def learnt(self) -> tuple[float, float | None, float | None, float]:
+        return self.mean, self.last_update, self.predicted, self.error_ms
+
+    def resume(self, learnt: tuple[float, float | None, float | None, float]) -> None:
+        self.mean, self.last_update, self.predicted, self.error_ms = learnt
+
+    @property
+    def spread(self) -> float:
+        return math.sqrt(self.error_ms)
+
+    def observe(self, t: float, predicted: float) -> None:
+        """An update latches at t: the previous command was held from the last one until now;
+        this one was predicted to be held for `predicted`."""
         if self.last_update is not None:
             held = t - self.last_update
             if self.s.hold_min <= held <= self.s.hold_max:  # an outage is not a hold
                 self.mean += MEAN_HOLD_GAIN * (held - self.mean)
-        self.last_update = t
+                if self.predicted is not None:
+                    self.error_ms += MEAN_HOLD_GAIN * ((held - self.predicted) ** 2 - self.error_ms)
+        self.last_update, self.predicted = t, predicted
 
     def predict(self, crank_angle: float | None, engine_speed_rpm: float | None) -> float:
         crank = math.nan
@@ -70,21 +91,35 @@ class HoldPredictor:
 
 
 class HoldGainTable:
-    """K(hold) of sdc.held_input_gain on a grid, linearly interpolated between grid points."""
+    """K(hold, spread) on a grid, bilinearly interpolated between grid points: for a hold known
+    exactly, sdc.held_input_gain's; for one predicted with an rms error `spread`, the gain of
+    least expected cost over the hold's distribution (hold_robust.py)."""
 
     def __init__(self, p: PlantParams, weights: H2Weights, s: TimingAwareSettings):
         self.holds = np.linspace(s.hold_min, s.hold_max, s.grid)
-        self.gains = np.array([held_input_gain(p, weights, h)[2][0] for h in self.holds])
+        self.spreads = SPREAD_LEVELS * (s.hold_max - s.hold_min)
+        self.gains = np.empty((len(self.spreads), s.grid, N_STATES))
+        ms, ts = held_intervals(p, weights, self.holds)
+        for j, h in enumerate(self.holds):
+            k = held_input_gain(p, weights, h)[2]
+            self.gains[0, j] = k[0]
+            for i, spread in enumerate(self.spreads[1:], start=1):
+                k, _ = robust_gain(ms, ts, hold_distribution(self.holds, h, spread), k)
+                self.gains[i, j] = k[0]
 
-    def gain(self, hold: float) -> np.ndarray:
-        hs = self.holds
-        if hold <= hs[0]:
-            return self.gains[0]
-        if hold >= hs[-1]:
-            return self.gains[-1]
-        i = int(np.searchsorted(hs, hold)) - 1
-        w = (hold - hs[i]) / (hs[i + 1] - hs[i])
-        return (1.0 - w) * self.gains[i] + w * self.gains[i + 1]
+    def gain(self, hold: float, spread: float = 0.0) -> np.ndarray:
+        i, wi = _bracket(self.spreads, spread)
+        j, wj = _bracket(self.holds, hold)
+        g = self.gains
+        return ((1.0 - wi) * ((1.0 - wj) * g[i, j] + wj * g[i, j + 1])
+                + wi * ((1.0 - wj) * g[i + 1, j] + wj * g[i + 1, j + 1]))
+
+
+def _bracket(grid: np.ndarray, value: float) -> tuple[int, float]:
+    """(i, w): value is (1 - w) grid[i] + w grid[i + 1], clamped to the grid's ends."""
+    i = int(np.clip(np.searchsorted(grid, value) - 1, 0, len(grid) - 2))
+    w = (value - grid[i]) / (grid[i + 1] - grid[i])
+    return i, float(min(max(w, 0.0), 1.0))
 
 
 _POSITIONS = np.zeros(N_STATES)
@@ -111,6 +146,6 @@ class TimingAwareLaw:
         self.p = p
         self.table = HoldGainTable(p, weights, s)
 
-    def command(self, x: np.ndarray, force: float, r: float, dr: float, hold: float) -> float:
+    def command(self, x: np.ndarray, force: float, r: float, dr: float, hold: float, spread: float = 0.0) -> float:
         dev = x - reference_state(self.p, force, r, dr)
-        return force - float(self.table.gain(hold) @ dev)
+        return force - float(self.table.gain(hold, spread) @ dev)
