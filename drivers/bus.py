@@ -173,6 +173,13 @@ class BusPort:
             self._drops_sock.close()
         self._drops_sock, self._drops_sock_owned = None, False
 
+    @property
+    def drops_are_consumed(self) -> bool:
+        """Whether every frame the kernel drops on this port is one its owner consumes: only where
+        the kernel filters (SocketCAN), and not while it also hands our own frames back for the
+        record. Elsewhere the count takes in every other ID on the channel."""
+        return self.interface == "socketcan" and not self.echo
+
     def take_dropped(self) -> int:
         """Frames the kernel dropped on this port's receive queue since the last call (0 where
         it cannot tell: see stats.kernel_drops_available); stats.kernel_dropped keeps the total.

@@ -29,7 +29,7 @@ from ptdamp.drivers.messages import (RULE_BITS, ActuatorReport, DemandSample, En
                                      StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceTickOut,
                                      TraceTimingOut, TraceWeightsOut, Trigger)
 
-from . import checks, realtime
+from . import realtime
 from .checks import Checked
 from .config import Config, ConfigError
 from .control.controller import Controller
@@ -37,6 +37,7 @@ from .control.design import Command, TickResult, Trace
 from .control.safety import Fault, Mode
 from .counts import Counts, LatencyRing
 from .notify import Notifier
+from .reload import BackgroundCheck
 
 log = logging.getLogger("ptdamp.daemon")
 
@@ -65,7 +66,7 @@ class Daemon:
         self.latency = LatencyRing()
         self._supervised: set[str] = set()  # the supervisor rules active at the last tick
         self._supervisor_sent: float | None = None  # t_k of the last SupervisorStatus
-        self._held_triggers: list[Trigger] | None = None  # while catching up after a reload
+        self._pending: BackgroundCheck | None = None  # a reload being checked beside the loop
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
         self.controller = Controller(checked.design)
@@ -91,14 +92,24 @@ class Daemon:
     def request_stop(self, *_):
         self._stop = True
 
-    def _reload_now(self) -> None:
-        """Validate first; a bad file keeps everything as it runs. Called at a period boundary."""
+    def _start_reload(self) -> None:
+        """SIGHUP: check and solve the file beside the loop (reload.py). Called at a period boundary."""
         self._reload = False
         self.notifier.send("RELOADING=1", f"MONOTONIC_USEC={int(time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6)}")
+        self._pending = BackgroundCheck(self.cfg.path)
+
+    def _reload_now(self) -> None:
+        """The whole reload at once: started and finished in one call."""
+        self._start_reload()
+        self._finish_reload()
+
+    def _finish_reload(self) -> None:
+        """Validated first; a bad file keeps everything as it runs."""
+        pending, self._pending = self._pending, None
         path = self.cfg.path
         old_k = self.controller.design.sdc.k.ravel()
         try:
-            self._apply(checks.check(path))
+            self._apply(pending.result())
         except ConfigError as exc:
             self.counts.reloads_refused += 1
             for line in str(exc).splitlines():
@@ -126,10 +137,7 @@ class Daemon:
         elif isinstance(sample, EncoderSample):
             self._samples.append(sample)
         elif isinstance(sample, Trigger):
-            if self._held_triggers is None:
-                self.answer(sample)
-            else:
-                self._held_triggers.append(sample)
+            self.answer(sample)
         elif isinstance(sample, DemandSample):
             self.controller.demand(sample.t, sample.force)
         elif isinstance(sample, ActuatorReport):
@@ -167,11 +175,12 @@ class Daemon:
     # --- the period -----------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:
         self.learn()  # u(k) from the latest sample
-        # frames lost on the way: the consumed messages' alive-counter gaps. The kernel's own drop
-        # count is polled for the status line only: its drops show as gaps too, and on
-        # udp_multicast it also counts every other ID on the port (docs/bus.md)
-        self.port.take_dropped()
-        self.controller.lost(t_k, self.codec.take_lost())
+        # frames lost on the way: the consumed messages' alive-counter gaps, and on SocketCAN the
+        # kernel's drops. A dropped frame of a consumed message is a gap as well, so the larger of
+        # the two counts, never their sum; elsewhere the drops take in every other ID on the
+        # channel and are shown in the status line only (docs/bus.md)
+        dropped, gaps = self.port.take_dropped(), self.codec.take_lost()
+        self.controller.lost(t_k, max(gaps, dropped) if self.port.drops_are_consumed else gaps)
         self._supervision_changes()
         res = self.controller.tick(t_k)
         self.counts.ticks += 1
@@ -272,10 +281,10 @@ class Daemon:
                     log.warning("deadline overrun: %d period(s) skipped", skipped)
                 self._guarded(self.tick, next_deadline + offset)
                 next_deadline += h
-                if self._reload:
-                    self._reload_now()
-                    self._guarded(self._catch_up)
-                    next_deadline = max(next_deadline, self.mono())
+                if self._pending is not None and self._pending.done():
+                    self._finish_reload()
+                elif self._reload and self._pending is None:
+                    self._start_reload()
                 if watchdog and now - last_watchdog >= watchdog:
                     self.notifier.send("WATCHDOG=1")
                     last_watchdog = now
@@ -296,22 +305,6 @@ class Daemon:
                 log.info("ready: bus open and encoder frames valid")
                 self.notifier.send("READY=1", self._status_line())
         return self.shutdown()
-
-    def _catch_up(self) -> None:
-        """After a reload, which holds the loop for longer than the encoder timeout (a design is
-        two Riccati equations plus the held-input gain grid, about 25 ms), learn the samples that
-        queued meanwhile before answering the triggers that did: answered first, they would find
-        the last learnt sample stale and go out in fallback."""
-        self._held_triggers = []
-        try:
-            while (frame := self.port.recv(0.0)) is not None:
-                self.on_frame(frame)
-            self.learn()
-            held, self._held_triggers = self._held_triggers, None
-            for trig in held:
-                self.answer(trig)
-        finally:
-            self._held_triggers = None
 
     def _guarded(self, fn, *args) -> None:
         """A bug met by one frame or one tick is logged and counted; the loop, its fallback and

@@ -13,6 +13,8 @@ class FakePort:
         self.up = True
         self.last_send_at = 0.0
         self.stats = PortStats()
+        self.drops = 0  # what the kernel is to have dropped by the next poll
+        self.drops_are_consumed = False
 
     def send(self, frame: Frame) -> bool:
         self.sent.append(frame)
@@ -25,7 +27,8 @@ class FakePort:
         return True
 
     def take_dropped(self) -> int:
-        return 0  # a list drops nothing
+        dropped, self.drops = self.drops, 0
+        return dropped
 
     def close(self):
         pass

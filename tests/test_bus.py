@@ -370,7 +370,7 @@ def test_udp_multicast_drops_are_read_from_its_socket_and_the_duplicate_closed_w
 def test_draining_with_a_zero_timeout_passes_over_frames_the_filters_refuse(interface):
     """python-can filters these interfaces in software, and its recv(timeout=0) returned None at
     the first queued frame that did not match, with matching ones queued behind it: the
-    daemon's catch-up after a reload stopped at its own looped-back trace frames and answered
+    daemon's drain after a reload stopped at its own looped-back trace frames and answered
     the triggers behind them on a stale sample (fallback, tests/test_daemon.py's SIGHUP test)."""
     from ptdamp.sim.demo import free_udp_port
 
@@ -398,3 +398,9 @@ def test_the_filter_rule_is_python_cans():
     assert not openmod.matches(can.Message(arbitration_id=0x120, is_extended_id=False), f)
     assert not openmod.matches(can.Message(arbitration_id=0x110, is_extended_id=True), f)
     assert openmod.matches(can.Message(arbitration_id=0x7FF, is_extended_id=True), None)
+
+
+def test_only_a_kernel_filtered_port_not_echoing_its_own_frames_drops_only_frames_it_consumes(tmp_path):
+    assert BusPort("socketcan", "vcan0", []).drops_are_consumed
+    assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.blf")).drops_are_consumed
+    assert not BusPort("udp_multicast", "239.74.163.2", []).drops_are_consumed

@@ -76,3 +76,53 @@ def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_th
     daemon.tick(t + 1.05)
     (status,) = sent_status()
     assert (status.mode, status.rules, status.missed, status.late, status.lost) == (1, 1, 12, 2, 0)
+
+
+def test_a_reload_is_checked_beside_the_loop_which_answers_with_the_running_design_meanwhile(tmp_path, monkeypatch):
+    import threading
+
+    from ptdamp.drivers.messages import CommandSample
+
+    path = tmp_path / "rig.toml"
+    path.write_text("")
+    port = FakePort()
+    daemon = Daemon(checks.check(str(path)), port)
+    old = daemon.controller.design
+    rig = Codec(produce=RIG_TX, consume=())
+    listener = Codec(consume=("TorqueCommand",), produce=())
+    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
+    release, real = threading.Event(), checks.check
+    monkeypatch.setattr(checks, "check", lambda p: release.wait(10) and real(p))  # a check that takes its time
+    path.write_text("[weights]\nq_xb = 2e7\n")
+    daemon._start_reload()
+    t = 100.0
+    for n in range(5):  # five triggers while the new file is being checked: each answered at once
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + 0.03 * n))
+        daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
+                                              "Event": n}, t + 0.03 * n))
+    answers = [s for s in map(listener.decode, port.sent) if isinstance(s, CommandSample)]
+    assert len(answers) == 5 and not daemon._pending.done() and daemon.controller.design is old
+    release.set()
+    daemon._finish_reload()
+    assert daemon.counts.reloads == 1 and daemon.controller.design.settings.weights.q_xb == 2e7
+
+
+def test_kernel_drops_reach_the_supervisor_where_they_are_frames_it_consumes_and_never_twice(tmp_path):
+    """A dropped encoder frame is also a gap in its alive counter: the larger of the two counts.
+    On a port whose drops take in other IDs (udp_multicast, or SocketCAN with its own frames
+    echoed for the record) only the gaps count."""
+    path = tmp_path / "rig.toml"
+    path.write_text("")
+    rig = Codec(produce=RIG_TX, consume=())
+    frames = [replace(rig.encode("BodyEncoder", {"Position": -0.02}), timestamp=100.0 + 1e-3 * k) for k in range(8)]
+    lost = {}
+    for consumed in (True, False):
+        port = FakePort()
+        port.drops_are_consumed = consumed
+        daemon = Daemon(checks.check(str(path)), port)
+        for f in frames[:3] + frames[5:]:  # two frames lost on the way: a gap of 2 in the counter
+            daemon.on_frame(f)
+        port.drops = 3  # the kernel dropped three (two of them the gap's, one of another ID)
+        daemon.tick(100.01)
+        lost[consumed] = daemon.controller.supervisor.counts["lost frames"]
+    assert lost == {True: 3, False: 2}
