@@ -51,6 +51,8 @@ class RunResult:
     r: np.ndarray | None = None
     u: np.ndarray | None = None
     commands: list[Command] = field(default_factory=list)
+    x_error: np.ndarray | None = None  # the filter's estimate less the true state, at each sample
+    missed_at: list[float] = field(default_factory=list)  # planned latch instants of missed updates
 
 
 def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantParams | None = None,
@@ -77,6 +79,8 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     n_trig = 0
     pending: list[tuple[int, Command]] = []
     commands: list[Command] = []
+    x_error: list[np.ndarray] = []
+    missed_at: list[float] = []
     updates = limited = n_late = 0
     # the actuator lets go after command_timeout without a latch, as the rig's does: only a
     # fault plan's run of misses is that long
@@ -105,6 +109,8 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
         t = index * DT
         if kind == ENCODER:
             ctrl.encoder(t, rig.encoder(t))
+            if record:
+                x_error.append(ctrl.estimator.x - rig.x)
         elif kind == DEMAND:
             ctrl.demand(t, rig.demand(t))
         elif kind == TICK:
@@ -123,6 +129,7 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
             fate = plan.fate(n)
             trig = index - int(round(latch_delay / DT))
             if fate.missed:  # reported when its window closes, with the force held
+                missed_at.append(index * DT)
                 reports.append((trig + int(round(act.latch_window / DT)), n % 256, 2, rig.u))
                 reports.sort()
             elif fate.late(latch_delay):
@@ -138,4 +145,5 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     if record:
         n = rig.n
         result.t, result.y, result.r, result.u, result.commands = rig.t[:n], rig.y[:n], rig.r[:n], rig.u_log[:n], commands
+        result.x_error, result.missed_at = np.array(x_error), missed_at
     return result

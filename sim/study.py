@@ -90,15 +90,16 @@ def tick_phase(spec: RunSpec) -> float:
     return float(np.random.default_rng([spec.case, spec.seed, 7]).uniform(0.0, spec.period))
 
 
-def run_one(cfg: Config, spec: RunSpec, record: bool = False, phase: float | None = None):
+def run_one(cfg: Config, spec: RunSpec, record: bool = False, phase: float | None = None, feedback: bool = True):
     """One run of the study: for a (case, seed) every method sees the same crank timing, encoder
-    noise and tick phase (the seed's own, unless `phase` is given)."""
+    noise and tick phase (the seed's own, unless `phase` is given). `feedback` False plays an
+    actuator that sends no reports."""
     cfg = replace(cfg, controller=replace(cfg.controller, period=spec.period))
     events = crank_events(spec.case, cfg.scenario.duration, spec.seed)
     plant = cfg.plant.scaled(**PLANTS[spec.plant])
     phase = tick_phase(spec) if phase is None else phase
     return simulate(cfg, spec.method, events, plant, noise_seed(spec.case, spec.seed), record, phase,
-                    faults=spec.fault, supervised=spec.supervised)
+                    faults=spec.fault, supervised=spec.supervised, feedback=feedback)
 
 
 def _row(cfg: Config, spec: RunSpec) -> dict:

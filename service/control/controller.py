@@ -6,6 +6,7 @@ two run the same code and a number in a study table is a number of the shipped c
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -31,6 +32,10 @@ RESUME_WITHIN = 0.5  # s
 # Without an actuator report for this long the controller judges its updates by its own answer
 # time against the latch window (an engine ECU that sends no ActuatorFeedback)
 FEEDBACK_SILENT = 0.5  # s
+# The filter's steps are kept this long, so that a report that corrects the force of a recent
+# latch (a miss is known when its latch window closes, a few samples later) can have the
+# filter step again over the samples it took under the wrong force
+REFILTER_SPAN = 0.02  # s
 
 
 @dataclass
@@ -70,6 +75,7 @@ class Controller:
         self.holds = HoldPredictor(self.settings.timing)
         self.supervisor = Supervisor(self.settings.supervisor)
         self._law = design.law
+        self._steps: deque = deque()  # (t, x_b, the filter's (t, x, P) before it) of the recent steps
         self._s = ControllerState()
         if state is not None:
             self._restore(state)
@@ -115,18 +121,42 @@ class Controller:
             # target on the demand instead depended on whether the first demand frame had
             # been learnt yet (a ramped-down 0 N left repeated soak runs 4x worse).
             self.estimator.reset(t, x_b)
+            self._steps.clear()
             self.sdc.reset()
             self.reference.reset(t, self.plant.K_B * x_b)
             self._s.tick_valid = False
         elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
             self.estimator.resume(t, x_b, self.applied_force(t))
+            self._steps.clear()
             self._s.tick_valid = False
         else:
-            self.estimator.step(t, x_b, self.applied_force(t))
+            self._filter_step(t, x_b)
         self._s.encoder_t, self._s.x_b = t, x_b
         self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
         self.supervisor.sample(t, x_b - self.reference.at(t))
         return True
+
+    def _filter_step(self, t: float, x_b: float) -> None:
+        est = self.estimator
+        self._steps.append((t, x_b, (est.t, est.kf.x.copy(), est.kf.P.copy())))
+        est.step(t, x_b, self.applied_force(t))
+        while self._steps[0][0] < t - REFILTER_SPAN:
+            self._steps.popleft()
+
+    def _refilter(self, since: float) -> None:
+        """The force held from `since` on has been corrected: step the filter again, from its
+        state before the first sample after `since`, over the samples it took under the wrong
+        force (docs/control.md, "Supervisor")."""
+        redo = [step for step in self._steps if step[0] > since]
+        if not redo:
+            return
+        est = self.estimator
+        est.t, x, p = redo[0][2]
+        est.kf.x, est.kf.P = x.copy(), p.copy()
+        for _ in redo:
+            self._steps.pop()
+        for t, x_b, _ in redo:
+            self._filter_step(t, x_b)
 
     def demand(self, t: float, force: float) -> None:
         self._s.demand_t, self._s.demand = t, force
@@ -175,8 +205,8 @@ class Controller:
             self.supervisor.outcome(t_sent, missed=True)
         else:
             late = t_sent > planned
-            if late:
-                self._s.latches.latched(planned, t_sent)
+            if late and self._s.latches.latched(planned, t_sent):
+                self._refilter(planned)
             self.supervisor.outcome(t_sent, missed=False, late=late)
 
     def _missed(self, planned: float, held: float | None = None) -> None:
@@ -187,8 +217,10 @@ class Controller:
             held = latches.before(planned)
             held = self.demand_at(planned) if held is None else held
         latest = bool(latches.t) and latches.t[-1] == planned
-        if latches.missed(planned, held) and latest:
-            self._s.last_u = self._s.latches.u[-1]
+        if latches.missed(planned, held):
+            self._refilter(planned)
+            if latest:
+                self._s.last_u = self._s.latches.u[-1]
 
     def actuator(self, t: float, event: int, u: float, latch: int) -> None:
         """The actuator's report at t of the update of trigger `event`: the force it applies and
@@ -198,8 +230,8 @@ class Controller:
         if planned is not None:
             if latch == 2:
                 self._missed(planned, u)
-            else:
-                self._s.latches.latched(planned, t if latch == 1 else planned, u)
+            elif self._s.latches.latched(planned, t if latch == 1 else planned, u) and latch == 1:
+                self._refilter(planned)
         self.supervisor.outcome(t, missed=latch == 2, late=latch == 1)
 
     def lost(self, t: float, frames: int) -> None:
