@@ -1,6 +1,8 @@
 """The closed loop over the bus while other work loads the machine (issue 10's load test).
 
-    python bench/busy_load.py [--loads 0,2,4] [--strategies six_rule,timing_aware,none,open_loop]
+    python bench/busy_load.py [--loads 0,2,4] [--strategies six_rule,timing_aware,none,open_loop] [--config FILE]
+
+(another --config than the shipped rig.toml writes bench/results/busy_load.STEM.json)
 
 For each N in --loads, N busy loops (plain processes at the default priority, on any CPU) run
 while the virtual rig plays the tip-in against the service on udp_multicast, once with the
@@ -65,7 +67,10 @@ def main() -> None:
                 for p in busy:
                     p.kill()
                     p.wait()
-    write("busy_load", {"case": base.scenario.case, "seed": base.scenario.seed, "runs": results})
+    # another configuration's figures go beside the shipped one's, not over them
+    stem = Path(args.config).stem
+    name = "busy_load" if stem == "rig" else f"busy_load.{stem.removeprefix('rig.')}"
+    write(name, {"config": args.config, "case": base.scenario.case, "seed": base.scenario.seed, "runs": results})
 
 
 if __name__ == "__main__":

@@ -121,7 +121,8 @@ def test_the_table_flattens_with_the_spread_and_is_exact_without_it(plant):
 
 # The first tuned timing_aware (git show a6ce8ba:configs/rig.timing_aware.tuned.toml): with the
 # gain for the predicted hold alone it diverged in case 5 (holds uniform over 20-60 ms, which the
-# crank predicts no better than chance), seed 5: ||e||_2 1.08 m against 0.04 for the hand-tuned.
+# crank predicts no better than chance), seed 5: ||e||_2 1.08 m against 0.04 for the hand-tuned
+# (0.55 since the limit rule backs the gain off, supervisor.py).
 FIRST_TUNED = {"q_xb": 7.74e7, "q_vb": 5.01e4, "trust": 0.978}
 SHIPPED_SPREADS = timing_aware.SPREAD_LEVELS
 
@@ -140,5 +141,5 @@ def test_planning_for_the_spread_of_the_holds_keeps_a_stiff_gain_from_running_aw
     exact = _tuned_run(monkeypatch, np.array([0.0, 1e-9]))  # as good as no spread at all
     robust = _tuned_run(monkeypatch, SHIPPED_SPREADS)
     closed_loop.solved.cache_clear()
-    assert exact.e2 > 0.3  # diverged: the supervisor's feed-forward caught it, twice
+    assert exact.e2 > 0.3  # diverged (0.55): neither the gentle gain nor feed-forward made up for it
     assert robust.e2 < 0.05 and robust.limited <= 2

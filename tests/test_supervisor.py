@@ -147,19 +147,31 @@ class TestSupervisor:
         s.sample(0.1 + self.RECOVER_AFTER, 0.0)
         assert s.active() == ()
 
-    def test_commands_held_at_a_limit_longer_than_limited_for_fall_back(self):
+    def test_half_the_commands_of_limited_for_limited_back_the_gain_off(self):
+        """At DT = 40 ms, limited_for holds six updates: three limited of them trip, alternating
+        with unlimited ones as a loop oscillating against the slew limit does."""
         s = self.sup()
-        for i in range(int(self.LIMITED_FOR / self.DT) + 1):
-            s.limited(i * self.DT, True)
-        assert s.active() == ()  # exactly LIMITED_FOR is not longer
-        s.limited((int(self.LIMITED_FOR / self.DT) + 1) * self.DT, True)
-        assert s.active() == ("limited",) and s.degrade() is Degrade.FEED_FORWARD
+        s.limited(0.0, True)
+        s.limited(self.DT, False)
+        s.limited(2 * self.DT, True)
+        assert s.active() == ()  # two are not LIMITED_AT_LEAST
+        s.limited(3 * self.DT, False)
+        s.limited(4 * self.DT, True)
+        assert s.active() == ("limited",) and s.degrade() is Degrade.GENTLE
 
-    def test_one_unlimited_command_resets_the_limit_clock(self):
+    def test_fewer_than_half_limited_does_not_trip(self):
         s = self.sup()
-        for i in range(20):
-            s.limited(i * self.DT, i % 5 != 4)
+        for i in range(30):  # one in three limited, forever
+            s.limited(i * self.DT, i % 3 == 0)
         assert s.active() == ()
+
+    def test_limits_older_than_limited_for_do_not_count(self):
+        s = self.sup()
+        s.limited(0.0, True)
+        s.limited(self.DT, True)
+        s.limited(self.LIMITED_FOR + 0.001, True)  # the first is out of the span: two within it
+        assert s.active() == ()
+        assert supervisor.LIMITED_AT_LEAST == 3
 
     # --- the degraded modes ----------------------------------------------------------------------
     def test_the_strongest_degraded_mode_wins(self):

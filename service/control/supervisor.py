@@ -14,7 +14,8 @@ has been healthy for `recover_after`:
 - latency: the median answer latency over the last `window` answers against the latch window -> gentle;
 - receive loss: frames lost (alive-counter gaps, kernel drops) within `loss_span` -> gentle;
 - envelope: the body error |X_B - r| outside `envelope` -> feed-forward;
-- limited: commands held at the clamp or slew limit for longer than `limited_for` -> feed-forward.
+- limited: at least half the commands of the last `limited_for` changed by the clamp or the
+  slew limit (and at least LIMITED_AT_LEAST of them) -> gentle.
 
 Missed updates that the controller knows of (reported by the actuator, or inferred from its
 own late answers) do not falsify the switched Kalman filter: the applied forces it integrates
@@ -25,9 +26,11 @@ filter's estimate (timing_aware's law, the same H2 derivation), with the gain fo
 command can expect when a share p of the updates is missed, T / (1 - p). A gentler gain was
 tried for this rule during development and did worse (docs/control.md, "Supervisor").
 Gentle, for the rules whose evidence says the picture itself may be wrong (the service's own
-lateness, lost frames), blends the law's command towards the feed-forward,
-u = F + gentle_gain (u_law - F): less gain, so a wrong estimate is amplified less.
-Feed-forward is the demand alone, what open loop does, for a loop that has diverged.
+lateness, lost frames) or that the gain is too much for the actuator (commands limited),
+blends the law's command towards the feed-forward, u = F + gentle_gain (u_law - F): less
+gain, so a wrong estimate is amplified less and a loop oscillating against the slew limit
+gets out of it. Feed-forward is the demand alone, what open loop does, for a loop whose error
+has left the envelope.
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
@@ -60,7 +63,7 @@ class SupervisorSettings:
     # m of |X_B - r| beyond which the loop has diverged: over 3x the largest error of a fault-free
     # run (tests/test_actuator.py), and above open loop's whose tip-in updates were missed
     envelope: float = 0.025
-    limited_for: float = 0.2  # s of commands held at a limit that counts as divergence
+    limited_for: float = 0.2  # s over which the share of limited commands is judged
     recover_after: float = 1.0  # s of healthy evidence before a rule clears
     gentle_gain: float = 0.5  # the share of the law's feedback kept in the gentle mode
     # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
@@ -93,13 +96,22 @@ def envelope_bad(body_error: float, s: SupervisorSettings) -> bool:
     return abs(body_error) > s.envelope
 
 
-def limited_bad(limited_since: float | None, t: float, s: SupervisorSettings) -> bool:
-    """Every command since `limited_since` was changed by the clamp or the slew limit."""
-    return limited_since is not None and t - limited_since > s.limited_for
+LIMITED_AT_LEAST = 3  # limited commands within limited_for before the limit rule may trip
+
+
+def limited_bad(limits: deque, t: float, s: SupervisorSettings) -> bool:
+    """The loop keeps asking for more than the actuator may give: at least half of the recent
+    commands were changed by the clamp or the slew limit. A loop that has started to oscillate
+    against the slew limit alternates limited and unlimited commands, so an unbroken run of
+    limited ones came too late (case 6 seed 4 of the tuned timing_aware: first limited command
+    at 2.16 s, 9 of the next 12 limited, the envelope crossed at 2.64 s)."""
+    recent = [limited for ts, limited in limits if t - ts <= s.limited_for]
+    n = sum(recent)
+    return n >= LIMITED_AT_LEAST and 2 * n >= len(recent)
 
 
 RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
-              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.FEED_FORWARD}
+              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE}
 
 
 class Hysteresis:
@@ -150,7 +162,7 @@ class Supervisor:
         self.latencies: deque[float] = deque(maxlen=s.window)
         self.losses: deque[tuple[float, int]] = deque()
         self.body_error = 0.0
-        self.limited_since: float | None = None
+        self.limits: deque[tuple[float, bool]] = deque()  # (instant, limited) of the recent commands
         self.rules = {name: Hysteresis() for name in RULE_MODES}
         self.trips: Counter[str] = Counter()  # rule -> times it tripped
         self.counts: Counter[str] = Counter()  # missed, late, lost frames, answers judged late
@@ -165,7 +177,8 @@ class Supervisor:
         self.outcomes.extend(old.outcomes)
         self.latencies.extend(old.latencies)
         self.losses.extend(old.losses)
-        self.body_error, self.limited_since = old.body_error, old.limited_since
+        self.body_error = old.body_error
+        self.limits.extend(old.limits)
         for name, rule in old.rules.items():
             self.rules[name].active, self.rules[name].good_since = rule.active, rule.good_since
         self.trips, self.counts = Counter(old.trips), Counter(old.counts)
@@ -195,10 +208,9 @@ class Supervisor:
         self._judge(t)
 
     def limited(self, t: float, limited: bool) -> None:
-        if not limited:
-            self.limited_since = None
-        elif self.limited_since is None:
-            self.limited_since = t
+        self.limits.append((t, limited))
+        while t - self.limits[0][0] > self.s.limited_for:
+            self.limits.popleft()
         self._judge(t)
 
     # --- decisions ----------------------------------------------------------------------
@@ -206,7 +218,7 @@ class Supervisor:
         s = self.s
         bad = {"timing": timing_bad(self.outcomes, s), "latency": latency_bad(self.latencies, s),
                "loss": loss_bad(self.losses, t, s), "envelope": envelope_bad(self.body_error, s),
-               "limited": limited_bad(self.limited_since, t, s)}
+               "limited": limited_bad(self.limits, t, s)}
         good = {"timing": timing_good(self.outcomes, s)}
         for name, rule in self.rules.items():
             if rule.update(t, bad[name], good.get(name, not bad[name]), s.recover_after):
