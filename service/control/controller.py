@@ -6,7 +6,6 @@ two run the same code and a number in a study table is a number of the shipped c
 """
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -32,10 +31,6 @@ RESUME_WITHIN = 0.5  # s
 # Without an actuator report for this long the controller judges its updates by its own answer
 # time against the latch window (an engine ECU that sends no ActuatorFeedback)
 FEEDBACK_SILENT = 0.5  # s
-# The filter's steps are kept this long, so that a report that corrects the force of a recent
-# latch (a miss is known when its latch window closes, a few samples later) can have the
-# filter step again over the samples it took under the wrong force
-REFILTER_SPAN = 0.02  # s
 
 
 @dataclass
@@ -55,8 +50,8 @@ class ControllerState:
     tick: TickResult | None = None
     tick_valid: bool = False
     # the parts' own states, filled in by Controller.state(): the Kalman filter (t, x, P), the
-    # SDC's x_c, the target (t, r, dr, target), the hold predictor (mean, last update, last prediction, its error) and the
-    # supervisor (its evidence goes on under new thresholds)
+    # SDC's x_c, the target (t, r, dr, target), the hold predictor (HoldPredictor.learnt) and
+    # the supervisor (its evidence goes on under new thresholds)
     filter: tuple[float | None, np.ndarray, np.ndarray] | None = None
     sdc_x: np.ndarray | None = None
     reference: tuple[float | None, float, float, float] | None = None
@@ -75,7 +70,6 @@ class Controller:
         self.holds = HoldPredictor(self.settings.timing)
         self.supervisor = Supervisor(self.settings.supervisor)
         self._law = design.law
-        self._steps: deque = deque()  # (t, x_b, the filter's (t, x, P) before it) of the recent steps
         self._s = ControllerState()
         if state is not None:
             self._restore(state)
@@ -121,42 +115,18 @@ class Controller:
             # target on the demand instead depended on whether the first demand frame had
             # been learnt yet (a ramped-down 0 N left repeated soak runs 4x worse).
             self.estimator.reset(t, x_b)
-            self._steps.clear()
             self.sdc.reset()
             self.reference.reset(t, self.plant.K_B * x_b)
             self._s.tick_valid = False
         elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
             self.estimator.resume(t, x_b, self.applied_force(t))
-            self._steps.clear()
             self._s.tick_valid = False
         else:
-            self._filter_step(t, x_b)
+            self.estimator.step(t, x_b, self.applied_force(t))
         self._s.encoder_t, self._s.x_b = t, x_b
         self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
         self.supervisor.sample(t, x_b - self.reference.at(t))
         return True
-
-    def _filter_step(self, t: float, x_b: float) -> None:
-        est = self.estimator
-        self._steps.append((t, x_b, (est.t, est.kf.x.copy(), est.kf.P.copy())))
-        est.step(t, x_b, self.applied_force(t))
-        while self._steps[0][0] < t - REFILTER_SPAN:
-            self._steps.popleft()
-
-    def _refilter(self, since: float) -> None:
-        """The force held from `since` on has been corrected: step the filter again, from its
-        state before the first sample after `since`, over the samples it took under the wrong
-        force (docs/control.md, "Supervisor")."""
-        redo = [step for step in self._steps if step[0] > since]
-        if not redo:
-            return
-        est = self.estimator
-        est.t, x, p = redo[0][2]
-        est.kf.x, est.kf.P = x.copy(), p.copy()
-        for _ in redo:
-            self._steps.pop()
-        for t, x_b, _ in redo:
-            self._filter_step(t, x_b)
 
     def demand(self, t: float, force: float) -> None:
         self._s.demand_t, self._s.demand = t, force
@@ -205,8 +175,8 @@ class Controller:
             self.supervisor.outcome(t_sent, missed=True)
         else:
             late = t_sent > planned
-            if late and self._s.latches.latched(planned, t_sent):
-                self._refilter(planned)
+            if late:
+                self._s.latches.latched(planned, t_sent)
             self.supervisor.outcome(t_sent, missed=False, late=late)
 
     def _missed(self, planned: float, held: float | None = None) -> None:
@@ -217,10 +187,8 @@ class Controller:
             held = latches.before(planned)
             held = self.demand_at(planned) if held is None else held
         latest = bool(latches.t) and latches.t[-1] == planned
-        if latches.missed(planned, held):
-            self._refilter(planned)
-            if latest:
-                self._s.last_u = self._s.latches.u[-1]
+        if latches.missed(planned, held) and latest:
+            self._s.last_u = self._s.latches.u[-1]
 
     def actuator(self, t: float, event: int, u: float, latch: int) -> None:
         """The actuator's report at t of the update of trigger `event`: the force it applies and
@@ -230,8 +198,8 @@ class Controller:
         if planned is not None:
             if latch == 2:
                 self._missed(planned, u)
-            elif self._s.latches.latched(planned, t if latch == 1 else planned, u) and latch == 1:
-                self._refilter(planned)
+            else:
+                self._s.latches.latched(planned, t if latch == 1 else planned, u)
         self.supervisor.outcome(t, missed=latch == 2, late=latch == 1)
 
     def lost(self, t: float, frames: int) -> None:
@@ -268,11 +236,11 @@ class Controller:
         s = min(max((t - t_k) / h, 0.0), 1.0)
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
         weights = compensation.rule_weights(s, v)
-        hold = self.holds.predict(crank_angle, engine_speed)
+        predicted = hold = self.holds.predict(crank_angle, engine_speed)
         degrade = self.supervisor.degrade()
         if self.supervisor.expects_longer_holds():
             hold = supervisor.expected_hold(hold, self.supervisor.miss_share(), self.settings.timing.hold_max)
-        self.holds.observe(t, hold)
+        self.holds.observe(t, predicted)  # the crank's prediction is judged, not the expectation
         feedback = safety.feedback_allowed(mode, self._s.tick_valid)
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's
