@@ -40,9 +40,9 @@ def main() -> None:
     def timed(name):
         fn = originals[name]
 
-        def wrapper(self, *a):
+        def wrapper(self, *a, **kw):
             t0 = time.perf_counter()
-            out = fn(self, *a)
+            out = fn(self, *a, **kw)
             samples[name].append(time.perf_counter() - t0)
             return out
         return wrapper

@@ -13,6 +13,7 @@ interpolated linearly at run time: no Riccati solve on the hot path.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,6 +99,7 @@ class HoldGainTable:
     def __init__(self, p: PlantParams, weights: H2Weights, s: TimingAwareSettings):
         self.holds = np.linspace(s.hold_min, s.hold_max, s.grid)
         self.spreads = SPREAD_LEVELS * (s.hold_max - s.hold_min)
+        self._holds, self._spreads = self.holds.tolist(), self.spreads.tolist()
         self.gains = np.empty((len(self.spreads), s.grid, N_STATES))
         ms, ts = held_intervals(p, weights, self.holds)
         for j, h in enumerate(self.holds):
@@ -108,18 +110,19 @@ class HoldGainTable:
                 self.gains[i, j] = k[0]
 
     def gain(self, hold: float, spread: float = 0.0) -> np.ndarray:
-        i, wi = _bracket(self.spreads, spread)
-        j, wj = _bracket(self.holds, hold)
+        i, wi = _bracket(self._spreads, spread)
+        j, wj = _bracket(self._holds, hold)
         g = self.gains
         return ((1.0 - wi) * ((1.0 - wj) * g[i, j] + wj * g[i, j + 1])
                 + wi * ((1.0 - wj) * g[i + 1, j] + wj * g[i + 1, j + 1]))
 
 
-def _bracket(grid: np.ndarray, value: float) -> tuple[int, float]:
-    """(i, w): value is (1 - w) grid[i] + w grid[i + 1], clamped to the grid's ends."""
-    i = int(np.clip(np.searchsorted(grid, value) - 1, 0, len(grid) - 2))
+def _bracket(grid: list[float], value: float) -> tuple[int, float]:
+    """(i, w): value is (1 - w) grid[i] + w grid[i + 1], clamped to the grid's ends. Plain
+    floats and bisect: this runs on the answer path, where numpy's call overhead is most of it."""
+    i = min(max(bisect_left(grid, value) - 1, 0), len(grid) - 2)
     w = (value - grid[i]) / (grid[i + 1] - grid[i])
-    return i, float(min(max(w, 0.0), 1.0))
+    return i, min(max(w, 0.0), 1.0)
 
 
 _POSITIONS = np.zeros(N_STATES)
