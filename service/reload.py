@@ -1,13 +1,13 @@
 """A reload checked and solved beside the loop, not in it.
 
 Checking a file means solving its design: two Riccati equations for the SDC, and for the
-held-input law a table of gains over holds and over the spread of the hold prediction, about
-0.1 s on a rig PC. Done in the loop, that stalled it for three crank events or so, and each
-trigger that came meanwhile missed its update. So a thread does it at the normal scheduling
-policy, below the loop's SCHED_FIFO, and the loop switches to the new design at the first
-period boundary after it is done. The loop still needs the interpreter's lock to run: while
-the thread lives, the interpreter is asked to hand it over every SWITCH_INTERVAL (by default
-5 ms, the whole latch window).
+held-input law a table of gains over holds and over the spread of the hold prediction, 75 ms
+on the 2-core development VM (bench/control_cost.py). Done in the loop, that would stall it for
+two or three crank events, and each trigger that came meanwhile would miss its update. So a
+thread does it at the normal scheduling policy, below the loop's SCHED_FIFO, and the loop
+switches to the new design at the first period boundary after it is done. The loop still
+needs the interpreter's lock to run: while the thread lives, the interpreter is asked to hand
+it over every SWITCH_INTERVAL (by default 5 ms, the whole latch window).
 """
 from __future__ import annotations
 
