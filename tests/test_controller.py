@@ -190,3 +190,13 @@ def test_a_controller_on_the_carried_state_is_the_same_controller(plant, strateg
                 out.append(ctrl.update(t + 0.002, 45.0, 820.0))
             outs.append(out)
         assert outs[0] == outs[1], k
+
+
+def test_a_design_error_survives_the_trip_back_from_a_study_worker():
+    import pickle
+
+    from ptdamp.service.control.design import DesignError
+
+    back = pickle.loads(pickle.dumps(DesignError("[weights] q_xb", "the SDC does not solve")))
+    assert (back.fields, back.reason, str(back)) == ("[weights] q_xb", "the SDC does not solve",
+                                                      "[weights] q_xb: the SDC does not solve")

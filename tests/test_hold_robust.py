@@ -89,11 +89,27 @@ def test_no_other_gain_costs_less_over_the_holds(plant, intervals):
         assert np.linalg.eigvalsh(s_other - s).min() > -1e-9 * np.abs(s).max()  # costs more from every state
 
 
-def test_a_gain_that_cannot_hold_the_loop_is_refused(plant, intervals):
+def test_a_start_that_cannot_hold_the_loop_gives_way_to_no_feedback(plant, intervals):
+    """The plant is stable, so K = 0 holds the loop over any holds: a start that does not (the
+    exact-hold gain at q_xb 1e10, the tuner's upper bound, over a 16 ms spread) ends at the same
+    gain as a good start."""
     ms, ts = intervals
     w = hold_distribution(HOLDS, 0.040, 0.010)
+    good, _ = robust_gain(ms, ts, w, held_input_gain(plant, H2Weights(), 0.040)[2])
+    bad_start = -3.0 * held_input_gain(plant, H2Weights(), 0.040)[2]
     with pytest.raises(NotStabilisable):
-        robust_gain(ms, ts, w, -3.0 * held_input_gain(plant, H2Weights(), 0.040)[2])
+        evaluate(ms, ts, w, bad_start)
+    np.testing.assert_allclose(robust_gain(ms, ts, w, bad_start)[0], good, rtol=1e-8)
+    stiff = H2Weights(q_xb=1e10, q_vb=10.0)
+    ms_s, ts_s = held_intervals(plant, stiff, HOLDS)
+    robust_gain(ms_s, ts_s, hold_distribution(HOLDS, 0.020, 0.016), held_input_gain(plant, stiff, 0.020)[2])
+
+
+def test_an_unstable_plant_that_no_gain_holds_is_refused(plant, intervals):
+    ms, ts = intervals
+    grown = ts * 1.5  # every interval multiplies the state by more than it can lose
+    with pytest.raises(NotStabilisable):
+        robust_gain(ms, grown, hold_distribution(HOLDS, 0.040, 0.010), np.zeros((1, ts.shape[1])))
 
 
 def test_the_hold_distribution_is_a_normal_one_cut_into_the_grid():

@@ -74,6 +74,9 @@ class DesignError(ValueError):
         super().__init__(f"{fields}: {reason}")
         self.fields, self.reason = fields, reason
 
+    def __reduce__(self):  # a study's worker process hands it back pickled
+        return DesignError, (self.fields, self.reason)
+
 
 @dataclass(frozen=True)
 class ControllerDesign:

@@ -66,16 +66,25 @@ def evaluate(ms: np.ndarray, ts: np.ndarray, w: np.ndarray, k: np.ndarray, check
 
 def robust_gain(ms: np.ndarray, ts: np.ndarray, w: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(K, S) for holds taken with probabilities `w` (intervals from held_intervals), by policy
-    iteration from `start`, a gain that holds the loop (the exact hold's, or a nearer spread's):
-    each step evaluates the gain exactly and takes the one that is best against that cost. From
-    a gain that holds the loop every later one does (Kleinman), so only the first is checked."""
+    iteration from `start` (the exact hold's gain, or a nearer spread's): each step evaluates
+    the gain exactly and takes the one that is best against that cost. From a gain that holds
+    the loop every later one does (Kleinman), so only the first is checked. A start that does
+    not (a very stiff exact-hold gain over a wide spread) gives way to no feedback at all,
+    which holds it wherever the plant is stable: each Phi_i = exp(A h_i) then shrinks the same
+    Lyapunov function."""
     n = ts.shape[1]
     keep = w > 1e-9 * w.max()
     ms, ts, w = ms[keep], ts[keep], w[keep] / w[keep].sum()
     m_mean = np.tensordot(w, ms, 1)
-    k = start
+    try:
+        s = evaluate(ms, ts, w, start)
+        k = start
+    except NotStabilisable:
+        k = np.zeros_like(start)
+        s = evaluate(ms, ts, w, k)
     for step in range(MAX_ITERATIONS):
-        s = evaluate(ms, ts, w, k, check=step == 0)
+        if step:
+            s = evaluate(ms, ts, w, k, check=False)
         g = m_mean + np.tensordot(w, ts.transpose(0, 2, 1) @ s @ ts, 1)
         new = np.linalg.solve(g[n:, n:], g[n:, :n])
         if np.max(np.abs(new - k)) <= TOLERANCE * np.max(np.abs(new)):
