@@ -98,11 +98,6 @@ class Daemon:
         self.notifier.send("RELOADING=1", f"MONOTONIC_USEC={int(time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6)}")
         self._pending = BackgroundCheck(self.cfg.path)
 
-    def _reload_now(self) -> None:
-        """The whole reload at once: started and finished in one call."""
-        self._start_reload()
-        self._finish_reload()
-
     def _finish_reload(self) -> None:
         """Validated first; a bad file keeps everything as it runs."""
         pending, self._pending = self._pending, None

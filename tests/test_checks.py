@@ -74,6 +74,13 @@ def _write(tmp: Path, name: str, text: str) -> Path:
     return path
 
 
+def _reload(daemon: Daemon) -> None:
+    """A SIGHUP's reload, waited for: the loop starts it at one period boundary and finishes it
+    at the first after its check is done."""
+    daemon._start_reload()
+    daemon._finish_reload()
+
+
 def _cli(*args) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "ptdamp.cli", *args], capture_output=True, text=True, timeout=60)
 
@@ -120,7 +127,7 @@ def test_every_bad_case_is_refused_by_a_reload_and_the_running_configuration_sta
     for n, (name, (text, needle)) in enumerate(bad_cases(tmp_path).items(), start=1):
         good.write_text(text)
         caplog.clear()
-        daemon._reload_now()
+        _reload(daemon)
         assert daemon.counts.reloads_refused == n and daemon.cfg is cfg, name
         assert (daemon.controller.design.sdc.k == k).all(), name
         with pytest.raises(ConfigError) as exc:
@@ -129,7 +136,7 @@ def test_every_bad_case_is_refused_by_a_reload_and_the_running_configuration_sta
         assert [r.getMessage() for r in caplog.records] == expected, name
         assert any(needle in line for line in expected), name
     good.write_text("[weights]\nq_xb = 1.0e8\n")
-    daemon._reload_now()
+    _reload(daemon)
     assert daemon.counts.reloads == 1 and not (daemon.controller.design.sdc.k == k).all()
 
 
@@ -138,7 +145,7 @@ def test_a_reload_that_changes_the_bus_is_refused(tmp_path, caplog):
     daemon = Daemon(checks.check(str(path)), FakePort())
     path.write_text('[bus]\nchannel = "239.74.163.9"\n')
     caplog.set_level(logging.ERROR, logger="ptdamp.daemon")
-    daemon._reload_now()
+    _reload(daemon)
     assert daemon.counts.reloads_refused == 1
     assert "[bus] differs from the running configuration; a bus change needs a restart" in caplog.text
 
