@@ -11,7 +11,10 @@ answering triggers on the spot and only queueing encoder samples; the Kalman ste
 trace frames, the slow part, run once the socket is empty (and always before a tick). So a
 trigger never waits behind a filter step or another answer's trace. The answer uses an
 estimate at most a sample or two old; the controller places each sample against its own
-latch history, so the order of ingestion does not change what it computes.
+latch history, so the order of ingestion does not change what it computes. One exception:
+after a stall of the loop (the host froze it, a collection ran) the last sample learnt can be
+older than the encoder timeout while newer ones wait in the queue, and the answer would go
+out in fallback; then the queued samples are learnt first.
 
 Bus timestamps (kernel receive times on SocketCAN and udp_multicast) are wall-clock; the
 deadlines are monotonic. One offset, taken at start-up, maps deadlines onto the bus clock,
@@ -132,6 +135,8 @@ class Daemon:
         elif isinstance(sample, EncoderSample):
             self._samples.append(sample)
         elif isinstance(sample, Trigger):
+            if self._samples and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
+                self._learn_samples()  # after a stall of the loop: newer samples wait behind it
             self.answer(sample)
         elif isinstance(sample, DemandSample):
             self.controller.demand(sample.t, sample.force)
@@ -159,13 +164,16 @@ class Daemon:
 
     def learn(self) -> None:
         """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
+        self._learn_samples()
+        for frame in self._outbox:
+            self.port.send(frame)
+        self._outbox.clear()
+
+    def _learn_samples(self) -> None:
         for sample in sorted(self._samples, key=lambda s: s.t):
             if not self.controller.encoder(sample.t, sample.x_b):
                 self.counts.out_of_order += 1
         self._samples.clear()
-        for frame in self._outbox:
-            self.port.send(frame)
-        self._outbox.clear()
 
     # --- the period -----------------------------------------------------------------------
     def tick(self, t_k: float) -> TickResult:

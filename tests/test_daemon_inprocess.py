@@ -126,3 +126,33 @@ def test_kernel_drops_reach_the_supervisor_where_they_are_frames_it_consumes_and
         daemon.tick(100.01)
         lost[consumed] = daemon.controller.supervisor.counts["lost frames"]
     assert lost == {True: 3, False: 2}
+
+
+def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallback(tmp_path):
+    """The loop froze for 30 ms (the host, a collection): the samples of that time wait in the
+    queue, and the last one learnt is older than the encoder timeout (20 ms). Answered first,
+    as triggers are, the command would go out in fallback."""
+    from ptdamp.drivers.messages import CommandSample
+
+    path = tmp_path / "rig.toml"
+    path.write_text("")
+    port = FakePort()
+    daemon = Daemon(checks.check(str(path)), port)
+    rig = Codec(produce=RIG_TX, consume=())
+    listener = Codec(consume=("TorqueCommand",), produce=())
+    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
+    t = 100.0
+    for k in range(60):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+        if k % 10 == 0:
+            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
+        if k % 30 == 29:
+            daemon.tick(t + k * 1e-3)
+    daemon.learn()
+    for k in range(60, 90):  # the stall: 30 samples queued, none learnt
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+    port.sent.clear()
+    daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
+                                          "Event": 7}, t + 0.0895))
+    answer = next(s for s in map(listener.decode, port.sent) if isinstance(s, CommandSample))
+    assert answer.mode == 1 and answer.event == 7  # active
