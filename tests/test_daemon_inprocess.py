@@ -9,6 +9,22 @@ from ptdamp.service.daemon import Daemon
 from tests.fake_port import FakePort
 
 
+RIG = Codec(produce=RIG_TX, consume=())
+
+
+def frame(name: str, signals: dict, t: float):
+    """A frame the rig sends, stamped t."""
+    return replace(RIG.encode(name, signals), timestamp=t)
+
+
+def in_process(tmp_path, text: str = "") -> tuple[Daemon, FakePort]:
+    """A daemon on a fake port, from a config file with `text`."""
+    path = tmp_path / "rig.toml"
+    path.write_text(text)
+    port = FakePort()
+    return Daemon(checks.check(str(path)), port), port
+
+
 def _status(daemon: Daemon, port: FakePort, t: float) -> StatusOut:
     listener = Codec(consume=("ControllerStatus",), produce=())
     port.sent.clear()
@@ -17,12 +33,7 @@ def _status(daemon: Daemon, port: FakePort, t: float) -> StatusOut:
 
 
 def test_status_carries_the_clamp_and_slew_bits_of_the_commands_since_the_last_status(tmp_path):
-    path = tmp_path / "rig.toml"
-    path.write_text("[limits]\nu_min = -1.0\nu_max = 1.0\n")  # the -3 N demand is always clamped
-    port = FakePort()
-    daemon = Daemon(checks.check(str(path)), port)
-    rig = Codec(produce=RIG_TX, consume=())
-    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
+    daemon, port = in_process(tmp_path, "[limits]\nu_min = -1.0\nu_max = 1.0\n")  # the -3 N demand is always clamped
     t = 100.0
     for k in range(40):  # 40 ms of encoder and demand, then the tick
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
@@ -42,13 +53,8 @@ def test_status_carries_the_clamp_and_slew_bits_of_the_commands_since_the_last_s
 def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_the_actuators_reports(tmp_path):
     from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, SupervisorStatusOut
 
-    path = tmp_path / "rig.toml"
-    path.write_text("")
-    port = FakePort()
-    daemon = Daemon(checks.check(str(path)), port)
-    rig = Codec(produce=RIG_TX, consume=())
+    daemon, port = in_process(tmp_path)
     listener = Codec(consume=("SupervisorStatus",), produce=())
-    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
 
     def sent_status():
         out = [s for s in map(listener.decode, port.sent) if isinstance(s, SupervisorStatusOut)]
@@ -83,14 +89,10 @@ def test_a_reload_is_checked_beside_the_loop_which_answers_with_the_running_desi
 
     from ptdamp.drivers.messages import CommandSample
 
+    daemon, port = in_process(tmp_path)
     path = tmp_path / "rig.toml"
-    path.write_text("")
-    port = FakePort()
-    daemon = Daemon(checks.check(str(path)), port)
     old = daemon.controller.design
-    rig = Codec(produce=RIG_TX, consume=())
     listener = Codec(consume=("TorqueCommand",), produce=())
-    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
     release, real = threading.Event(), checks.check
     monkeypatch.setattr(checks, "check", lambda p: release.wait(10) and real(p))  # a check that takes its time
     path.write_text("[weights]\nq_xb = 2e7\n")
@@ -111,15 +113,11 @@ def test_kernel_drops_reach_the_supervisor_where_they_are_frames_it_consumes_and
     """A dropped encoder frame is also a gap in its alive counter: the larger of the two counts.
     On a port whose drops take in other IDs (udp_multicast, or SocketCAN with its own frames
     echoed for the record) only the gaps count."""
-    path = tmp_path / "rig.toml"
-    path.write_text("")
-    rig = Codec(produce=RIG_TX, consume=())
-    frames = [replace(rig.encode("BodyEncoder", {"Position": -0.02}), timestamp=100.0 + 1e-3 * k) for k in range(8)]
+    frames = [frame("BodyEncoder", {"Position": -0.02}, 100.0 + 1e-3 * k) for k in range(8)]
     lost = {}
     for consumed in (True, False):
-        port = FakePort()
+        daemon, port = in_process(tmp_path)
         port.drops_are_consumed = consumed
-        daemon = Daemon(checks.check(str(path)), port)
         for f in frames[:3] + frames[5:]:  # two frames lost on the way: a gap of 2 in the counter
             daemon.on_frame(f)
         port.drops = 3  # the kernel dropped three (two of them the gap's, one of another ID)
@@ -134,13 +132,8 @@ def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallba
     as triggers are, the command would go out in fallback."""
     from ptdamp.drivers.messages import CommandSample
 
-    path = tmp_path / "rig.toml"
-    path.write_text("")
-    port = FakePort()
-    daemon = Daemon(checks.check(str(path)), port)
-    rig = Codec(produce=RIG_TX, consume=())
+    daemon, port = in_process(tmp_path)
     listener = Codec(consume=("TorqueCommand",), produce=())
-    frame = lambda name, signals, t: replace(rig.encode(name, signals), timestamp=t)
     t = 100.0
     for k in range(60):
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
