@@ -16,6 +16,7 @@ import ptdamp  # noqa: F401,E402  (sets single-threaded BLAS before numpy)
 from _report import percentiles, write  # noqa: E402
 
 from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.service.control import timing_aware  # noqa: E402
 from ptdamp.service.control.controller import Controller  # noqa: E402
 from ptdamp.sim.closed_loop import simulate  # noqa: E402
 from ptdamp.sim.timing import crank_events  # noqa: E402
@@ -58,6 +59,7 @@ def main() -> None:
     per_update["timing_aware"] = samples.pop("update")
     for name, fn in originals.items():
         setattr(Controller, name, fn)
+    timing_aware.gain_table.cache_clear()  # the runs above solved it: time a solve, not the cache
     t = time.perf_counter()
     Controller.from_settings(cfg.plant, replace(cfg.controller, strategy="timing_aware"))
     startup_timing_aware = time.perf_counter() - t

@@ -160,10 +160,14 @@ def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_la
     assert c.supervisor.active() == ("timing",)
     cmd = c.update(t + LATCH_DELAY, event=200)
     r, dr = c.reference.state(t + LATCH_DELAY)
-    expected = c.design.held.law.command(c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY), r, dr,
-                                         cmd.trace.hold, c.holds.spread)
-    assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(expected)
-    assert cmd.trace.hold == pytest.approx(min(0.04 / 0.5, 0.06))  # all missed: counted as half
+    x, force = c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY)
+
+    def held_law(missed):
+        return c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, missed)
+    # every update missed: the gain is planned for the share, the table's last level (50 %)
+    assert c.supervisor.miss_share() == 1.0
+    assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(held_law(1.0)) == pytest.approx(held_law(0.5))
+    assert abs(held_law(0.0) - cmd.u) > 0.1  # the gain for no misses would ask for another force
 
 
 def test_open_loop_stays_open_loop_whatever_is_missed(plant):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from ptdamp.service.config import Config
-from ptdamp.service.control import timing_aware
+from ptdamp.service.control import hold_robust, timing_aware
 from ptdamp.service.control.hold_robust import (NotStabilisable, evaluate, held_intervals, hold_distribution,
-                                                robust_gain)
+                                                mean_square_radius, robust_gain, run_lengths, stiffest_within)
 from ptdamp.service.control.sdc import H2Weights, held_input_gain
 from ptdamp.service.control.timing_aware import HoldGainTable, TimingAwareSettings
 from ptdamp.sim import closed_loop
@@ -126,13 +126,13 @@ def test_the_table_flattens_with_the_spread_and_is_exact_without_it(plant):
     s = TimingAwareSettings()
     table = HoldGainTable(plant, H2Weights(), s)
     for j in (0, 10, 20):
-        np.testing.assert_allclose(table.gains[0, j], held_input_gain(plant, H2Weights(), table.holds[j])[2][0], rtol=1e-12)
+        np.testing.assert_allclose(table.gains[0, 0, j], held_input_gain(plant, H2Weights(), table.holds[j])[2][0], rtol=1e-12)
     # the less the hold is known, the less the gain can make of the prediction
-    ranges = np.ptp(table.gains[:, :, 0], axis=1)
+    ranges = np.ptp(table.gains[0, :, :, 0], axis=1)
     assert np.all(np.diff(ranges) < 0)  # K[X_B] spans 460 over the holds exactly known, 238 at 16 ms
-    np.testing.assert_allclose(table.gain(0.040, 1.0), table.gains[-1, 10])  # beyond the last spread: the last
+    np.testing.assert_allclose(table.gain(0.040, 1.0), table.gains[0, -1, 10])  # beyond the last spread: the last
     mid = table.gain(0.040, 0.5 * (table.spreads[1] + table.spreads[2]))
-    np.testing.assert_allclose(mid, 0.5 * (table.gains[1, 10] + table.gains[2, 10]))
+    np.testing.assert_allclose(mid, 0.5 * (table.gains[0, 1, 10] + table.gains[0, 2, 10]))
 
 
 # The first tuned timing_aware (git show a6ce8ba:configs/rig.timing_aware.tuned.toml): with the
@@ -141,21 +141,162 @@ def test_the_table_flattens_with_the_spread_and_is_exact_without_it(plant):
 # (0.55 since the limit rule backs the gain off, supervisor.py).
 FIRST_TUNED = {"q_xb": 7.74e7, "q_vb": 5.01e4, "trust": 0.978}
 SHIPPED_SPREADS = timing_aware.SPREAD_LEVELS
+SHIPPED_MISSES = timing_aware.MISS_LEVELS
 
 
-def _tuned_run(monkeypatch, spread_levels):
-    monkeypatch.setattr(timing_aware, "SPREAD_LEVELS", spread_levels)
-    closed_loop.solved.cache_clear()  # the study solves a design once per settings: not this time
+def _forget_solved():
+    closed_loop.solved.cache_clear()
+    timing_aware.gain_table.cache_clear()
+
+
+def _tuned_run(monkeypatch, tuned: dict, spec: RunSpec, **levels):
+    """The run `spec` of a timing_aware with the `tuned` knobs, its table solved on `levels`
+    (SPREAD_LEVELS, MISS_LEVELS) in place of the shipped ones."""
+    for name, value in levels.items():
+        monkeypatch.setattr(timing_aware, name, value)
+    _forget_solved()  # the study solves a design once per settings: not this time
     base = Config()
     c = base.controller
-    ctrl = replace(c, weights=replace(c.weights, q_xb=FIRST_TUNED["q_xb"], q_vb=FIRST_TUNED["q_vb"]),
-                   timing=replace(c.timing, trust=FIRST_TUNED["trust"]))
-    return run_one(replace(base, controller=ctrl), RunSpec("timing_aware", 5, 5, 0.030, "nominal"))
+    ctrl = replace(c, weights=replace(c.weights, q_xb=tuned["q_xb"], q_vb=tuned["q_vb"]),
+                   timing=replace(c.timing, trust=tuned["trust"]))
+    return run_one(replace(base, controller=ctrl), spec)
 
 
 def test_planning_for_the_spread_of_the_holds_keeps_a_stiff_gain_from_running_away(monkeypatch):
-    exact = _tuned_run(monkeypatch, np.array([0.0, 1e-9]))  # as good as no spread at all
-    robust = _tuned_run(monkeypatch, SHIPPED_SPREADS)
-    closed_loop.solved.cache_clear()
+    spec = RunSpec("timing_aware", 5, 5, 0.030, "nominal")
+    exact = _tuned_run(monkeypatch, FIRST_TUNED, spec, SPREAD_LEVELS=np.array([0.0, 1e-9]))  # as good as no spread
+    # a grid whose last spread level is odd solves that level (nothing above it to interpolate from)
+    assert np.isfinite(timing_aware.HoldGainTable(Config().plant, H2Weights(), TimingAwareSettings()).gains).all()
+    robust = _tuned_run(monkeypatch, FIRST_TUNED, spec, SPREAD_LEVELS=SHIPPED_SPREADS)
+    _forget_solved()
     assert exact.e2 > 0.3  # diverged (0.55): neither the gentle gain nor feed-forward made up for it
     assert robust.e2 < 0.05 and robust.limited <= 2
+
+
+# --- missed updates -----------------------------------------------------------------------
+TUNED = H2Weights(q_xb=2.30491e8, q_vb=1.32220e5)  # the tuned timing_aware (README, "Automatic tuning")
+
+
+def test_a_missed_update_is_a_longer_hold_for_the_command_that_latches(plant):
+    """The table's model of misses against the miss process itself: at every crank interval the
+    command u = -K x is computed, and it latches with probability 1 - p, else the force before
+    it stays. 400 such runs of 150 intervals, each started at a latch, cost what `evaluate`
+    says over run_lengths' holds of 1, 2, ... intervals."""
+    tau, p_miss, longest = 0.036, 0.3, 30  # 0.3^30: the cut costs nothing
+    ms, ts = held_intervals(plant, H2Weights(), tau * np.arange(1, longest + 1))
+    w = run_lengths(p_miss, longest)
+    k = 0.5 * held_input_gain(plant, H2Weights(), tau)[2]  # any gain that holds the loop
+    x0 = np.zeros(ts.shape[1])
+    x0[0] = 0.01
+    rng = np.random.default_rng(11)
+    costs = []
+    for _ in range(400):
+        x, u, cost = x0.copy(), -k @ x0, 0.0
+        for _ in range(150):
+            z = np.append(x, u)
+            cost += z @ ms[0] @ z
+            x = ts[0] @ z
+            if rng.random() >= p_miss:
+                u = -k @ x
+        costs.append(cost)
+    predicted = x0 @ evaluate(ms, ts, w, k) @ x0
+    assert np.mean(costs) == pytest.approx(predicted, rel=3 * np.std(costs) / np.sqrt(400) / predicted + 1e-3)
+
+
+def test_run_lengths_are_geometric_and_cut():
+    w = run_lengths(0.3, 5)
+    assert w.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(w[1:] / w[:-1], 0.3)
+    np.testing.assert_allclose(run_lengths(0.0, 5), np.eye(5)[0])
+
+
+def test_the_stiffest_gain_within_a_bound_is_on_its_edge(plant):
+    """Property over random bounds: the result keeps its radius within the bound, and one
+    bisection step stiffer would not."""
+    holds = np.linspace(0.025, 0.055, 7)
+    exact = [held_intervals(plant, TUNED, h * np.arange(1, 6)) for h in holds]
+    ts = np.array([t for _, t in exact])
+    w = np.broadcast_to(run_lengths(0.2, 5), (len(holds), 5))
+    stiff = np.array([held_input_gain(plant, TUNED, h)[2] for h in holds])
+    soft = np.zeros_like(stiff)
+    r_stiff, r_soft = mean_square_radius(ts, w, stiff), mean_square_radius(ts, w, soft)
+    assert np.all(r_stiff > 1.0) and np.all(r_soft < 1.0)  # the planned gain diverges at 20 % misses
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        bound = r_soft + rng.uniform(0.0, 1.0, len(holds)) * (np.minimum(r_stiff, 2.0) - r_soft)
+        k = stiffest_within(ts, w, stiff, soft, bound)
+        assert np.all(mean_square_radius(ts, w, k) <= bound)
+        beta = np.linalg.norm((k - stiff)[:, 0], axis=1) / np.linalg.norm(stiff[:, 0], axis=1)
+        stiffer = stiff + (beta - 2.0 ** -6)[:, None, None] * (soft - stiff)
+        assert np.all(mean_square_radius(ts, w, stiffer) > bound)
+    np.testing.assert_array_equal(stiffest_within(ts, w, stiff, soft, r_stiff * (1 + 1e-9)), stiff)  # within already
+
+
+def test_the_radius_test_without_eigenvalues_agrees_with_the_eigenvalues(plant):
+    """hold_robust's solve-and-check-definite test of `radius < bound` against the spectral
+    radius itself, over 300 random gains and bounds on either side."""
+    holds = np.linspace(0.025, 0.055, 5)
+    ts = np.array([held_intervals(plant, TUNED, h * np.arange(1, 6))[1] for h in holds])
+    w = np.broadcast_to(run_lengths(0.3, 5), (len(holds), 5))
+    rng = np.random.default_rng(8)
+    base = np.array([held_input_gain(plant, TUNED, h)[2] for h in holds])
+    for _ in range(60):
+        k = base * rng.uniform(-0.5, 1.5, base.shape)
+        radius = mean_square_radius(ts, w, k)
+        bound = radius * rng.choice([0.9, 0.99, 1.01, 1.1], len(holds))
+        got = hold_robust._shrinks_faster_than(hold_robust._step(ts, w, hold_robust._with_gain(k)), bound)
+        np.testing.assert_array_equal(got, radius < bound)
+
+
+@pytest.fixture(scope="module", params=[H2Weights(), TUNED], ids=["hand-tuned", "tuned"])
+def miss_table(request, plant):
+    return request.param, HoldGainTable(plant, request.param, TimingAwareSettings())
+
+
+def test_the_gain_for_misses_keeps_the_loop_shrinking_as_fast_as_open_loop(plant, miss_table):
+    """Every miss level's gains (for holds known exactly) keep the mean square of the state
+    shrinking at least as fast as no feedback, over the holds those misses give; where the
+    gain planned without misses already does, it is kept."""
+    weights, table = miss_table
+    kept = set()
+    for m, missed in enumerate(table.misses[1:], start=1):
+        w = run_lengths(missed, timing_aware.LONGEST_RUN)
+        for j in (0, 8, 20):
+            ts = held_intervals(plant, weights, table.holds[j] * np.arange(1, timing_aware.LONGEST_RUN + 1))[1]
+            planned, k = table.gains[0, 0, j][None, :], table.gains[m, 0, j][None, :]
+            bound = mean_square_radius(ts, w, np.zeros_like(k))
+            assert mean_square_radius(ts, w, k) <= bound + 1e-12
+            if mean_square_radius(ts, w, planned) <= bound:
+                np.testing.assert_array_equal(k, planned)
+                kept.add((missed, j))
+    # at 36 ms: the hand-tuned gain is kept at 10 % misses (radius 0.76 against open loop's
+    # 0.86), and not at 30 % (1.72); the tuned gain at none (2.13 at 10 %)
+    at_36_ms = {float(missed) for missed, j in kept if j == 8}
+    assert at_36_ms == ({0.1} if weights == H2Weights() else set())
+
+
+def test_the_gain_softens_with_the_share_of_misses(miss_table):
+    _, table = miss_table
+    k_xb = table.gains[:, ::2, :, 0]  # K[X_B] over misses, the solved (even) spreads, holds
+    assert np.all(np.diff(k_xb, axis=0) <= 1e-9 * k_xb.max())
+    np.testing.assert_allclose(table.gain(0.040, 0.0, 0.9), table.gains[-1, 0, 10])  # beyond the last share
+    mid = table.gain(0.040, 0.0, 0.5 * (table.misses[2] + table.misses[3]))
+    np.testing.assert_allclose(mid, 0.5 * (table.gains[2, 0, 10] + table.gains[3, 0, 10]))
+
+
+# The second tuned timing_aware (git show db023f5:configs/rig.timing_aware.tuned.toml): with the
+# gain planned for the spread alone, it ran away in 24 of 210 runs under `miss30` and bursts.
+SECOND_TUNED = {"q_xb": 2.30491e8, "q_vb": 1.32220e5, "trust": 0.966667}
+
+
+def test_planning_for_the_missed_updates_keeps_a_stiff_gain_from_running_away(monkeypatch):
+    """Case 3 seed 1 under 30 % misses: without the miss rows (a share of 1e-9 at most) the
+    stiff gain diverges, 0.86 m, with 18 commands limited; with them it stays below open loop
+    (0.066 against 0.117), with none."""
+    spec = RunSpec("timing_aware", 3, 1, 0.030, "nominal", fault="miss30")
+    unplanned = _tuned_run(monkeypatch, SECOND_TUNED, spec, MISS_LEVELS=np.array([0.0, 1e-9]))
+    planned = _tuned_run(monkeypatch, SECOND_TUNED, spec, MISS_LEVELS=SHIPPED_MISSES)
+    _forget_solved()
+    open_loop = run_one(Config(), replace(spec, method="open_loop"))
+    assert unplanned.e2 > 0.5 and unplanned.limited >= 0.1 * unplanned.updates
+    assert planned.e2 < 0.7 * open_loop.e2 and planned.limited == 0

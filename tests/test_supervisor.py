@@ -53,8 +53,21 @@ class TestSupervisor:
         s = self.sup()
         self.updates(s, self.WINDOW, missed_every=5)  # 4 of 20 = 0.2
         assert s.active() == ("timing",) and s.degrade() is Degrade.EXPECTED_HOLD
-        assert s.expects_longer_holds() and s.miss_share() == pytest.approx(0.2)
+        assert s.miss_share() == pytest.approx(0.2)
         assert s.trips["timing"] == 1 and s.counts["missed"] == 4
+
+    def test_between_bursts_the_law_plans_for_the_long_run_rate(self):
+        """5 misses, then 30 updates latched: the window (20) has forgotten the burst, the rate
+        (1 - 0.98^5) 0.98^30 has not; fault-free, both stay 0."""
+        s = self.sup()
+        t = self.updates(s, 5, missed_every=1)
+        self.updates(s, 30, t0=t)
+        rate = (1.0 - (1.0 - supervisor.MISS_RATE_GAIN) ** 5) * (1.0 - supervisor.MISS_RATE_GAIN) ** 30
+        assert sum(s.outcomes) == 0 and s.miss_share() == pytest.approx(rate) and rate > 0.05
+        assert s.copy().miss_share() == s.miss_share()  # a reload goes on from it
+        clean = self.sup()
+        self.updates(clean, 100)
+        assert clean.miss_share() == 0.0
 
     def test_just_under_a_fifth_does_not(self):
         s = self.sup()
@@ -179,11 +192,6 @@ class TestSupervisor:
         self.updates(s, self.WINDOW, missed_every=2)
         s.sample(1.0, 1.0)
         assert set(s.active()) == {"timing", "envelope"} and s.degrade() is Degrade.FEED_FORWARD
-
-    def test_the_expected_hold_is_the_hold_over_the_share_not_missed_at_most_twice_it(self):
-        assert supervisor.expected_hold(0.04, 0.2, 0.06) == pytest.approx(0.05)
-        assert supervisor.expected_hold(0.025, 0.9, 0.06) == pytest.approx(0.05)  # counted as half at most
-        assert supervisor.expected_hold(0.05, 0.3, 0.06) == 0.06  # the gain table's end
 
     def test_gentle_keeps_gentle_gain_of_the_feedback(self):
         assert supervisor.blend(Degrade.GENTLE, 10.0, 2.0, self.SETTINGS) == pytest.approx(2.0 + self.GENTLE_GAIN * 8)

@@ -66,9 +66,9 @@ def test_gain_table_matches_direct_solves_and_the_sdc(plant):
               np.linalg.norm(held_input_gain(plant, w, h)[2][0]) for h in mids)
     assert err < 1e-3  # 21 points over 20-60 ms: interpolation costs < 0.1 % of the gain
     # longer holds call for gentler feedback (each command acts for longer)
-    assert np.all(np.diff(np.abs(table.gains[0, :, 0])) < 0)
-    np.testing.assert_array_equal(table.gain(0.001), table.gains[0, 0])
-    np.testing.assert_array_equal(table.gain(1.0), table.gains[0, -1])
+    assert np.all(np.diff(np.abs(table.gains[0, 0, :, 0])) < 0)
+    np.testing.assert_array_equal(table.gain(0.001), table.gains[0, 0, 0])
+    np.testing.assert_array_equal(table.gain(1.0), table.gains[0, 0, -1])
 
 
 @pytest.mark.parametrize("force", [-3.0, 0.5, 3.0])

@@ -236,11 +236,9 @@ class Controller:
         s = min(max((t - t_k) / h, 0.0), 1.0)
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
         weights = compensation.rule_weights(s, v)
-        predicted = hold = self.holds.predict(crank_angle, engine_speed)
+        hold = self.holds.predict(crank_angle, engine_speed)
         degrade = self.supervisor.degrade()
-        if self.supervisor.expects_longer_holds():
-            hold = supervisor.expected_hold(hold, self.supervisor.miss_share(), self.settings.timing.hold_max)
-        self.holds.observe(t, predicted)  # the crank's prediction is judged, not the expectation
+        self.holds.observe(t, hold)
         feedback = safety.feedback_allowed(mode, self._s.tick_valid)
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's

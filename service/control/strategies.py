@@ -44,15 +44,17 @@ class Blend:
 
 
 class HeldStateFeedback:
-    """u = F - K(hold, spread) (x(t) - x_ref(t)), with the state predicted to the latch instant
-    and the gain planned for how far off the hold predictions have been."""
+    """u = F - K(hold, spread, missed) (x(t) - x_ref(t)), with the state predicted to the latch
+    instant and the gain planned for how far off the hold predictions have been and for the
+    share of the recent updates that were missed."""
 
     def __init__(self, plant: PlantParams, settings: "ControllerSettings"):
         self.law = TimingAwareLaw(plant, settings.weights, settings.timing)
 
     def command(self, ctrl, t, tick, s, v, hold) -> float:
         r, dr = ctrl.reference.state(t)
-        return self.law.command(ctrl.predicted_state(t), ctrl.demand_at(t), r, dr, hold, ctrl.holds.spread)
+        return self.law.command(ctrl.predicted_state(t), ctrl.demand_at(t), r, dr, hold, ctrl.holds.spread,
+                                ctrl.supervisor.miss_share())
 
 
 @dataclass(frozen=True)

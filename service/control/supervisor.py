@@ -22,9 +22,10 @@ own late answers) do not falsify the switched Kalman filter: the applied forces 
 are corrected (latches.py). They do falsify the SDC's own observer, which assumes that each of
 its commands was applied; after a burst of misses at a tip-in it has wound up, and the next
 latched command overshoots. So the timing rule's mode is the held-input state feedback on the
-filter's estimate (timing_aware's law, the same H2 derivation), with the gain for the hold a
-command can expect when a share p of the updates is missed, T / (1 - p). A gentler gain was
-tried for this rule during development and did worse (docs/control.md, "Supervisor").
+filter's estimate (timing_aware's law, the same H2 derivation), whose gain plans for the holds a
+command can expect when the recent share of the updates is missed (timing_aware.HoldGainTable).
+A gentler gain was tried for this rule during development and did worse (docs/control.md,
+"Supervisor").
 Gentle, for the rules whose evidence says the picture itself may be wrong (the service's own
 lateness, lost frames) or that the gain is too much for the actuator (commands limited),
 blends the law's command towards the feed-forward, u = F + gentle_gain (u_law - F): less
@@ -45,7 +46,7 @@ class Degrade(IntEnum):
 
     NONE = 0
     # the held-input state feedback on the filter's estimate (timing_aware's law, whatever the
-    # strategy), with the gain for the hold a command can expect, T / (1 - missed share)
+    # strategy), its gain planned for the recent share of missed updates
     EXPECTED_HOLD = 1
     GENTLE = 2  # u = F + gentle_gain (u_law - F)
     FEED_FORWARD = 3  # u = F: what open loop does
@@ -110,6 +111,11 @@ def limited_bad(limits: deque, t: float, s: SupervisorSettings) -> bool:
     return n >= LIMITED_AT_LEAST and 2 * n >= len(recent)
 
 
+# How fast the long-run miss rate follows the outcomes, per update: a memory of about 50
+# updates (2 s at the rig's intervals), longer than the window and than the usual gap between
+# two bursts of misses (sim/actuator.py: a burst starts at 5 % of the updates)
+MISS_RATE_GAIN = 0.02
+
 RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
               "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE}
 
@@ -137,12 +143,6 @@ class Hysteresis:
         return False
 
 
-def expected_hold(hold: float, missed_share: float, hold_max: float) -> float:
-    """The hold a command can expect when a share of the updates is missed (counted at most as
-    half: a longer expectation is an outage, not a hold)."""
-    return min(hold / (1.0 - min(missed_share, 0.5)), hold_max)
-
-
 def blend(degrade: Degrade, u_law: float, u_ff: float, s: SupervisorSettings) -> float:
     """The command the degraded mode allows, from the law's and the feed-forward's."""
     if degrade is Degrade.FEED_FORWARD:
@@ -159,6 +159,7 @@ class Supervisor:
     def __init__(self, s: SupervisorSettings):
         self.s = s
         self.outcomes: deque[int] = deque(maxlen=s.window)  # 1: missed, per update
+        self.miss_rate = 0.0  # the long-run share of missed updates (MISS_RATE_GAIN)
         self.latencies: deque[float] = deque(maxlen=s.window)
         self.losses: deque[tuple[float, int]] = deque()
         self.body_error = 0.0
@@ -175,6 +176,7 @@ class Supervisor:
     def carry(self, old: "Supervisor") -> None:
         """Go on from `old`'s evidence, rule states and counts, under this one's thresholds."""
         self.outcomes.extend(old.outcomes)
+        self.miss_rate = old.miss_rate
         self.latencies.extend(old.latencies)
         self.losses.extend(old.losses)
         self.body_error = old.body_error
@@ -189,6 +191,7 @@ class Supervisor:
         self.counts["missed"] += missed
         self.counts["late"] += late and not missed
         self.outcomes.append(int(missed))
+        self.miss_rate += MISS_RATE_GAIN * (int(missed) - self.miss_rate)
         self._judge(t)
 
     def answered(self, t: float, latency: float) -> None:
@@ -225,11 +228,13 @@ class Supervisor:
                 self.trips[name] += 1
 
     def miss_share(self) -> float:
-        """The share of the recent updates that were missed (0 before any is known)."""
-        return sum(self.outcomes) / len(self.outcomes) if self.outcomes else 0.0
-
-    def expects_longer_holds(self) -> bool:
-        return self.s.enabled and self.rules["timing"].active
+        """The share of missed updates the held-input law plans its gain for, supervised or
+        not: that of the last `window` updates, or the long-run rate where it is more. Misses
+        come in bursts, and between two the window empties while the next is as likely as
+        ever; planning for the window alone, the stiff tuned timing_aware met each burst with
+        its full gain (cases 3 and 7: 0.100 under bursts against 0.070 with the rate)."""
+        recent = sum(self.outcomes) / len(self.outcomes) if self.outcomes else 0.0
+        return max(recent, self.miss_rate)
 
     def active(self) -> tuple[str, ...]:
         return tuple(name for name, rule in self.rules.items() if rule.active)
