@@ -50,6 +50,14 @@ def socket_drops(sock: socket.socket) -> int | None:
     return struct.unpack_from("=I", raw, 4 * SK_MEMINFO_DROPS)[0]
 
 
+def _descriptor(bus) -> int:
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return -1
+    return fd if isinstance(fd, int) else -1
+
+
 def _receive_socket(bus) -> tuple[socket.socket | None, bool]:
     """The socket a python-can bus receives on, and whether it is a duplicate of its descriptor
     that the caller owns (and must close with the bus). SocketCAN names its socket (`bus.socket`,
@@ -58,11 +66,8 @@ def _receive_socket(bus) -> tuple[socket.socket | None, bool]:
     sock = getattr(bus, "socket", None)
     if isinstance(sock, socket.socket):
         return sock, False
-    try:
-        fd = bus.fileno()
-    except (NotImplementedError, AttributeError, OSError):
-        return None, False
-    if not isinstance(fd, int) or fd < 0:
+    fd = _descriptor(bus)
+    if fd < 0:
         return None, False
     try:
         return socket.socket(fileno=os.dup(fd)), True
@@ -108,6 +113,7 @@ class BusPort:
             filters = [*filters, *({"can_id": i, "can_mask": 0x7FF, "extended": False} for i in tx_ids)]
         self.filters = filters
         self.clock = clock
+        self.recv_began = 0.0  # on `clock`: when the last recv() call began
         self.stats = PortStats()
         self.recorder = Recorder(record) if record else None
         self._bus: can.BusABC | None = None
@@ -218,7 +224,10 @@ class BusPort:
         if not self._ensure():
             time.sleep(max(0.0, min(timeout, self._next_try - self.clock())))
             return None
-        end = self.clock() + max(0.0, timeout)
+        # when this call turned to the bus: a frame stamped before it waited behind the caller's
+        # other work, one stamped after it was the kernel's to deliver (the daemon's answer split)
+        self.recv_began = self.clock()
+        end = self.recv_began + max(0.0, timeout)
         while True:
             try:
                 msg = self._bus.recv(timeout=max(0.0, end - self.clock()))

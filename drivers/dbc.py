@@ -5,6 +5,7 @@ messages and signals by name, is the codec's (codec.py, CONTRACT).
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from pathlib import Path
 
 import cantools
@@ -17,7 +18,22 @@ class DbcError(ValueError):
 
 
 def load_dbc(dbc: str | Path | None = None):
+    """The parsed DBC, shared (read-only) by every codec made from the same file as it is now:
+    parsing takes about 6 ms, and the tests make thousands of codecs. The key is
+    the file's content, not its time stamp (two writes within one clock tick share one), so a
+    file that changed (a reload after an edit) is parsed again."""
     path = str(dbc or default_dbc())
+    try:
+        content = Path(path).read_bytes()
+    except FileNotFoundError:
+        raise DbcError("no such file") from None
+    except OSError as exc:  # a folder, no permission
+        raise DbcError(f"does not load: {exc.strerror}") from None
+    return _parsed(path, content)
+
+
+@lru_cache(maxsize=8)
+def _parsed(path: str, content: bytes):
     try:
         return cantools.database.load_file(path)
     except FileNotFoundError:

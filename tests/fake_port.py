@@ -12,6 +12,7 @@ class FakePort:
         self.queued: list[Frame] = []
         self.up = True
         self.last_send_at = 0.0
+        self.recv_began = 0.0
         self.stats = PortStats()
         self.drops = 0  # what the kernel is to have dropped by the next poll
         self.drops_are_consumed = False

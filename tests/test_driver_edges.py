@@ -1,6 +1,7 @@
 """The drivers' edge cases as plain calls in this process: what check-config and the echo do
 through a subprocess elsewhere (tests/test_checks.py, bench/echo_floor.py), here where a
 failing branch names itself."""
+import copy
 import os
 import signal
 import sys
@@ -28,8 +29,20 @@ def test_a_dbc_that_is_missing_or_not_a_dbc_is_refused_by_name():
 def test_a_signal_without_a_range_cannot_be_judged_and_is_let_through():
     sig = dbc.load_dbc().get_message_by_name("TorqueCommand").get_signal_by_name("Torque")
     assert dbc.unrepresentable(sig) is None  # the shipped one fits
+    sig = copy.deepcopy(sig)  # the parsed DBC is shared by every codec (dbc.load_dbc)
     sig.minimum = None
     assert dbc.unrepresentable(sig) is None
+
+
+def test_a_dbc_edited_on_disk_is_parsed_again(tmp_path):
+    """The parsed DBC is cached per file as it is: a reload after an edit must see the edit."""
+    path = tmp_path / "rig.dbc"
+    text = configs.path("rig.dbc").read_text()
+    path.write_text(text)
+    assert dbc.load_dbc(path) is dbc.load_dbc(path)  # parsed once
+    before = dbc.cycle_times(path)["BodyEncoder"]
+    path.write_text(text.replace('BA_ "GenMsgCycleTime" BO_ 272 1;', 'BA_ "GenMsgCycleTime" BO_ 272 2;'))
+    assert (before, dbc.cycle_times(path)["BodyEncoder"]) == (0.001, 0.002)
 
 
 # --- where a record may go -------------------------------------------------------------------------
