@@ -14,8 +14,9 @@ from .config import ConfigError, load
 
 def cmd_check_config(args) -> int:
     """Everything `run` checks before it opens the bus (checks.py); exit 1 with a line per problem."""
-    from . import checks
+    from . import checks, realtime
 
+    realtime.leave_inherited()  # the check solves the design too (realtime.leave_inherited)
     checked = checks.check(args.file)
     for warning in checked.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -32,11 +33,15 @@ def cmd_run(args) -> int:
 
     from ptdamp.drivers.bus import BusPort
 
-    from . import checks
+    from . import checks, realtime
     from .daemon import Daemon
 
     logging.basicConfig(stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s", level=logging.INFO)
     log = logging.getLogger("ptdamp.daemon")
+    inherited = realtime.leave_inherited()
+    if inherited:
+        log.info("real-time: started under %s: start-up runs at SCHED_OTHER until the loop's own priority",
+                 inherited.name())
     try:
         checked = checks.check(args.config)
     except ConfigError as exc:
@@ -47,7 +52,7 @@ def cmd_run(args) -> int:
         log.warning("%s", warning)
     b, codec = checked.cfg.bus, checked.codec
     port = BusPort(b.interface, b.channel, codec.filters(), b.port, b.record, tx_ids=codec.tx_ids())
-    return Daemon(checked, port).run()
+    return Daemon(checked, port, inherited=inherited).run()
 
 
 def cmd_design(args) -> int:

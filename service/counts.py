@@ -1,6 +1,6 @@
 """What the daemon counts as it runs: its events (Counts: triggers, commands, ticks, overruns,
-reloads, internal errors) and its answer latencies (LatencyRing), for the STATUS line and the
-journal.
+reloads, internal errors), its answer latencies (LatencyRing) and where the late ones lost their
+time (AnswerSplit), for the STATUS line and the journal.
 """
 from __future__ import annotations
 
@@ -28,6 +28,50 @@ class LatencyRing:
         v = sorted(self._a[:n])
         pick = lambda q: v[min(n - 1, int(q * n))] * 1e6
         return f"p50 {pick(0.5):.0f} us, p99 {pick(0.99):.0f} us, p99.9 {pick(0.999):.0f} us over {n} triggers"
+
+
+class AnswerSplit:
+    """Where each answer's time went, so a late one names its cause: a rig engineer gives the
+    service more priority for one, lightens its loop for another.
+
+    - "loop busy": the trigger waited in the socket while the loop was on other work (a tick,
+      the filter's steps, frames queued before it);
+    - "delivery": from its arrival (or from when the loop turned to the bus, if later) until
+      the loop held it decoded: the kernel's wake-up of a waiting service and the bus library;
+    - "answering": the controller's update and the send (after a stall of the loop, the
+      queued samples' filter steps first: Daemon.on_frame).
+
+    An answer later than `late_after` (the latch delay) counts against its largest part; one
+    later than `missed_after` (the latch window) is a miss and is also returned, for the journal."""
+
+    PARTS = ("loop busy", "delivery", "answering")
+
+    def __init__(self, late_after: float, missed_after: float):
+        self.late_after, self.missed_after = late_after, missed_after
+        self.late = dict.fromkeys(self.PARTS, 0)
+        self.missed = dict.fromkeys(self.PARTS, 0)
+
+    def add(self, arrived: float, turned: float, held: float, sent: float) -> dict[str, float] | None:
+        """All four on one clock: the trigger's receive stamp, when the receive call that
+        returned it began, when the loop held it decoded, when its command went out."""
+        total = sent - arrived
+        if total <= self.late_after:
+            return None
+        parts = {"loop busy": max(0.0, turned - arrived), "delivery": held - max(arrived, turned),
+                 "answering": sent - held}
+        cause = max(parts, key=parts.get)
+        self.late[cause] += 1
+        if total <= self.missed_after:
+            return None
+        self.missed[cause] += 1
+        return parts
+
+    def summary(self) -> str:
+        def line(counts: dict[str, int]) -> str:
+            n = sum(counts.values())
+            return f"{n}" + (f" ({', '.join(f'{k} {v}' for k, v in counts.items() if v)})" if n else "")
+        return (f"after the latch delay {line(self.late)}, of them past the latch window "
+                f"{line(self.missed)}")
 
 
 @dataclass

@@ -38,7 +38,7 @@ from .config import Config, ConfigError
 from .control.controller import Controller
 from .control.design import Command, TickResult, Trace
 from .control.safety import Fault, Mode
-from .counts import Counts, LatencyRing
+from .counts import AnswerSplit, Counts, LatencyRing
 from .notify import Notifier
 from .reload import BackgroundCheck
 
@@ -54,8 +54,9 @@ class Daemon:
     cannot change the bus or its DBC."""
 
     def __init__(self, checked: Checked, port: BusPort, notifier: Notifier | None = None,
-                 mono=time.monotonic, wall=time.time):
+                 mono=time.monotonic, wall=time.time, inherited: realtime.Inherited | None = None):
         self.mono, self.wall = mono, wall
+        self.inherited = inherited  # the policy it was started under (realtime.leave_inherited)
         self.codec, self.port = checked.codec, port
         self.notifier = notifier or Notifier()
         self.counts = Counts()
@@ -67,6 +68,8 @@ class Daemon:
         self._status_seen = (0, 0)  # send errors and overruns at the last ControllerStatus
         self._limited = Fault.NONE  # clamp and slew-limit bits of the commands since the last status
         self.latency = LatencyRing()
+        self.offset = self.wall() - self.mono()  # maps the monotonic clock onto the bus clock
+        self.split = AnswerSplit(0.0, 0.0)  # its limits come with the configuration, its counts stay
         self._supervised: set[str] = set()  # the supervisor rules active at the last tick
         self._supervisor_sent: float | None = None  # t_k of the last SupervisorStatus
         self._pending: BackgroundCheck | None = None  # a reload being checked beside the loop
@@ -77,6 +80,7 @@ class Daemon:
 
     # --- configuration ------------------------------------------------------------------
     def _configured(self, cfg: Config) -> None:
+        self.split.late_after, self.split.missed_after = cfg.actuator.latch_delay, cfg.actuator.latch_window
         logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
         self.cfg = cfg
 
@@ -135,24 +139,35 @@ class Daemon:
         elif isinstance(sample, EncoderSample):
             self._samples.append(sample)
         elif isinstance(sample, Trigger):
+            held = self.wall()
             if self._samples and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
                 self._learn_samples()  # after a stall of the loop: newer samples wait behind it
-            self.answer(sample)
+            self.answer(sample, held)
         elif isinstance(sample, DemandSample):
             self.controller.demand(sample.t, sample.force)
         elif isinstance(sample, ActuatorReport):
             self.controller.actuator(sample.t, sample.event, sample.torque, sample.latch)
 
-    def answer(self, trig: Trigger) -> Command:
-        """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches."""
+    def answer(self, trig: Trigger, held: float | None = None) -> Command:
+        """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches.
+        `held`: when the loop had it decoded (bus clock), for the answer's split."""
+        held = self.wall() if held is None else held
         self.counts.triggers += 1
         self._last_event = trig.event
         cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
-            self.latency.add(self.port.last_send_at - trig.t)  # the stamps a log of the run holds
-            self.controller.answered(trig.event, trig.t, self.port.last_send_at)
+            sent = self.port.last_send_at
+            self.latency.add(sent - trig.t)  # the stamps a log of the run holds
+            self.controller.answered(trig.event, trig.t, sent)
+            missed = self.split.add(trig.t, self.port.recv_began + self.offset, held, sent)
+            if missed:
+                n = sum(self.split.missed.values())
+                if n <= 10 or n % 100 == 0:
+                    log.warning("answer to event %d past the latch window (%.1f ms after its trigger): %s",
+                                trig.event, 1e3 * (sent - trig.t),
+                                ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in missed.items()))
         self._last_hold = cmd.trace.hold
         self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
         return cmd
@@ -259,7 +274,7 @@ class Daemon:
     # --- the loop -------------------------------------------------------------------------
     def run(self) -> int:
         svc = self.cfg.service
-        for line in realtime.apply(svc.realtime_priority, svc.cpu, svc.lock_memory):
+        for line in realtime.apply(svc.realtime_priority, svc.cpu, svc.lock_memory, self.inherited):
             log.info("real-time: %s", line)
         signal.signal(signal.SIGHUP, self.request_reload)
         signal.signal(signal.SIGTERM, self.request_stop)
@@ -269,7 +284,7 @@ class Daemon:
         if svc.freeze_gc:
             log.info("real-time: %s", realtime.freeze_gc())
         watchdog = self.notifier.watchdog_interval()
-        offset = self.wall() - self.mono()
+        offset = self.offset = self.wall() - self.mono()
         next_deadline = self.mono() + self.cfg.controller.period
         last_watchdog = last_status = self.mono()
         last_mode = None
@@ -326,8 +341,8 @@ class Daemon:
         cmd = self.controller.off(self.wall())
         sent = self.port.send(self.codec.pack(TorqueOut(cmd.u, int(Mode.OFF), self._last_event)))
         log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
-        log.info("answer latency: %s; frames received %d, sent %d", self.latency.summary(),
-                 self.port.stats.received, self.port.stats.sent)
+        log.info("answer latency: %s; late answers: %s; frames received %d, sent %d", self.latency.summary(),
+                 self.split.summary(), self.port.stats.received, self.port.stats.sent)
         if self.notifier.dropped:
             log.warning("%d sd_notify messages dropped (the manager read too slowly)", self.notifier.dropped)
         self.port.close()

@@ -6,13 +6,26 @@ import ctypes.util
 import gc
 import os
 from contextlib import contextmanager
+from dataclasses import dataclass
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 LAST_CPU = -2  # [service] cpu: the last CPU this process may run on
 
 
-def apply(priority: int, cpu: int, lock_memory: bool) -> list[str]:
-    """Ask for SCHED_FIFO, CPU pinning and locked memory; one line per habit saying how it went."""
+@dataclass(frozen=True)
+class Inherited:
+    """The real-time policy the process was started under, left for the start-up (leave_inherited)."""
+    policy: int
+    priority: int
+
+    def name(self) -> str:
+        return f"{'SCHED_FIFO' if self.policy == os.SCHED_FIFO else 'SCHED_RR'} priority {self.priority}"
+
+
+def apply(priority: int, cpu: int, lock_memory: bool, inherited: Inherited | None = None) -> list[str]:
+    """Ask for SCHED_FIFO, CPU pinning and locked memory; one line per habit saying how it went.
+    With no priority asked for (0), a policy the process was started under is taken back: an
+    operator's `chrt` stands where the config is silent."""
     out = []
     if priority > 0:
         try:
@@ -20,6 +33,12 @@ def apply(priority: int, cpu: int, lock_memory: bool) -> list[str]:
             out.append(f"SCHED_FIFO priority {priority}: ok")
         except (OSError, AttributeError) as exc:
             out.append(f"SCHED_FIFO priority {priority}: not granted ({exc})")
+    elif inherited is not None:
+        try:
+            os.sched_setscheduler(0, inherited.policy, os.sched_param(inherited.priority))
+            out.append(f"SCHED_FIFO: not asked; {inherited.name()}, as started: ok")
+        except OSError as exc:
+            out.append(f"SCHED_FIFO: not asked; {inherited.name()}, as started: not granted ({exc})")
     else:
         out.append("SCHED_FIFO: not asked")
     if cpu == LAST_CPU:
@@ -41,6 +60,23 @@ def apply(priority: int, cpu: int, lock_memory: bool) -> list[str]:
     else:
         out.append("mlockall: not asked")
     return out
+
+
+def leave_inherited() -> Inherited | None:
+    """A service started under a real-time policy (a harness run under `chrt -f 50`, as
+    tests/vcan/run.sh runs its guest) would solve its design at that priority: on one CPU, a
+    solve of a few seconds then starves the rig beside it, which runs at the same priority. So
+    start-up runs at SCHED_OTHER, and the loop takes its own priority, or this one back where
+    the config asks for none (`apply`). Returns the policy it left, if any."""
+    try:
+        policy = os.sched_getscheduler(0)
+        if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+            return None
+        left = Inherited(policy, os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        return None
+    return left
 
 
 def freeze_gc() -> str:

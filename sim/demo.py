@@ -62,7 +62,7 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
     service_cfg = replace(cfg.service, cpu=plan[0]) if plan else cfg.service
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg, service=service_cfg)
     answering = echo(cfg) if peer == "echo" else service_running(workdir, cfg, strategy)
-    with answering:
+    with answering as answerer:
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
@@ -73,7 +73,18 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
         report = rig.report(watch)
         report.priority = priority
         bus.close()
+    if isinstance(answerer, ServiceProcess):  # stopped: its journal has the account of its answers
+        report.service_late, report.service_misses = service_account(answerer.log_path.read_text())
     return report
+
+
+def service_account(journal: str) -> tuple[str, list[str]]:
+    """The service's count of its late answers, and its answers past the latch window, from its
+    journal (service/daemon.py)."""
+    late = next((line.split("late answers: ")[1].split("; frames received")[0]
+                 for line in journal.splitlines() if "late answers: " in line), "")
+    return late, [line[line.index("answer to event"):] for line in journal.splitlines()
+                  if "past the latch window (" in line]
 
 
 @contextmanager

@@ -44,6 +44,11 @@ class RigReport:
     faults: str = "none"
     injected_missed: int = 0
     injected_late: int = 0
+    # the service's own account of its late answers, from its journal at stop: their count by
+    # the part of the way that took longest, and each answer it sent past the latch window with
+    # its parts (service/counts.py AnswerSplit); empty where no service answered (the echo)
+    service_late: str = ""
+    service_misses: list = field(default_factory=list)
 
     def line(self) -> str:
         lat = self.lateness_us
@@ -56,6 +61,8 @@ class RigReport:
                    if self.missed else "") + injected + "; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "
                 f"max {lat['max']:.0f} us" + (f"; watch on the service's {self.service_cpu}" if self.service_cpu else "")
+                + (f"; the service's late answers: {self.service_late}" if self.service_late else "")
+                + "".join(f"; {m}" for m in self.service_misses[:3])
                 + ("; SPOILED: the machine could not keep real time" if self.spoiled else ""))
 
     def json(self) -> str:

@@ -1,6 +1,10 @@
 """The daemon in-process, on a fake port: what it puts into ControllerStatus, frame by frame."""
 from dataclasses import replace
 
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from ptdamp.drivers.codec import RIG_TX, Codec
 from ptdamp.drivers.messages import StatusOut
 from ptdamp.service import checks
@@ -149,3 +153,59 @@ def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallba
                                           "Event": 7}, t + 0.0895))
     answer = next(s for s in map(listener.decode, port.sent) if isinstance(s, CommandSample))
     assert answer.mode == 1 and answer.event == 7  # active
+
+
+def test_a_late_answer_is_counted_against_the_part_of_its_way_that_took_longest():
+    from ptdamp.service.counts import AnswerSplit
+
+    split = AnswerSplit(late_after=0.002, missed_after=0.005)
+    ms = 1e-3
+    # arrived, loop turned to the bus, loop held it decoded, command sent (s)
+    assert split.add(0.0, -0.010, 0.5 * ms, 0.8 * ms) is None  # in time: nothing counted
+    assert split.add(0.0, 2.5 * ms, 2.6 * ms, 3.0 * ms) is None  # late, in the window: the loop was busy
+    missed = split.add(0.0, -0.010, 6.0 * ms, 6.4 * ms)  # past the window: the wake-up took 6 ms
+    assert missed == pytest.approx({"loop busy": 0.0, "delivery": 6.0 * ms, "answering": 0.4 * ms})
+    split.add(0.0, 0.1 * ms, 0.3 * ms, 5.5 * ms)  # past the window: the update and the send
+    assert split.late == {"loop busy": 1, "delivery": 1, "answering": 1}
+    assert split.missed == {"loop busy": 0, "delivery": 1, "answering": 1}
+    assert split.summary() == ("after the latch delay 3 (loop busy 1, delivery 1, answering 1), of them past "
+                               "the latch window 2 (delivery 1, answering 1)")
+
+
+@given(st.floats(0, 0.02), st.floats(-0.05, 0.02), st.floats(0, 0.02), st.floats(0, 0.02))
+def test_the_parts_of_a_late_answer_add_up_to_its_latency(arrived, turned, wait, work):
+    """The loop holds a frame only after it turned to the bus and after the frame arrived."""
+    from ptdamp.service.counts import AnswerSplit
+
+    held = max(arrived, turned) + wait
+    parts = AnswerSplit(0.0, 0.0).add(arrived, turned, held, held + work)
+    if held + work > arrived:
+        assert min(parts.values()) >= 0 and sum(parts.values()) == pytest.approx(held + work - arrived, abs=1e-12)
+
+
+def test_the_journal_gives_each_answer_past_the_window_and_the_count_by_cause_as_the_demo_reads_them(tmp_path, caplog):
+    """The rig's report carries the service's own account of its late answers (sim/demo.py)."""
+    import logging
+
+    from ptdamp.sim.demo import service_account
+
+    daemon, port = in_process(tmp_path)
+    t = daemon.wall() - 0.5
+    for k in range(40):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+    daemon.learn()
+    port.recv_began = daemon.mono()  # the loop turned to the bus long after the trigger came
+    send = port.send
+
+    def stamped(f):
+        port.last_send_at = daemon.wall()
+        return send(f)
+    port.send = stamped
+    with caplog.at_level(logging.INFO, logger="ptdamp"):
+        daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
+                                              "Event": 9}, t + 0.040))
+        daemon.shutdown()
+    late, misses = service_account(caplog.text)
+    assert late == "after the latch delay 1 (loop busy 1), of them past the latch window 1 (loop busy 1)"
+    assert len(misses) == 1 and misses[0].startswith("answer to event 9 past the latch window (")
+    assert "loop busy 4" in misses[0]  # 0.46 s and more, in ms
