@@ -48,9 +48,13 @@ class RunSpec:
     supervised: bool = True  # False: the supervisor switched off, to show what it does
 
     @property
+    def configured(self) -> str:
+        """The method and the configuration it runs on: `method@variant`, or the method alone."""
+        return f"{self.method}@{self.variant}" if self.variant else self.method
+
+    @property
     def label(self) -> str:
-        label = f"{self.method}@{self.variant}" if self.variant else self.method
-        return label if self.supervised else label + UNSUPERVISED
+        return self.configured if self.supervised else self.configured + UNSUPERVISED
 
 
 UNSUPERVISED = " unsupervised"  # the label suffix of a run without the supervisor
@@ -122,12 +126,13 @@ def run_study(cfg: Config, run_specs: list[RunSpec], executor: Executor | None =
               workers: int | None = None, variants: dict[str, Config] | None = None,
               progress: bool = True) -> list[dict]:
     """All runs through an executor (a local process pool unless one is given), in spec order.
-    A spec with a variant runs on the configuration `variants[spec.label]`."""
+    A spec with a variant runs on the configuration `variants[spec.configured]`, with or without
+    the supervisor."""
     if executor is None:
         with executors.executor(workers=workers) as pool:
             return run_study(cfg, run_specs, pool, variants=variants, progress=progress)
     variants = variants or {}
-    futures = [executor.submit(_row, variants[s.label] if s.variant else cfg, s) for s in run_specs]
+    futures = [executor.submit(_row, variants[s.configured] if s.variant else cfg, s) for s in run_specs]
     rows = []
     for i, fut in enumerate(futures, 1):
         rows.append(fut.result())
@@ -203,6 +208,7 @@ def summarise(rows: list[dict]) -> str:
            "profile). Paired differences are `method - six_rule` (negative: better than six_rule) with a "
            "95 % t-interval over the seeds.", ""]
     out += overview(groups, order)
+    out += fault_summary(groups, order)
     for (period, plant, fault), grp in sorted(groups.items(), key=lambda kv: order(kv[0])):
         methods = method_order(r["method"] for r in grp)
         cases = sorted({r["case"] for r in grp})
@@ -260,6 +266,51 @@ def overview(groups: dict, order) -> list[str]:
         cells = [_fmt(means[m]) for m in methods] + [f"{100 * gap_closed(means, m):.0f} %" for m in gap_of]
         lines.append(f"| {key[0] * 1e3:.0f} ms, {key[1]}{_fault_tag(key[2])} | " + " | ".join(cells) + " |")
     return lines + [""]
+
+
+RUNAWAY = 0.1  # a run with this share of its commands limited has run away (issue 10)
+
+
+def fault_summary(groups: dict, order) -> list[str]:
+    """Under each timing fault, what issue 10 asks of it: the best method and the share of the
+    fault-free none -> ideal_timing gap it still closes (ideal_timing never misses, so the gap
+    is the fault-free one), and every method against open loop under the same fault, per
+    case (seeds averaged): the worst ratio and how many cells are above 1. Runs with a tenth
+    of their commands limited are counted as runaways."""
+    lines = []
+    for key in sorted(groups, key=order):
+        period, plant, fault = key
+        clean = groups.get((period, plant, "none"), [])
+        if fault == "none":
+            continue
+        grp = groups[key]
+        cases = sorted({r["case"] for r in grp})
+        cell = defaultdict(list)
+        for r in grp:
+            cell[(r["method"], r["case"])].append(r["e2"])
+        cell = {k: mean(v) for k, v in cell.items()}
+        methods = [m for m in method_order(r["method"] for r in grp) if m not in ("open_loop", "ideal_timing")]
+        means = {m: mean(cell[(m, c)] for c in cases) for m in methods}
+        best = min(methods, key=means.get)
+        closed = "n/a"
+        if {"none", "ideal_timing"} <= {r["method"] for r in clean}:
+            free = {m: mean(mean(r["e2"] for r in clean if r["method"] == m and r["case"] == c) for c in cases)
+                    for m in ("none", "ideal_timing")}
+            closed = f"{100 * (free['none'] - means[best]) / (free['none'] - free['ideal_timing']):.0f} %"
+        ratios = {(m, c): cell[(m, c)] / cell[("open_loop", c)] for m in methods for c in cases
+                  if ("open_loop", c) in cell}
+        worst = max(ratios, key=ratios.get) if ratios else None
+        worst_text = f"{ratios[worst]:.2f}× ({worst[0]}, case {worst[1]})" if worst else "n/a"
+        above = sum(v > 1.0 for v in ratios.values())
+        runaways = sum(r["limited"] >= RUNAWAY * r["updates"] for r in grp if r["updates"])
+        lines.append(f"| {period * 1e3:.0f} ms, {plant}, {fault} | {best} | {_fmt(means[best])} | {closed} | "
+                     f"{worst_text} | {above} of {len(ratios)} | {runaways} |")
+    if not lines:
+        return []
+    return ["## Timing faults: the best method, and every method against open loop", "",
+            "| period, plant, faults | best method | its ||e||_2 | share of the fault-free none -> ideal_timing "
+            "gap it closes | worst cell against open loop | cells above open loop | runs limited ≥ 10 % |",
+            "|---|---|---|---|---|---|---|", *lines, ""]
 
 
 def _fault_tag(fault: str) -> str:

@@ -39,12 +39,15 @@ def test_method_order_puts_each_variant_after_its_method():
 def test_a_variant_runs_on_its_own_configuration_through_any_executor():
     cfg = Config()
     other = tune.with_values(cfg, {"q_xb": 1e8})
-    sp = study.specs([7], 1, [0.03], ["nominal"], ["six_rule", "six_rule@tuned"])
+    sp = study.specs([7], 1, [0.03], ["nominal"], ["six_rule", "six_rule@tuned"], faults=("miss30",),
+                     unsupervised=True)
     with ThreadPoolExecutor(2) as pool:
         rows = study.run_study(cfg, sp, pool, variants={"six_rule@tuned": other}, progress=False)
     by = {r["method"]: r["e2"] for r in rows}
     assert by["six_rule"] == study.run_one(cfg, sp[0]).e2
     assert by["six_rule@tuned"] == study.run_one(other, sp[1]).e2 != by["six_rule"]
+    # without the supervisor, the variant still runs on its own configuration
+    assert by["six_rule@tuned unsupervised"] == study.run_one(other, sp[3]).e2 != by["six_rule unsupervised"]
     md = study.summarise(rows)
     assert "| six_rule@tuned |" in md and "| six_rule |" in md
 
@@ -65,3 +68,21 @@ def test_goal_margin_is_zero_on_the_goal_line_and_signs_each_side():
     # closing exactly 90 % from the means agrees with the margin's zero
     means = {m: np.mean([r["e2"] for r in rows if r["method"] == m]) for m in ("none", "ideal_timing", "on")}
     assert study.gap_closed(means, "on") == pytest.approx(0.9)
+
+
+def test_the_fault_summary_gives_the_best_method_its_share_of_the_fault_free_gap_and_open_loops_ratio():
+    """Hand-made rows: fault-free, none 0.08 and ideal_timing 0.04 (gap 0.04). Under miss30
+    six_rule is best at 0.06, half the gap; none is 1.2x open loop in case 2, and one run of it
+    has 10 of its 100 commands limited."""
+    def row(method, case, fault, e2, limited=0):
+        return {"method": method, "case": case, "seed": 0, "period": 0.03, "plant": "nominal", "fault": fault,
+                "e2": e2, "e2_late": e2, "updates": 100, "missed": 0, "late": 0, "limited": limited}
+    rows = [row(m, c, "none", e) for c in (1, 2) for m, e in (("open_loop", 0.1), ("none", 0.08),
+                                                                ("ideal_timing", 0.04), ("six_rule", 0.07))]
+    rows += [row("open_loop", c, "miss30", 0.1) for c in (1, 2)] + [row("ideal_timing", c, "miss30", 0.04) for c in (1, 2)]
+    rows += [row("six_rule", 1, "miss30", 0.05), row("six_rule", 2, "miss30", 0.07)]
+    rows += [row("none", 1, "miss30", 0.09), row("none", 2, "miss30", 0.12, limited=10)]
+    md = study.summarise(rows)
+    line = next(x for x in md.splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
+    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 1.20× (none, case 2) | 1 of 4 | 1 |"
+    assert "| 30 ms, nominal, none |" not in md.partition("## Timing faults")[2].partition("\n## ")[0]
