@@ -3,6 +3,7 @@ and a record of everything the controller sends. The daemon itself runs as a rea
 through sim/service_process.py."""
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field
 
@@ -67,7 +68,16 @@ class RigPeer:
     def play(self, duration: float, x_b: float = -0.02, force: float = -3.0, encoder: bool = True,
              trigger_every: float = 0.037, corrupt_every: int = 0, corrupt: str = "crc") -> None:
         """Encoder at 1 kHz, demand at 100 Hz, a trigger every `trigger_every` s, for `duration` s.
-        With corrupt_every = N, every Nth encoder frame is corrupted the named way."""
+        With corrupt_every = N, every Nth encoder frame is corrupted the named way. The
+        collector is off while it plays: it stands in for rig hardware, and a full collection of
+        a large heap stalls it (3 million objects: 0.45 s here), past the encoder timeout."""
+        gc.disable()
+        try:
+            self._play(duration, x_b, force, encoder, trigger_every, corrupt_every, corrupt)
+        finally:
+            gc.enable()
+
+    def _play(self, duration, x_b, force, encoder, trigger_every, corrupt_every, corrupt) -> None:
         t0 = time.monotonic()
         next_enc, next_dem, next_trig = t0, t0, t0 + trigger_every
         n = 0

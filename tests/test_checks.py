@@ -2,6 +2,7 @@
 every bad case below is refused by all three with the same line, and `run` never ends in a
 traceback for a problem with its input."""
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -11,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from ptdamp import configs
-from ptdamp.service import checks
+from ptdamp.service import checks, realtime
 from ptdamp.service.config import ConfigError
 from ptdamp.service.daemon import Daemon
 from ptdamp.sim.service_process import ServiceProcess
@@ -86,14 +87,20 @@ def _cli(*args) -> subprocess.CompletedProcess:
 
 
 def test_every_bad_case_is_refused_by_check_config_and_by_run_with_the_same_line(tmp_path):
-    for name, (text, needle) in bad_cases(tmp_path).items():
-        path = _write(tmp_path, name, text)
-        cc = _cli("check-config", str(path))
+    """Each case's two commands are started side by side, one per core: each is a fresh
+    interpreter that spends most of its second importing numpy and scipy (60 s in a row)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cases = {name: (_write(tmp_path, name, text), needle) for name, (text, needle) in bad_cases(tmp_path).items()}
+    with ThreadPoolExecutor(max_workers=os.cpu_count()) as pool:
+        done = {name: (pool.submit(_cli, "check-config", str(path)), pool.submit(_cli, "run", "--config", str(path)))
+                for name, (path, _) in cases.items()}
+    for name, (path, needle) in cases.items():
+        cc, run = (f.result() for f in done[name])
         assert cc.returncode == 1, (name, cc.stdout, cc.stderr)
         lines = [line for line in cc.stderr.splitlines() if line]
         assert any(needle in line and line.startswith(f"ptdamp: {path}: ") for line in lines), (name, cc.stderr)
         assert "Traceback" not in cc.stderr and "Warning" not in cc.stderr, (name, cc.stderr)
-        run = _cli("run", "--config", str(path))
         assert run.returncode == 1 and "Traceback" not in run.stderr, (name, run.stderr)
         # the same lines, as the service logs them
         assert [line[len("ptdamp: "):] for line in lines] == [
@@ -176,3 +183,31 @@ def test_design_reports_a_design_that_does_not_solve_in_one_line(tmp_path):
     out = _cli("design", "--config", str(path))
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert any(line.startswith(f"ptdamp: {path}: ") and needle in line for line in out.stderr.splitlines())
+
+
+def test_a_start_under_an_inherited_real_time_policy_solves_at_normal_priority():
+    """tests/vcan/run.sh runs its guest's command under chrt -f 50, and the service inherited
+    it for its start-up solve, starving the rig on the guest's one CPU. Where this process may
+    take SCHED_FIFO (root), a child started under it leaves it before anything is solved; its
+    loop takes it back where the config asks for no priority (realtime_priority = 0), and
+    keeps SCHED_OTHER where nothing was inherited."""
+    code = """if True:
+        import os
+        from ptdamp.service import realtime
+        left = realtime.leave_inherited()
+        print(os.sched_getscheduler(0) == os.SCHED_OTHER, left, realtime.leave_inherited())
+        print(realtime.apply(0, -1, False)[0], os.sched_getscheduler(0) == os.SCHED_OTHER)
+        print(realtime.apply(0, -1, False, left)[0])
+        print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)
+    """
+    try:
+        with realtime.fifo(10) as line:
+            if not line.endswith("ok"):
+                pytest.skip(f"SCHED_FIFO not granted here: {line}")
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
+    except AttributeError:
+        pytest.skip("no sched_setscheduler on this platform")
+    assert out.splitlines() == [f"True Inherited(policy={os.SCHED_FIFO}, priority=10) None",
+                                "SCHED_FIFO: not asked True",
+                                "SCHED_FIFO: not asked; SCHED_FIFO priority 10, as started: ok",
+                                "True 10"], out

@@ -59,9 +59,25 @@ def assert_active_unless_the_peer_stalled(peer, t0, timeout=0.02):
     assert not wrong, (wrong[:3], stalls)
 
 
+def play_until_settled(peer, timeout=0.02, settle=1.0, tries=5):
+    """Play until `settle` s of input have passed without a stall of the peer past the encoder
+    timeout: a stall makes the service fall back (or the demand ramp), and its estimator and
+    SDC then ring for most of a second. In two full runs of 2026-12-17 (none of 20 runs of this
+    test alone) the window after a fixed 1 s warm-up started 0.014 and 0.16 N off the demand and
+    rang at the 4 Hz mode; with the body held still, an input gap is what can excite that."""
+    start = time.time()
+    peer.play(settle)
+    for _ in range(tries):
+        stalls = peer.stalls(start, timeout * 0.9)
+        if not stalls or stalls[-1][1] < time.time() - settle:
+            return
+        peer.play(settle)
+    pytest.fail(f"the peer stalled in each of {tries + 1} s of warm-up: {stalls}")
+
+
 def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     daemon, peer = rig()
-    peer.play(1.0)  # the estimator and the SDC settle from their start (about 0.7 s)
+    play_until_settled(peer)  # the estimator and the SDC settle from their start (about 0.7 s)
     sent0, t0 = len(peer.sent_events), time.time()
     peer.play(2.0)
     peer.play(0.05, trigger_every=10.0)  # let the last answers arrive
@@ -73,7 +89,8 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     assert not peer.heard.bad_commands, peer.heard.bad_commands[:3]  # every command: good counter and CRC
     assert_active_unless_the_peer_stalled(peer, t0)
     torques = [c.torque for _, c in cmds]
-    assert np.allclose(torques, -3.0, atol=0.01), torques  # at rest on target: the demand
+    # at rest on target: the demand, unless the peer stalled in the window itself
+    assert np.allclose(torques, -3.0, atol=0.01), (torques, peer.stalls(t0, 0.018))
     msgs = daemon.drain()
     assert any(m == "WATCHDOG=1" for m in msgs)
     assert any(m.startswith("STATUS=mode active") for m in msgs)
@@ -153,10 +170,16 @@ def test_sighup_bad_file_keeps_running_good_file_changes_gains(rig):
     daemon.config.write_text(good_text + "[weights]\nq_xb = 1.0e8\n")
     t_good = time.time()
     daemon.signal(signal.SIGHUP)
-    peer.play(2.5, x_b=-0.019)
-    after = _steady_uk(peer.heard.trace, t_good)
-    assert after == pytest.approx(-3.0 + dc[1e8] * 1e-3, abs=0.02)
+    # the new design solves beside the loop (about a second for timing_aware's gain table,
+    # which every design holds for the supervisor): the loop keeps answering meanwhile
+    deadline = time.monotonic() + 20.0
+    while "reloaded" not in daemon.log_text() and time.monotonic() < deadline:
+        peer.play(0.1, x_b=-0.019)
     assert "reloaded" in daemon.log_text()
+    t_applied = time.time()
+    peer.play(1.5, x_b=-0.019)
+    after = _steady_uk(peer.heard.trace, t_applied)
+    assert after == pytest.approx(-3.0 + dc[1e8] * 1e-3, abs=0.02)
     cmds = _since(peer.heard.commands, t_good)
     assert cmds
     assert_active_unless_the_peer_stalled(peer, t_good)  # no fallback across the reload

@@ -12,22 +12,30 @@ from ptdamp.sim import demo
 pytestmark = pytest.mark.realtime
 
 
+SPOILED_IN_A_ROW = [0]  # the rig's spoiled runs since its last good one, over this module's tests
+
+
 def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Config | None = None):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
     A run the rig itself reports as spoiled (it could not keep real time) is run again, up to
     four runs: this VM freezes in bursts (bench/machine_latency.py: a bare SCHED_FIFO loop
     stalled up to 5.3-9.8 ms in some 6 s runs and under 4 ms in others), and a run it froze says
     nothing about the controller. With four spoiled runs in a row there is no result to judge:
-    the test is skipped with the machine's numbers, never passed."""
+    the test is skipped with the machine's numbers, never passed. Once the machine has spoiled
+    four runs in a row, the next test tries once until a run comes back good: on a host frozen
+    for the whole module (CI at 09:40 on 2026-12-17, all five tests skipped), the retries of the
+    later tests cost CI two minutes and found nothing."""
     cfg = cfg or Config()
     lines = []
-    for attempt in range(4):
+    for attempt in range(1 if SPOILED_IN_A_ROW[0] >= 4 else 4):
         rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
         if not rep.spoiled:
+            SPOILED_IN_A_ROW[0] = 0
             return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
+        SPOILED_IN_A_ROW[0] += 1
         lines.append(f"max {rep.lateness_us['max'] / 1e3:.1f} ms, p99 {rep.lateness_us['p99']:.0f} us")
-    pytest.skip(f"no result: the machine froze the rig (at {rep.priority}) in 4 runs in a row, past the "
-                f"rig's rules (> 1 ms in over 1 % of its events, or once past the latch window): {'; '.join(lines)}")
+    pytest.skip(f"no result: the machine froze the rig (at {rep.priority}) in {SPOILED_IN_A_ROW[0]} runs in a row, "
+                f"past the rig's rules (> 1 ms in over 1 % of its events, or once past the latch window): {'; '.join(lines)}")
 
 
 @pytest.mark.parametrize("strategy, plant", [("six_rule", "nominal"), ("six_rule", "all_three"),

@@ -12,9 +12,11 @@
 #   tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0
 #
 # Which UML kernel:
-#   1. Debian's own user-mode-linux, installed on the host, where it boots on this CPU. It is
-#      tried once (a probe boot) and the verdict is kept in the cache, per package version
-#      and CPU.
+#   1. Debian's own user-mode-linux, installed on the host, where it boots on this CPU and has
+#      UML's seccomp mode (6.13+). It is tried once (a probe boot) and the verdict is kept in
+#      the cache, per package version and CPU. One that boots but runs guest system calls
+#      through ptrace only (bookworm's 6.1) is kept as the fallback should 2. fail: its guest
+#      cannot keep the rig's real time (below, at has_seccomp).
 #   2. Otherwise Debian sid's user-mode-linux, whatever version sid has now, made local in a
 #      cache folder without touching the host's packages or /etc/apt: Debian's 6.1 (bookworm)
 #      and 6.12 (trixie) kernels panic at their first user-space instruction on CPUs with
@@ -231,8 +233,7 @@ sid_uml() {
         rm -rf "$cache/apt/state/lists" "$cache/apt/cache"   # ~160 MB of indexes; a refresh fetches them anew
         if [ "$rc" != 0 ]; then
             if [ -f "$cur/ready" ]; then say "keeping the cached $(readlink "$cur") (refresh failed, log: $aptlog)"
-            elif [ "$rc" = 2 ]; then return 2
-            else fail "could not make sid's user-mode-linux local in $cache (log: $aptlog)"; fi
+            else return "$rc"; fi
         fi
     fi
     uml_bin=$cur/linux.uml
@@ -240,14 +241,25 @@ sid_uml() {
     kind="sid's user-mode-linux $(readlink "$cur") (cached in $cache)"
 }
 
+# A kernel without UML's seccomp mode (before 6.13: bookworm's 6.1) runs every guest system call
+# through ptrace. On an AMD EPYC host (2026-12-17), where bookworm's 6.1 boots, its guest could
+# not keep real time at all: rig lateness p50 21-42 ms and every closed-loop run frozen, against
+# p50 0.4-0.8 ms with sid's 7.2 under seccomp on the same host. So a ptrace-only Debian kernel is
+# the fallback, used only where sid's cannot be made local.
+has_seccomp() { "$1" --help 2>/dev/null | grep -q '^seccomp='; }
 if [ -n "${UML_CMD:-}" ]; then
     uml_bin=$UML_CMD moddir=${UML_MODULES:?UML_CMD needs UML_MODULES, the modules folder of that kernel} kind="UML_CMD"
-elif ! debian_uml; then
-    sid_uml
-    case $? in
+elif ! debian_uml || ! has_seccomp "$uml_bin"; then
+    fallback=("$uml_bin" "$moddir" "$kind")
+    [ -n "$uml_bin" ] && say "$kind has no seccomp mode (ptrace only, too slow for the rig's real time): trying sid's"
+    sid_uml; sid_rc=$?
+    case $sid_rc in
         0) ;;
-        2) skip "no User-Mode Linux kernel can be installed here: Debian's does not boot on this CPU or is missing, and sid's cannot be made local (log: $aptlog)" ;;
-        *) fail "sid's user-mode-linux (log: $aptlog)" ;;
+        *) if [ -n "${fallback[0]}" ]; then
+               uml_bin=${fallback[0]} moddir=${fallback[1]} kind="${fallback[2]} (ptrace only: sid's could not be made local, log: $aptlog)"
+           elif [ "$sid_rc" = 2 ]; then
+               skip "no User-Mode Linux kernel can be installed here: Debian's does not boot on this CPU or is missing, and sid's cannot be made local (log: $aptlog)"
+           else fail "could not make sid's user-mode-linux local in $cache (log: $aptlog)"; fi ;;
     esac
 fi
 moddir=$(readlink -f "$moddir")    # the guest sees no symlink (current) that lives under /tmp

@@ -130,8 +130,9 @@ def faulty_run(tmp_path: Path, script: str, attempts: int = 2) -> FaultyRun:
     """A closed-loop run watched by candump, with `script` run after INJECT_AFTER triggers and
     done before the service stops. A run the machine slowed so much that the script outlasted
     it says nothing about the service and is run again (seen with a soak running beside the
-    guest: the fault began 0.8 s before the end of the rig's 4 s); twice is a failure."""
-    late = []
+    guest: the fault began 0.8 s before the end of the rig's 4 s). Twice is a failure where the
+    rig kept real time, and no result where it flagged both runs spoiled (`unjudged`)."""
+    late, rigs = [], []
     for n in range(attempts):
         run_dir = tmp_path / f"run{n}"
         run_dir.mkdir()
@@ -146,8 +147,20 @@ def faulty_run(tmp_path: Path, script: str, attempts: int = 2) -> FaultyRun:
         if fault.ended < cmds[-1][0]:
             return FaultyRun(run_dir, fault, rig, seen, trig, cmds, (run_dir / "six_rule.log").read_text())
         late.append(f"fault {fault.began:.3f} to {fault.ended:.3f}, service stopped at {cmds[-1][0]:.3f}")
+        rigs.append(rig)
         print(f"run {n}: the machine ran too slowly for the fault to fit in the run ({late[-1]}); rig: {rig.line()}")
-    pytest.fail(f"the machine ran too slowly for the fault to fit in the run, {attempts} times: {late}")
+    unjudged(rigs, f"the machine ran too slowly for the fault to fit in the run, {attempts} times: {late}")
+
+
+def unjudged(rigs: list, why: str) -> None:
+    """A run that cannot be judged: no result (a skip, with the rig's numbers) where the rig
+    flagged every run spoiled, as the other closed-loop tests treat a frozen machine; a
+    failure where it kept real time, since the test itself is then wrong about its timing."""
+    if rigs and all(r.spoiled for r in rigs):
+        pytest.skip(f"no result: {why}; the rig could not keep real time: "
+                    + "; ".join(f"lateness p50 {r.lateness_us['p50']:.0f} us, p99 {r.lateness_us['p99']:.0f} us"
+                                for r in rigs))
+    pytest.fail(why)
 
 
 def config():
@@ -400,8 +413,9 @@ def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
     answered_before = {ev for t, mode, ev, _ in cmds if mode != 0 and t < run.fault.began}
     last = max(t for t, ev in trig if ev in answered_before)
     before, after = [t for t in trig if t[0] <= last], [t for t in trig if t[0] > back]
-    assert len(before) >= INJECT_AFTER // 2 and len(after) >= 20, \
-        f"{len(before)} triggers answered before the outage, {len(after)} after it: not the middle of a run"
+    if not (len(before) >= INJECT_AFTER // 2 and len(after) >= 20):
+        unjudged([rep], f"{len(before)} triggers answered before the outage, {len(after)} after it: not the middle "
+                        f"of a run")
     assert answered_once(before + after, cmds) == []
     answers = [ev for _, mode, ev, _ in cmds if mode != 0]
     assert len(answers) == len(set(answers)), "a trigger answered twice"

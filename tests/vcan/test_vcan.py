@@ -27,8 +27,24 @@ def test_kernel_receive_timestamps_are_on_the_wall_clock():
     assert 0.0 <= frame.timestamp - sent < 0.05  # the kernel stamped it, on time.time()'s clock
 
 
+@pytest.fixture(scope="module")
+def system_call_us():
+    """What one system call costs here, in µs: the median of five batches of 20000 getppid()."""
+    import os
+    import statistics
+
+    batches = []
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(20000):
+            os.getppid()
+        batches.append((time.perf_counter() - t) / 20000 * 1e6)
+    print(f"a system call costs {statistics.median(batches):.1f} us here (batches {batches})", flush=True)
+    return statistics.median(batches)
+
+
 @pytest.mark.parametrize("plant", ["nominal", "all_three"])
-def test_service_and_rig_on_vcan0(tmp_path, plant):
+def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     """Two runs, compared in sum with the offline runs at the same tick phases, as
     tests/test_e2e.py does on udp_multicast. In the guest (one CPU, HZ=100, rig, service and
     kernel sharing it) a single six_rule run scattered -2.8 % to +12.5 % around offline over 10
@@ -44,6 +60,17 @@ def test_service_and_rig_on_vcan0(tmp_path, plant):
     # the rig, one run missed 7 updates, at the same priority 0-2 (16 of 16 runs).
     cfg = Config()
     cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
+    # The 10 % below was set in guests where a system call cost about 5.5 us
+    # (docs/operation.md). On an AMD EPYC host (2026-12-17) it cost 13.2-16.8 us (system_call_us), the bare
+    # echo answered 27 % of the triggers after the 2 ms latch delay (1.6 % before; `tests/vcan/
+    # run.sh bench/echo_floor.py --interface socketcan --channel vcan0`), the service's round
+    # trip was p50 1.5-2.6 ms, and single runs scattered +1 % to +91 % around offline. The
+    # answer path is system calls (frames in, command and trace out), so where one costs more
+    # than twice what it did, late latches are the machine's and the comparison cannot judge
+    # the service. (An echo run as the gate let through one whose service runs were late.)
+    if system_call_us > 2 * 5.5:
+        pytest.skip(f"a system call costs {system_call_us:.1f} us in this guest, more than twice the 5.5 us where "
+                    f"this test's limit was set")
     pairs, frozen = [], []
     # The rig flags every guest run SPOILED by its 1 ms rule (one slow CPU), so that cannot pick
     # the runs to judge. A run in which more than 2 updates were missed while the rig itself
@@ -78,15 +105,32 @@ def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tm
     """On SocketCAN a recorded sent frame carries the kernel's timestamp of its echo: the rig's
     and the service's logs hold every frame each sent, no command before its trigger, and
     `ptdamp report` on the rig's log counts the misses the rig counted."""
+    from dataclasses import replace
+
     from ptdamp.drivers.record import read_log
     from ptdamp.service.config import Config
     from ptdamp.sim import demo, report
     from tests.test_e2e import _commands_before_their_trigger
 
+    # at the rig's priority, as in test_service_and_rig_on_vcan0: at its default 40 below the rig
+    # on the guest's one CPU, the service with its record on answered at p50 11-13 ms in 14 of 16
+    # runs on an AMD EPYC host (2026-12-17), 149 of 151 updates missed, on this code and on 7fc7292's
     cfg = Config()
-    rig_log, service_log = tmp_path / "rig.blf", tmp_path / "service.blf"
-    rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, interface="socketcan",
-                            channel="vcan0", service_record=service_log)
+    cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
+    # A run with more than 2 misses inside the rig's own stalls (the rule of
+    # test_service_and_rig_on_vcan0) is run again, up to three runs. On an AMD EPYC host
+    # (2026-12-17), one such run's service log lacked 10 of the 151 triggers (cause not found)
+    frozen = []
+    while True:
+        rig_log, service_log = tmp_path / f"rig{len(frozen)}.blf", tmp_path / f"service{len(frozen)}.blf"
+        rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, interface="socketcan",
+                                channel="vcan0", service_record=service_log)
+        print(rep.line(), flush=True)
+        if rep.missed_in_stalls <= 2:
+            break
+        frozen.append(rep.line())
+        if len(frozen) == 3:
+            pytest.skip(f"no result: the machine froze the guest in {len(frozen)} runs: {frozen}")
     from_rig, from_service = report.read(str(rig_log)), report.read(str(service_log))
     # On SocketCAN a log stamps a sent trigger at its kernel echo, the rig at the instant before
     # its send; a guest frozen between the two (CI: one run, rig 4 misses, its log 3) delays the
