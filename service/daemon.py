@@ -8,10 +8,11 @@ TorqueCommand; the trace follows the command, never before it.
 
 Answer first, learn after: when the loop wakes it drains every frame already queued,
 answering triggers on the spot and only queueing encoder samples; the Kalman steps and the
-trace frames, the slow part, run once the socket is empty (and always before a tick). So a
-trigger never waits behind a filter step or another answer's trace. The answer uses an
-estimate at most a sample or two old; the controller places each sample against its own
-latch history, so the order of ingestion does not change what it computes. One exception:
+trace frames, the slow part, run once the socket is empty. So a trigger never waits behind a
+filter step or another answer's trace. The answer uses an estimate at most a sample or two
+old; the controller places each sample against its own latch history, so the order of
+ingestion does not change what it computes. A tick drains the socket too before it learns:
+one the loop was late for is decided on the frames that came in meanwhile. One exception:
 after a stall of the loop (the host froze it, a collection ran) the last sample learnt can be
 older than the encoder timeout while newer ones wait in the queue, and the answer would go
 out in fallback; then the queued samples are learnt first.
@@ -191,7 +192,18 @@ class Daemon:
         self._samples.clear()
 
     # --- the period -----------------------------------------------------------------------
+    def drain(self) -> None:
+        """Every frame already queued, handed on as it comes: triggers answered, samples queued."""
+        frame = self.port.recv(0.0)
+        while frame is not None:
+            self._guarded(self.on_frame, frame)
+            frame = self.port.recv(0.0)
+
     def tick(self, t_k: float) -> TickResult:
+        # the frames that came in while the loop was late for this deadline (the host froze it, a
+        # collection ran) are taken first: the tick's mode and u(k) are decided on them, not on
+        # the last sample learnt before the stall, which may be older than the encoder timeout
+        self.drain()
         self.learn()  # u(k) from the latest sample
         # frames lost on the way: the consumed messages' alive-counter gaps, and on SocketCAN the
         # kernel's drops. A dropped frame of a consumed message is a gap as well, so the larger of
@@ -314,9 +326,9 @@ class Daemon:
                     last_mode, last_status = mode, now
                 continue
             frame = self.port.recv(next_deadline - now)
-            while frame is not None:  # drain what is queued: answers first
+            if frame is not None:  # and what else is queued: answers first
                 self._guarded(self.on_frame, frame)
-                frame = self.port.recv(0.0)
+                self.drain()
             self._guarded(self.learn)
             if not self._ready and self.controller.mode(self.wall()) is Mode.ACTIVE:
                 self._ready = True

@@ -51,11 +51,15 @@ def _since(items, t0):
 
 
 def assert_active_unless_the_peer_stalled(peer, t0, timeout=0.02):
-    """Every command after t0 is `active`, except within 0.1 s after the peer itself left a gap
-    of more than the encoder timeout between valid frames (then fallback is the right answer)."""
+    """Every command and every ControllerStatus after t0 is `active`, except within 0.1 s after
+    the peer itself left a gap of more than the encoder timeout between valid frames (then
+    fallback is the right answer). The status frames once had no such excuse: on a frozen CI
+    host (2026-12-17, every e2e run there spoiled) one failed `Mode == 1 and RejectedCrc == 0`
+    in a run whose commands this check passed (which half, its log did not say)."""
     stalls = peer.stalls(t0, timeout * 0.9)
     excused = lambda t: any(a < t <= b + 0.1 for a, b in stalls)
     wrong = [(t, c) for t, c in _since(peer.heard.commands, t0) if c.mode != 1 and not excused(t)]
+    wrong += [(t, s) for t, s in _since(peer.heard.status, t0) if s["Mode"] != 1 and not excused(t)]
     assert not wrong, (wrong[:3], stalls)
 
 
@@ -96,7 +100,7 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     assert any(m.startswith("STATUS=mode active") for m in msgs)
     status = _since(peer.heard.status, t0)
     assert len(status) >= 55, (len(status), daemon.log_text()[-500:])  # one per 30 ms period
-    assert all(s["Mode"] == 1 and s["RejectedCrc"] == 0 for _, s in status)
+    assert all(s["RejectedCrc"] == 0 for _, s in status), [s for s in status if s[1]["RejectedCrc"]][:3]
     pages = {int(s["Page"]) for _, s in peer.heard.trace}
     assert pages == {0, 1, 2, 3}  # commands, t* and r, weights, the tick instant and hold
     # the peer's triggers say 800 rpm: 180 deg of crank to the next one take 37.5 ms

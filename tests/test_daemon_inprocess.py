@@ -155,6 +155,25 @@ def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallba
     assert answer.mode == 1 and answer.event == 7  # active
 
 
+def test_a_tick_the_loop_was_late_for_is_decided_on_the_frames_queued_meanwhile(tmp_path):
+    """The loop froze for 30 ms past a deadline: the samples of that time wait in the socket, and
+    the last one learnt is older than the encoder timeout (20 ms) at the deadline. Ticked
+    before it drains them, the service would report fallback, and the next answer would go out
+    on feed-forward alone (the tick's u(k) invalid), with fresh measurements in the queue."""
+    daemon, port = in_process(tmp_path)
+    t = 100.0
+    for k in range(60):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+        if k % 10 == 0:
+            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
+        if k % 30 == 29:
+            daemon.tick(t + k * 1e-3)
+    daemon.learn()
+    port.queued = [frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3) for k in range(60, 90)]
+    status = _status(daemon, port, t + 0.089)
+    assert status.mode == 1 and not port.queued  # active, on the samples of the stall
+
+
 def test_a_late_answer_is_counted_against_the_part_of_its_way_that_took_longest():
     from ptdamp.service.counts import AnswerSplit
 
