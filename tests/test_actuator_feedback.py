@@ -141,10 +141,10 @@ def test_the_estimate_follows_the_applied_force_not_the_commanded_one(plant):
 
 
 # --- the supervisor's degraded modes in the controller --------------------------------------------
-def _miss_many(c: Controller, t0: float, n: int) -> float:
+def _miss_many(c: Controller, t0: float, n: int, latency: float = 0.0003) -> float:
     t = t0
     for k in range(n):
-        answer(c, t, k % 256, 0.0003)
+        answer(c, t, k % 256, latency)
         c.actuator(t + WINDOW, k % 256, -3.0, latch=2)
         t += 0.04
         feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
@@ -168,6 +168,26 @@ def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_la
     assert c.supervisor.miss_share() == 1.0
     assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(held_law(1.0)) == pytest.approx(held_law(0.5))
     assert abs(held_law(0.0) - cmd.u) > 0.1  # the gain for no misses would ask for another force
+
+
+@pytest.mark.parametrize("strategy", ["none", "six_rule"])
+def test_a_starved_service_backs_off_the_held_input_law_not_its_own(plant, strategy):
+    """A service that answers late (the latency rule) while its updates are missed (the timing
+    rule), as one starved of its CPU does: gentle applies on top, and what it backs off towards
+    the feed-forward is the held-input law, not the strategy's SDC with its wound-up observer."""
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 20, latency=0.9 * WINDOW)
+    assert set(c.supervisor.active()) == {"timing", "latency"}
+    cmd = c.update(t + LATCH_DELAY, event=200)
+    r, dr = c.reference.state(t + LATCH_DELAY)
+    x, force = c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY)
+    held = c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, 1.0)
+    own = c._law.command(c, t + LATCH_DELAY, c._s.tick, cmd.trace.s, cmd.trace.v, cmd.trace.hold)
+    gentle = c.settings.supervisor.gentle_gain
+    assert cmd.trace.degrade == 2 and cmd.u == pytest.approx(force + gentle * (held - force))
+    assert abs(own - held) > 0.02  # the strategy's own law asks for another force: the check tells them apart
 
 
 def test_open_loop_stays_open_loop_whatever_is_missed(plant):

@@ -193,6 +193,17 @@ class TestSupervisor:
         s.sample(1.0, 1.0)
         assert set(s.active()) == {"timing", "envelope"} and s.degrade() is Degrade.FEED_FORWARD
 
+    def test_under_a_stronger_mode_the_law_is_still_the_held_input_one_while_timing_holds(self):
+        s = self.sup()
+        for k in range(self.WINDOW):
+            s.answered(k * self.DT, 0.9 * self.LATCH_WINDOW)
+        assert s.active() == ("latency",) and not s.plans_for_misses()  # late, nothing missed: the own law
+        self.updates(s, self.WINDOW, missed_every=2, t0=1.0)
+        assert s.degrade() is Degrade.GENTLE and s.plans_for_misses()
+        off = Supervisor(SupervisorSettings(enabled=False))
+        self.updates(off, self.WINDOW, missed_every=1)
+        assert off.active() == ("timing",) and not off.plans_for_misses()
+
     def test_gentle_keeps_gentle_gain_of_the_feedback(self):
         assert supervisor.blend(Degrade.GENTLE, 10.0, 2.0, self.SETTINGS) == pytest.approx(2.0 + self.GENTLE_GAIN * 8)
         assert supervisor.blend(Degrade.FEED_FORWARD, 10.0, 2.0, self.SETTINGS) == 2.0

@@ -19,7 +19,7 @@ from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Mode
 from .sdc import SDCState
-from .supervisor import Degrade, Supervisor
+from .supervisor import Supervisor
 
 FALLBACK = strategies.FeedForward()  # the law while feedback is not allowed (safety.feedback_allowed)
 from .timing_aware import HoldPredictor
@@ -243,8 +243,9 @@ class Controller:
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's
         # estimate, which integrates the forces really held, takes over (supervisor.py)
+        # (and stays the law that a gentler mode on top of it backs off)
         law = self._law
-        if degrade is Degrade.EXPECTED_HOLD and not isinstance(law, strategies.FeedForward):  # open loop stays open
+        if self.supervisor.plans_for_misses() and not isinstance(law, strategies.FeedForward):  # open loop stays open
             law = self.design.held
         u_comp = (law if feedback else FALLBACK).command(self, t, tick, s, v, hold)
         if feedback:

@@ -32,6 +32,12 @@ blends the law's command towards the feed-forward, u = F + gentle_gain (u_law - 
 gain, so a wrong estimate is amplified less and a loop oscillating against the slew limit
 gets out of it. Feed-forward is the demand alone, what open loop does, for a loop whose error
 has left the envelope.
+The modes are a scale, the strongest active one applies, with one exception: while the timing
+rule holds, the law that a gentle blend backs off is still the held-input law. A starved
+service misses its own updates and answers late, so the timing and latency rules trip
+together; the gentle blend of the strategy's own law then brought back the wound-up SDC
+observer in the middle of the misses (4 busy loops, six_rule 0.79 against open loop's 0.51
+in the same round, bench/busy_load.py).
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
@@ -238,6 +244,11 @@ class Supervisor:
 
     def active(self) -> tuple[str, ...]:
         return tuple(name for name, rule in self.rules.items() if rule.active)
+
+    def plans_for_misses(self) -> bool:
+        """Whether the law is to be the held-input one: the timing rule holds, whichever mode
+        applies on top of it."""
+        return self.s.enabled and self.rules["timing"].active
 
     def degrade(self) -> Degrade:
         if not self.s.enabled:
