@@ -1,17 +1,25 @@
 """The closed loop over the bus while other work loads the machine (issue 10's load test).
 
-    python bench/busy_load.py [--loads 0,2,4] [--strategies six_rule,timing_aware,none,open_loop] [--config FILE]
+    python bench/busy_load.py [--loads 0,2,4] [--priorities default,configured] [--rounds 3]
+                              [--strategies six_rule,timing_aware,none,open_loop] [--config FILE]
 
 (another --config than the shipped rig.toml writes bench/results/busy_load.STEM.json)
 
 For each N in --loads, N busy loops (plain processes at the default priority, on any CPU) run
-while the virtual rig plays the tip-in against the service on udp_multicast, once with the
-service at the default priority ([service] realtime_priority = 0) and once at its configured
-SCHED_FIFO priority. The rig runs at SCHED_FIFO 50 where allowed, as hardware keeps real
-time. Each run is judged against open loop under the same load and priority, and against the
-offline run with the same timing (same case, seed, noise and tick phase). The bus runs carry
-the actuator's ActuatorFeedback, so the supervisor sees each miss. A run the rig flags
-SPOILED is reported as such: it is not a result about the controller.
+while the virtual rig plays the tip-in against the service on udp_multicast, with the service
+at the default priority ([service] realtime_priority = 0) and at its configured SCHED_FIFO
+priority. The rig runs at SCHED_FIFO 50 where allowed, as hardware keeps real time. Each run
+is judged against open loop under the same load and priority, and against the offline run with
+the same timing (same case, seed, noise and tick phase). The bus runs carry the actuator's
+ActuatorFeedback, so the supervisor sees each miss. A run the rig flags SPOILED is reported as
+such: it is not a result about the controller.
+
+A starved service misses a different share of its updates in each run, and one run per
+strategy compared runs starved to different degrees: in one round six_rule scored 0.79 against
+open loop's 0.51, in the next 0.08 against 0.27. So the strategies run in rounds, one run each,
+their order turned by one per round so that none always runs first after the loops start, and
+each is judged against the open-loop run of its own round: the ratio's geometric mean over
+the rounds, with a 95 % t-interval on its logarithm.
 """
 import argparse
 import subprocess
@@ -19,6 +27,9 @@ import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
+from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -35,34 +46,62 @@ def run(cfg, strategy: str, workdir: Path) -> dict:
     off = demo.offline(cfg, strategy, "nominal", rep.controller_tick_phase)
     return {"e2": round(rep.e2, 5), "offline_e2": round(off, 5), "vs_offline_percent": round(100 * (rep.e2 - off) / off, 1),
             "updates": rep.updates, "missed": rep.missed, "missed_in_stalls": rep.missed_in_stalls,
-            "answer_rtt_p99_us": round(rep.answer_rtt_us["p99"]), "spoiled": rep.spoiled, "rig": rep.priority}
+            "answer_rtt_p99_us": round(rep.answer_rtt_us["p99"]), "spoiled": rep.spoiled, "rig": rep.priority,
+            "service_late": rep.service_late}
+
+
+def ratio_summary(ratios: list[float]) -> dict:
+    """The geometric mean of per-round ratios and its 95 % t-interval (None with one round)."""
+    logs = np.log(ratios)
+    mean = float(np.exp(logs.mean()))
+    if len(logs) < 2:
+        return {"geomean": round(mean, 3), "ci95": None}
+    half = stats.t.ppf(0.975, len(logs) - 1) * logs.std(ddof=1) / np.sqrt(len(logs))
+    return {"geomean": round(mean, 3), "ci95": [round(float(np.exp(logs.mean() - half)), 3),
+                                                 round(float(np.exp(logs.mean() + half)), 3)]}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--loads", default="0,2,4", help="numbers of busy loops")
+    ap.add_argument("--priorities", default="default,configured")
+    ap.add_argument("--rounds", type=int, default=3, help="runs of each strategy, in turned order")
     ap.add_argument("--strategies", default="six_rule,timing_aware,none,open_loop")
     ap.add_argument("--config", default=str(configs.path("rig.toml")))
     args = ap.parse_args()
     base = load(args.config)
     strategies = args.strategies.split(",")
+    priorities = {"default": 0, "configured": base.service.realtime_priority}
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.loads.split(",")):
             busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(n)]
             try:
-                for prio_name, prio in (("default", 0), ("configured", base.service.realtime_priority)):
+                for prio_name in args.priorities.split(","):
+                    prio = priorities[prio_name]
                     cfg = replace(base, service=replace(base.service, realtime_priority=prio))
-                    rows = {s: run(cfg, s, Path(tmp)) for s in strategies}
-                    ol = rows.get("open_loop", {}).get("e2")
-                    for s, r in rows.items():
-                        r["vs_open_loop"] = round(r["e2"] / ol, 3) if ol else None
-                        print(f"busy {n}, service priority {prio_name} ({prio}): {s:>12} ||e||_2 {r['e2']:.4f} "
-                              f"(offline {r['offline_e2']:.4f}, {r['vs_offline_percent']:+.1f} %; "
-                              f"{r['vs_open_loop']}x open loop), missed {r['missed']}/{r['updates'] + r['missed']} "
-                              f"({r['missed_in_stalls']} in stalls), rtt p99 {r['answer_rtt_p99_us']} us"
-                              f"{', SPOILED' if r['spoiled'] else ''}", flush=True)
-                    results[f"busy {n}, service {prio_name} priority"] = rows
+                    rounds = []
+                    for k in range(args.rounds):
+                        order = strategies[k % len(strategies):] + strategies[:k % len(strategies)]
+                        rows = {s: run(cfg, s, Path(tmp)) for s in order}
+                        ol = rows.get("open_loop", {}).get("e2")
+                        for s in strategies:
+                            r = rows[s]
+                            r["vs_open_loop"] = round(r["e2"] / ol, 3) if ol else None
+                            print(f"busy {n}, service priority {prio_name} ({prio}), round {k}: {s:>12} ||e||_2 "
+                                  f"{r['e2']:.4f} (offline {r['offline_e2']:.4f}, {r['vs_offline_percent']:+.1f} %; "
+                                  f"{r['vs_open_loop']}x open loop), missed {r['missed']}/{r['updates'] + r['missed']} "
+                                  f"({r['missed_in_stalls']} in stalls), rtt p99 {r['answer_rtt_p99_us']} us"
+                                  f"{', SPOILED' if r['spoiled'] else ''}", flush=True)
+                        rounds.append(rows)
+                    summary = {s: {"e2": [r[s]["e2"] for r in rounds], "missed": [r[s]["missed"] for r in rounds],
+                                   "spoiled": sum(r[s]["spoiled"] for r in rounds)} for s in strategies}
+                    if "open_loop" in strategies:
+                        for s in strategies:
+                            summary[s]["vs_open_loop"] = ratio_summary([r[s]["vs_open_loop"] for r in rounds])
+                            print(f"busy {n}, service priority {prio_name}: {s:>12} against open loop over "
+                                  f"{args.rounds} rounds: {summary[s]['vs_open_loop']}", flush=True)
+                    results[f"busy {n}, service {prio_name} priority"] = {"rounds": rounds, "summary": summary}
             finally:
                 for p in busy:
                     p.kill()
@@ -70,7 +109,8 @@ def main() -> None:
     # another configuration's figures go beside the shipped one's, not over them
     stem = Path(args.config).stem
     name = "busy_load" if stem == "rig" else f"busy_load.{stem.removeprefix('rig.')}"
-    write(name, {"config": args.config, "case": base.scenario.case, "seed": base.scenario.seed, "runs": results})
+    write(name, {"config": args.config, "case": base.scenario.case, "seed": base.scenario.seed,
+                 "rounds": args.rounds, "runs": results})
 
 
 if __name__ == "__main__":
