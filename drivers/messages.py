@@ -122,7 +122,7 @@ class SupervisorStatusOut:
 
 
 # the supervisor's rules as bits of SupervisorStatus.Rules (docs/bus.md)
-RULE_BITS = ("timing", "latency", "loss", "envelope", "limited")
+RULE_BITS = ("timing", "latency", "loss", "envelope", "limited", "starved")
 
 
 @dataclass(frozen=True)

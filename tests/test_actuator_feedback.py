@@ -190,6 +190,17 @@ def test_a_starved_service_backs_off_the_held_input_law_not_its_own(plant, strat
     assert abs(own - held) > 0.02  # the strategy's own law asks for another force: the check tells them apart
 
 
+@pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
+def test_a_service_that_misses_its_own_window_commands_the_feed_forward(plant, strategy):
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 20, latency=1.01 * WINDOW)
+    assert "starved" in c.supervisor.active()
+    cmd = c.update(t + LATCH_DELAY, event=200)
+    assert cmd.trace.degrade == 3 and cmd.u == c.demand_at(t + LATCH_DELAY) == -3.0
+
+
 def test_open_loop_stays_open_loop_whatever_is_missed(plant):
     c = Controller.from_settings(plant, ControllerSettings(strategy="open_loop"))
     feed(c, 0.0, 0.3, x_b=-0.017)

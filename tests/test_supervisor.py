@@ -116,7 +116,43 @@ class TestSupervisor:
     def test_a_few_slow_answers_do_not_trip_latency(self):
         s = self.sup()
         for i in range(self.WINDOW):
-            s.answered(i * self.DT, 10 * self.LATCH_WINDOW if i < self.WINDOW // 2 - 1 else 1e-4)
+            s.answered(i * self.DT, 0.99 * self.LATCH_WINDOW if i < self.WINDOW // 2 - 1 else 1e-4)
+        assert s.active() == ()
+
+    # --- starved: the service's own answers past the latch window ------------------------------
+    def answers(self, s: Supervisor, n: int, past_every: int = 0, t0: float = 0.0) -> float:
+        """n answers, every `past_every`-th just past the latch window, the rest fast."""
+        t = t0
+        for i in range(n):
+            s.answered(t, 1.01 * self.LATCH_WINDOW if past_every and i % past_every == 0 else 1e-4)
+            t += self.DT
+        return t
+
+    def test_a_fifth_of_the_answers_past_the_latch_window_falls_back_to_feed_forward(self):
+        s = self.sup()
+        self.answers(s, self.WINDOW, past_every=5)  # 4 of 20
+        assert s.active() == ("starved",) and s.degrade() is Degrade.FEED_FORWARD
+        assert s.trips["starved"] == 1 and not s.plans_for_misses()
+        assert safety.supervisor_faults(s.active()) == Fault.TIMING
+
+    def test_fewer_answers_past_the_window_or_a_short_history_do_not_starve(self):
+        s = self.sup()
+        self.answers(s, self.WINDOW, past_every=7)  # 3 of 20
+        assert s.active() == ()
+        s = self.sup()
+        self.answers(s, self.WINDOW - 1, past_every=1)  # every one, but the window is not full yet
+        assert s.active() == ()
+
+    def test_starved_clears_after_recover_after_with_at_most_the_clear_share_past(self):
+        s = self.sup()
+        t = self.answers(s, self.WINDOW, past_every=3)  # answers 0, 3, .., 18 past: the median still fast
+        assert s.active() == ("starved",)
+        t = self.answers(s, 15, t0=t)  # the window of the next answer, 16-35, holds one past: the clear share
+        good_since = t
+        while t < good_since + self.RECOVER_AFTER - self.DT / 2:
+            assert s.active() == ("starved",)  # healthy, but not yet for recover_after
+            t = self.answers(s, 1, t0=t)
+        self.answers(s, 1, t0=t)
         assert s.active() == ()
 
     def test_latency_clears_after_recover_after_of_fast_answers(self):

@@ -12,6 +12,8 @@ has been healthy for `recover_after`:
   latch inside the window is within the contract: it is counted, and the latency rule watches
   the service's own share of the lateness);
 - latency: the median answer latency over the last `window` answers against the latch window -> gentle;
+- starved: the share of the last `window` answers that the service itself sent past the latch
+  window -> feed-forward;
 - receive loss: frames lost (alive-counter gaps, kernel drops) within `loss_span` -> gentle;
 - envelope: the body error |X_B - r| outside `envelope` -> feed-forward;
 - limited: at least half the commands of the last `limited_for` changed by the clamp or the
@@ -32,6 +34,13 @@ blends the law's command towards the feed-forward, u = F + gentle_gain (u_law - 
 gain, so a wrong estimate is amplified less and a loop oscillating against the slew limit
 gets out of it. Feed-forward is the demand alone, what open loop does, for a loop whose error
 has left the envelope.
+A service starved of its CPU (it shares it with other work at the default priority) misses its
+own updates, and the commands that do land are held for several intervals while the body
+swings on: a feedback command held through half a shuffle period pumps it, where a held demand
+is harmless. In rounds of 4 busy loops beside it, six_rule scored up to 10x open loop's run of
+the same round with 57 of 151 updates missed (bench/busy_load.py), after the timing and
+latency rules had backed it off to the gentle held-input law. So a service that misses its
+own window gives the feedback up until it keeps time again.
 The modes are a scale, the strongest active one applies, with one exception: while the timing
 rule holds, the law that a gentle blend backs off is still the held-input law. A starved
 service misses its own updates and answers late, so the timing and latency rules trip
@@ -61,9 +70,11 @@ class Degrade(IntEnum):
 @dataclass(frozen=True)
 class SupervisorSettings:
     enabled: bool = True
-    window: int = 20  # updates (and answers) the timing and latency rules look back over
-    miss_trip: float = 0.2  # share of missed updates in the window that trips the timing rule
-    miss_clear: float = 0.05  # ... and the share at or below which it may clear
+    window: int = 20  # updates (and answers) the timing, latency and starved rules look back over
+    # share of missed updates in the window that trips the timing rule, and of the service's own
+    # answers past the latch window that trips the starved rule
+    miss_trip: float = 0.2
+    miss_clear: float = 0.05  # ... and the share at or below which each may clear
     latency_trip: float = 0.8  # median answer latency, as a fraction of the latch window, that trips
     loss_trip: int = 3  # frames lost within loss_span that trip the receive-loss rule
     loss_span: float = 1.0  # s
@@ -92,6 +103,20 @@ def latency_bad(latencies: deque, s: SupervisorSettings) -> bool:
     """The service itself answers too close to the end of the latch window, typically (the
     median; of an even count, the upper one)."""
     return len(latencies) >= s.window and sorted(latencies)[len(latencies) // 2] > s.latency_trip * s.latch_window
+
+
+def _share_past_window(latencies: deque, s: SupervisorSettings) -> float:
+    return sum(lat > s.latch_window for lat in latencies) / len(latencies) if latencies else 0.0
+
+
+def starved_bad(latencies: deque, s: SupervisorSettings) -> bool:
+    """The service misses its own updates: at least `miss_trip` of its recent answers went out
+    after the latch window closed, whatever the actuator reports (the timing rule's evidence)."""
+    return len(latencies) >= s.window and _share_past_window(latencies, s) >= s.miss_trip
+
+
+def starved_good(latencies: deque, s: SupervisorSettings) -> bool:
+    return _share_past_window(latencies, s) <= s.miss_clear
 
 
 def loss_bad(losses: deque, t: float, s: SupervisorSettings) -> bool:
@@ -123,7 +148,7 @@ def limited_bad(limits: deque, t: float, s: SupervisorSettings) -> bool:
 MISS_RATE_GAIN = 0.02
 
 RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
-              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE}
+              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE, "starved": Degrade.FEED_FORWARD}
 
 
 class Hysteresis:
@@ -227,8 +252,8 @@ class Supervisor:
         s = self.s
         bad = {"timing": timing_bad(self.outcomes, s), "latency": latency_bad(self.latencies, s),
                "loss": loss_bad(self.losses, t, s), "envelope": envelope_bad(self.body_error, s),
-               "limited": limited_bad(self.limits, t, s)}
-        good = {"timing": timing_good(self.outcomes, s)}
+               "limited": limited_bad(self.limits, t, s), "starved": starved_bad(self.latencies, s)}
+        good = {"timing": timing_good(self.outcomes, s), "starved": starved_good(self.latencies, s)}
         for name, rule in self.rules.items():
             if rule.update(t, bad[name], good.get(name, not bad[name]), s.recover_after):
                 self.trips[name] += 1
