@@ -114,7 +114,7 @@ def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tm
 
     # at the rig's priority, as in test_service_and_rig_on_vcan0: at its default 40 below the rig
     # on the guest's one CPU, the service with its record on answered at p50 11-13 ms in 14 of 16
-    # runs on an AMD EPYC host (2026-12-17), 149 of 151 updates missed, on this code and on 7fc7292's
+    # runs on an AMD EPYC host (2026-12-17), 149 of 151 updates missed, on this code and on that of 2026-12-15
     cfg = Config()
     cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
     # A run with more than 2 misses inside the rig's own stalls (the rule of
