@@ -130,6 +130,19 @@ def test_kernel_drops_reach_the_supervisor_where_they_are_frames_it_consumes_and
     assert lost == {True: 3, False: 2}
 
 
+def running(daemon: Daemon, t: float = 100.0) -> float:
+    """60 ms of the rig's encoder and demand frames from t, ticked every 30 ms and learnt: a
+    daemon at rest and active. Returns t."""
+    for k in range(60):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+        if k % 10 == 0:
+            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
+        if k % 30 == 29:
+            daemon.tick(t + k * 1e-3)
+    daemon.learn()
+    return t
+
+
 def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallback(tmp_path):
     """The loop froze for 30 ms (the host, a collection): the samples of that time wait in the
     queue, and the last one learnt is older than the encoder timeout (20 ms). Answered first,
@@ -138,14 +151,7 @@ def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallba
 
     daemon, port = in_process(tmp_path)
     listener = Codec(consume=("TorqueCommand",), produce=())
-    t = 100.0
-    for k in range(60):
-        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
-        if k % 10 == 0:
-            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
-        if k % 30 == 29:
-            daemon.tick(t + k * 1e-3)
-    daemon.learn()
+    t = running(daemon)
     for k in range(60, 90):  # the stall: 30 samples queued, none learnt
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
     port.sent.clear()
@@ -161,14 +167,7 @@ def test_a_tick_the_loop_was_late_for_is_decided_on_the_frames_queued_meanwhile(
     before it drains them, the service would report fallback, and the next answer would go out
     on feed-forward alone (the tick's u(k) invalid), with fresh measurements in the queue."""
     daemon, port = in_process(tmp_path)
-    t = 100.0
-    for k in range(60):
-        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
-        if k % 10 == 0:
-            daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t + k * 1e-3))
-        if k % 30 == 29:
-            daemon.tick(t + k * 1e-3)
-    daemon.learn()
+    t = running(daemon)
     port.queued = [frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3) for k in range(60, 90)]
     status = _status(daemon, port, t + 0.089)
     assert status.mode == 1 and not port.queued  # active, on the samples of the stall
