@@ -12,30 +12,41 @@ from ptdamp.sim import demo
 pytestmark = pytest.mark.realtime
 
 
-SPOILED_IN_A_ROW = [0]  # the rig's spoiled runs since its last good one, over this module's tests
+SPOILED_IN_A_ROW = [0]  # the rig's spoiled (or frozen) runs since its last good one, over this module's tests
+
+
+def frozen(rep) -> bool:
+    """The rig kept its rules, but the machine's stalls (the rig's own, or the watch's on the
+    service's CPU) cost the run more than one update: its result is no longer the offline
+    run's twin. A clean-clone CI run at 11:45 on 2026-12-17 failed on one: 2 updates missed,
+    both inside stalls, one answer 15.6 ms after its trigger, the rig not spoiled."""
+    return rep.missed_in_stalls > 1
 
 
 def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Config | None = None):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
-    A run the rig itself reports as spoiled (it could not keep real time) is run again, up to
-    four runs: this VM freezes in bursts (bench/machine_latency.py: a bare SCHED_FIFO loop
-    stalled up to 5.3-9.8 ms in some 6 s runs and under 4 ms in others), and a run it froze says
-    nothing about the controller. With four spoiled runs in a row there is no result to judge:
-    the test is skipped with the machine's numbers, never passed. Once the machine has spoiled
-    four runs in a row, the next test tries once until a run comes back good: on a host frozen
-    for the whole module (CI at 09:40 on 2026-12-17, all five tests skipped), the retries of the
-    later tests cost CI two minutes and found nothing."""
+    A run the rig itself reports as spoiled (it could not keep real time), or one the machine
+    froze past one update (`frozen`), is run again, up to four runs: this VM freezes in bursts
+    (bench/machine_latency.py: a bare SCHED_FIFO loop stalled up to 5.3-9.8 ms in some 6 s runs
+    and under 4 ms in others), and a run it froze says nothing about the controller. With four
+    such runs in a row there is no result to judge: the test is skipped with the machine's
+    numbers, never passed. Once the machine has spoiled four runs in a row, the next test tries
+    once until a run comes back good: on a host frozen for the whole module (CI at 09:40 on
+    2026-12-17, all five tests skipped), the retries of the later tests cost CI two minutes and
+    found nothing."""
     cfg = cfg or Config()
     lines = []
     for attempt in range(1 if SPOILED_IN_A_ROW[0] >= 4 else 4):
         rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
-        if not rep.spoiled:
+        if not rep.spoiled and not frozen(rep):
             SPOILED_IN_A_ROW[0] = 0
             return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
         SPOILED_IN_A_ROW[0] += 1
-        lines.append(f"max {rep.lateness_us['max'] / 1e3:.1f} ms, p99 {rep.lateness_us['p99']:.0f} us")
-    pytest.skip(f"no result: the machine froze the rig (at {rep.priority}) in {SPOILED_IN_A_ROW[0]} runs in a row, "
-                f"past the rig's rules (> 1 ms in over 1 % of its events, or once past the latch window): {'; '.join(lines)}")
+        lines.append(f"max {rep.lateness_us['max'] / 1e3:.1f} ms, p99 {rep.lateness_us['p99']:.0f} us, "
+                     f"{rep.missed_in_stalls} updates missed in stalls")
+    pytest.skip(f"no result: the machine froze the rig (at {rep.priority}) or the service's CPU in "
+                f"{SPOILED_IN_A_ROW[0]} runs in a row, past the rig's rules (> 1 ms in over 1 % of its events, "
+                f"or once past the latch window) or past one update missed in its stalls: {'; '.join(lines)}")
 
 
 @pytest.mark.parametrize("strategy, plant", [("six_rule", "nominal"), ("six_rule", "all_three"),
