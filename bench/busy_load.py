@@ -16,7 +16,8 @@ such: it is not a result about the controller.
 
 A starved service misses a different share of its updates in each run, and one run per
 strategy compared runs starved to different degrees: in one round six_rule scored 0.79 against
-open loop's 0.51, in the next 0.08 against 0.27. So the strategies run in rounds, one run each,
+open loop's 0.51, in the next 0.08 against 0.27 (2026-12-17, 4 loops, default priority, a
+scratch loop of these calls before the rounds were here). So the strategies run in rounds, one run each,
 their order turned by one per round so that none always runs first after the loops start, and
 each is judged against the open-loop run of its own round: the ratio's geometric mean over
 the rounds, with a 95 % t-interval on its logarithm.

@@ -46,7 +46,7 @@ rule holds, the law that a gentle blend backs off is still the held-input law. A
 service misses its own updates and answers late, so the timing and latency rules trip
 together; the gentle blend of the strategy's own law then brought back the wound-up SDC
 observer in the middle of the misses (4 busy loops, six_rule 0.79 against open loop's 0.51
-in the same round, bench/busy_load.py).
+in the same round, in a scratch loop over demo.run_over_bus as bench/busy_load.py calls it).
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
