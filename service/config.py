@@ -21,7 +21,6 @@ from ptdamp.drivers.interfaces import INTERFACES
 from .control import strategies
 from .control.design import ControllerSettings
 from .control.model import PlantParams
-from .control.supervisor import SupervisorSettings
 
 
 class ConfigError(ValueError):

@@ -56,7 +56,7 @@ def after_misses(cfg: Config, fault: str, feedback: bool, cases=(3, 7), seeds: i
 
 
 def table(rows: list[MissError]) -> str:
-    out = [f"| faults | actuator reports | misses | X_B error, um rms | X_E error, um rms | V_E error, mm/s rms |",
+    out = ["| faults | actuator reports | misses | X_B error, um rms | X_E error, um rms | V_E error, mm/s rms |",
            "|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r.fault} | {'yes' if r.feedback else 'no'} | {r.misses} | {r.x_b_um:.1f} | {r.x_e_um:.1f} "
