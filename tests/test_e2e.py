@@ -17,16 +17,18 @@ SPOILED_IN_A_ROW = [0]  # the rig's spoiled (or frozen) runs since its last good
 
 def frozen(rep) -> bool:
     """The rig kept its rules, but the machine's stalls (the rig's own, or the watch's on the
-    service's CPU) cost the run more than one update: its result is no longer the offline
-    run's twin. A clean-clone CI run at 11:45 on 2026-12-17 failed on one: 2 updates missed,
-    both inside stalls, one answer 15.6 ms after its trigger, the rig not spoiled."""
-    return rep.missed_in_stalls > 1
+    service's CPU) cost the run an update: its result is no longer the offline run's twin.
+    Clean-clone CI runs on 2026-12-17 failed on two: at 11:45 with 2 updates missed, both
+    inside stalls (one answer 15.6 ms after its trigger); at 12:25 with 1 missed inside a
+    stall, the service late with none of its answers, and `||e||_2` 0.128 against 0.076
+    offline (+69 %: one update missed in the tip-in). Neither rig was spoiled."""
+    return rep.missed_in_stalls > 0
 
 
 def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Config | None = None):
     """One run over the bus and the same run offline (same code, timing, noise, tick phase).
-    A run the rig itself reports as spoiled (it could not keep real time), or one the machine
-    froze past one update (`frozen`), is run again, up to four runs: this VM freezes in bursts
+    A run the rig itself reports as spoiled (it could not keep real time), or one in which the
+    machine's stalls cost an update (`frozen`), is run again, up to four runs: this VM freezes in bursts
     (bench/machine_latency.py: a bare SCHED_FIFO loop stalled up to 5.3-9.8 ms in some 6 s runs
     and under 4 ms in others), and a run it froze says nothing about the controller. With four
     such runs in a row there is no result to judge: the test is skipped with the machine's
@@ -46,7 +48,7 @@ def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Conf
                      f"{rep.missed_in_stalls} updates missed in stalls")
     pytest.skip(f"no result: the machine froze the rig (at {rep.priority}) or the service's CPU in "
                 f"{SPOILED_IN_A_ROW[0]} runs in a row, past the rig's rules (> 1 ms in over 1 % of its events, "
-                f"or once past the latch window) or past one update missed in its stalls: {'; '.join(lines)}")
+                f"or once past the latch window) or with an update missed in its stalls: {'; '.join(lines)}")
 
 
 @pytest.mark.parametrize("strategy, plant", [("six_rule", "nominal"), ("six_rule", "all_three"),
