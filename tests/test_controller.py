@@ -66,6 +66,31 @@ def test_demand_timeout_ramps_to_zero(ctrl):
     assert ctrl.faults(0.5) & Fault.DEMAND_TIMEOUT
 
 
+def test_a_start_before_the_first_demand_acts_on_the_force_that_holds_the_body(ctrl):
+    """Started at rest on target, with a trigger before the first demand frame (the service's
+    bus opened between two of them), every command is the force that holds the body where it
+    is, and nothing rings: acting on 0 N for that update kicked the loop to -4.8 N two updates
+    later and left it ringing +-0.02 N a second on (tests/test_daemon.py, 2026-12-18)."""
+    ctrl.encoder(0.0, -0.02)
+    assert ctrl.demand_at(0.003) == pytest.approx(-3.0)  # F = K_B X_B
+    assert ctrl.faults(0.003) & Fault.DEMAND_TIMEOUT  # it is still not a demand heard
+    us = [ctrl.update(0.003).u]
+    ctrl.encoder(0.001, -0.02)
+    feed(ctrl, 0.005, 0.006)  # the first demand
+    for k in range(40):  # 1.5 s, one update every 37 ms
+        feed(ctrl, 0.006 + 0.037 * k, 0.006 + 0.037 * (k + 1))
+        us.append(ctrl.update(0.006 + 0.037 * (k + 1) - 0.0005).u)
+    assert np.allclose(us, -3.0, atol=1e-9), us
+
+
+def test_a_demand_never_heard_ramps_to_zero_from_the_force_at_rest(ctrl):
+    lim = ctrl.settings.limits
+    feed(ctrl, 0.0, 0.5, demand=False)
+    assert ctrl.demand_at(lim.demand_timeout) == pytest.approx(-3.0)
+    assert ctrl.demand_at(lim.demand_timeout + 0.05) == pytest.approx(-3.0 + lim.demand_ramp * 0.05)
+    assert ctrl.demand_at(5.0) == 0.0
+
+
 def test_open_loop_sends_the_demand(plant):
     c = Controller.from_settings(plant, ControllerSettings(strategy="open_loop"))
     feed(c, 0.0, 0.2, x_b=-0.018)  # off target: feedback would act, open loop must not

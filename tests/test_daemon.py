@@ -63,38 +63,23 @@ def assert_active_unless_the_peer_stalled(peer, t0, timeout=0.02):
     assert not wrong, (wrong[:3], stalls)
 
 
-def play_until_settled(peer, timeout=0.02, settle=1.0, tries=5):
-    """Play until `settle` s of input have passed without a stall of the peer past the encoder
-    timeout: a stall makes the service fall back (or the demand ramp), and its estimator and
-    SDC then ring for most of a second. In two full runs of 2026-12-17 (none of 20 runs of this
-    test alone) the window after a fixed 1 s warm-up started 0.014 and 0.16 N off the demand and
-    rang at the 4 Hz mode; with the body held still, an input gap is what can excite that."""
-    start = time.time()
-    peer.play(settle)
-    for _ in range(tries):
-        stalls = peer.stalls(start, timeout * 0.9)
-        if not stalls or stalls[-1][1] < time.time() - settle:
-            return
-        peer.play(settle)
-    pytest.fail(f"the peer stalled in each of {tries + 1} s of warm-up: {stalls}")
-
-
 def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     daemon, peer = rig()
-    play_until_settled(peer)  # the estimator and the SDC settle from their start (about 0.7 s)
     sent0, t0 = len(peer.sent_events), time.time()
     peer.play(2.0)
     peer.play(0.05, trigger_every=10.0)  # let the last answers arrive
-    cmds = _since(peer.heard.commands, t0)
     events = peer.sent_events[sent0:]
     assert len(events) >= 50
     answers = peer.answers(events)
     assert set(answers.values()) == {1}, {e: n for e, n in answers.items() if n != 1}  # exactly one each
     assert not peer.heard.bad_commands, peer.heard.bad_commands[:3]  # every command: good counter and CRC
     assert_active_unless_the_peer_stalled(peer, t0)
-    torques = [c.torque for _, c in cmds]
-    # at rest on target: the demand, unless the peer stalled in the window itself
-    assert np.allclose(torques, -3.0, atol=0.01), (torques, peer.stalls(t0, 0.018))
+    # at rest on target: the demand, to half a DBC step, from the very first command (before
+    # READY too) and whatever either side's stalls did, since a fallback at rest also sends the
+    # demand. A service that acted on 0 N before its first demand frame once kicked itself here
+    # (-4.8 N) and rang for over a second; a warm-up hid that until a frozen CI host stretched it.
+    torques = [c.torque for _, c in peer.heard.commands]
+    assert np.allclose(torques, -3.0, atol=0.001), torques
     msgs = daemon.drain()
     assert any(m == "WATCHDOG=1" for m in msgs)
     assert any(m.startswith("STATUS=mode active") for m in msgs)

@@ -43,6 +43,11 @@ class ControllerState:
     x_b: float = 0.0
     demand_t: float | None = None
     demand: float = 0.0
+    # before the first demand frame, the force that held the body where it was first measured
+    # (t, F = K_B X_B): the actuator's force until a demand is heard, and the one that ramps to
+    # zero if none comes. Acting on 0 N instead kicked a service started at rest on target:
+    # -4.8 N two updates later and a 4 Hz ring still +-0.02 N 1.2 s on (tests/test_daemon.py).
+    rest: tuple[float, float] | None = None
     latches: Latches = field(default_factory=Latches)  # the forces the actuator held
     events: dict[int, float] = field(default_factory=dict)  # trigger Event -> its planned latch instant
     feedback_t: float | None = None  # the last actuator report
@@ -117,6 +122,8 @@ class Controller:
             self.estimator.reset(t, x_b)
             self.sdc.reset()
             self.reference.reset(t, self.plant.K_B * x_b)
+            if self._s.demand_t is None:
+                self._s.rest = (t, self.plant.K_B * x_b)
             self._s.tick_valid = False
         elif stale:  # back after a short dropout: re-initialise the filter from the model's guess
             self.estimator.resume(t, x_b, self.applied_force(t))
@@ -134,6 +141,9 @@ class Controller:
 
     # --- state ------------------------------------------------------------------------
     def demand_at(self, t: float) -> float:
+        if self._s.demand_t is None and self._s.rest is not None:
+            rest_t, rest_force = self._s.rest
+            return safety.effective_demand(rest_force, rest_t, t, self.settings.limits)
         return safety.effective_demand(self._s.demand, self._s.demand_t, t, self.settings.limits)
 
     def applied_force(self, t: float) -> float:
