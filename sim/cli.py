@@ -19,6 +19,7 @@ def cmd_study(args) -> int:
     from . import executors, figures, study
     from .actuator import FAULTS
     from .closed_loop import METHODS
+    from .oracle import ORACLE
     from .timing import CASES
 
     cfg = load(args.config)
@@ -28,7 +29,7 @@ def cmd_study(args) -> int:
     else:
         cases, seeds, periods, plants = args.cases or list(CASES), args.seeds or 8, args.periods or [30.0, 40.0], \
             args.plants or list(study.PLANTS)
-    methods = args.strategies or list(METHODS)
+    methods = args.strategies or [m for m in METHODS if m != ORACLE]  # the oracle answers one question, asked by name
     faults = args.faults or ["none"]
     check_choices("study", ("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
                    ("--cases", CASES, cases), ("--faults", FAULTS, faults))
@@ -225,7 +226,7 @@ def register(sub) -> None:
                    help="seeds per case (noise, tick phase, and the random timing of cases 3-6); default 8, quick 2")
     p.add_argument("--periods", type=csv(float), help="SDC periods in ms, e.g. 30,40")
     p.add_argument("--plants", type=csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
-    p.add_argument("--strategies", type=csv(str), help="methods to compare (default all)")
+    p.add_argument("--strategies", type=csv(str), help="methods to compare (default all but oracle_hold, sim/oracle.py)")
     p.add_argument("--out", default="out/study")
     p.add_argument("--quick", action="store_true", help="2 seeds, 30 ms, nominal plant")
     p.add_argument("--no-figures", action="store_true")

@@ -21,12 +21,15 @@ from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 
 from .actuator import FaultPlan
+from .oracle import ORACLE, TrueHoldLaw, true_holds
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, engine_speeds
 
-# every strategy of the controller, and `ideal_timing`: `none` with the actuator updated at every
-# t_k, a timing rather than a law (the paper's reference)
-METHODS = (*strategies.NAMES, "ideal_timing")
+# every strategy of the controller, and two references: `ideal_timing`, `none` with the actuator
+# updated at every t_k, a timing rather than a law (the paper's reference); and `oracle_hold`,
+# timing_aware told each command's true hold (sim/oracle.py)
+REFERENCES = ("ideal_timing", ORACLE)
+METHODS = (*strategies.NAMES, *REFERENCES)
 
 
 @functools.lru_cache(maxsize=64)
@@ -58,14 +61,14 @@ class RunResult:
 def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantParams | None = None,
              noise_seed: int = 0, record: bool = False, tick_phase: float = 0.0, faults: str = "none",
              supervised: bool = True, feedback: bool = True) -> RunResult:
-    """Run `method` (a controller strategy or `ideal_timing`) on the crank `events`, with the
+    """Run `method` (a controller strategy or a reference) on the crank `events`, with the
     actuator's timing `faults` drawn from `noise_seed`; `supervised` False switches the
     supervisor off, `feedback` False plays an actuator that sends no reports."""
-    ideal = method == "ideal_timing"
-    settings = replace(cfg.controller, strategy="none" if ideal else method)
-    if not supervised:
+    ideal, oracle = method == "ideal_timing", method == ORACLE
+    settings = replace(cfg.controller, strategy="none" if ideal else "timing_aware" if oracle else method)
+    if not supervised or oracle:
         settings = replace(settings, supervisor=replace(settings.supervisor, enabled=False))
-    ctrl = Controller(solved(cfg.plant, settings))
+    design = solved(cfg.plant, settings)
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
     act = cfg.actuator
     reports: list[tuple[int, int, int, float]] = []  # (grid index, event, latch kind, force)
@@ -74,6 +77,13 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay
     # on the loop's own latch delay: the ideal timing latches at the tick itself
     plan = FaultPlan("none" if ideal else faults, len(events), noise_seed, latch_delay, act.latch_window)
+    if oracle:
+        trig = sched[sched[:, 1] == TRIGGER, 0].tolist()
+        fates = [plan.fate(n) for n in range(len(trig))]
+        design = replace(design, law=TrueHoldLaw(cfg.plant, settings, true_holds(
+            [(i + round(latch_delay / DT), None if f.missed else i + round(f.delay / DT)) for i, f in zip(trig, fates)],
+            act.command_timeout)))
+    ctrl = Controller(design)
     # what each CrankTrigger frame carries; the ideal timing has no crank events
     crank = None if ideal else list(zip(crank_angles(events).tolist(), engine_speeds(events).tolist()))
     n_trig = 0

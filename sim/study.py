@@ -22,7 +22,8 @@ from ptdamp.service.config import Config
 
 from . import executors
 from .actuator import FAULTS
-from .closed_loop import METHODS, simulate
+from .closed_loop import METHODS, REFERENCES, simulate
+from .oracle import ORACLE
 from .timing import crank_events
 
 # docs/parameters.md, "Robustness plants": the controller keeps the nominal values, the plant does not
@@ -75,7 +76,7 @@ def specs(cases, seeds: int, periods, plants, methods, robust_period: float | No
                     for fault in faults:
                         for sup in (True, False) if unsupervised else (True,):
                             out.extend(RunSpec(m, case, seed, period, plant, v, fault, sup) for m, v in labels
-                                       if sup or m != "ideal_timing")
+                                       if sup or m not in REFERENCES)
     return out
 
 
@@ -276,7 +277,8 @@ def fault_summary(groups: dict, order) -> list[str]:
     fault-free none -> ideal_timing gap it still closes (ideal_timing never misses, so the gap
     is the fault-free one), and every method against open loop under the same fault, per
     case (seeds averaged): the worst ratio and how many cells are above 1. Runs with a tenth
-    of their commands limited are counted as runaways."""
+    of their commands limited are counted as runaways. Where oracle_hold ran, the share it
+    closes too: what knowing every hold would have been worth (sim/oracle.py)."""
     lines = []
     for key in sorted(groups, key=order):
         period, plant, fault = key
@@ -289,28 +291,32 @@ def fault_summary(groups: dict, order) -> list[str]:
         for r in grp:
             cell[(r["method"], r["case"])].append(r["e2"])
         cell = {k: mean(v) for k, v in cell.items()}
-        methods = [m for m in method_order(r["method"] for r in grp) if m not in ("open_loop", "ideal_timing")]
-        means = {m: mean(cell[(m, c)] for c in cases) for m in methods}
+        ran = method_order(r["method"] for r in grp)
+        methods = [m for m in ran if m not in ("open_loop", *REFERENCES)]
+        means = {m: mean(cell[(m, c)] for c in cases) for m in (*methods, *(m for m in ran if m == ORACLE))}
         best = min(methods, key=means.get)
-        closed = "n/a"
+        closed = oracle = "n/a"
         if {"none", "ideal_timing"} <= {r["method"] for r in clean}:
             free = {m: mean(mean(r["e2"] for r in clean if r["method"] == m and r["case"] == c) for c in cases)
                     for m in ("none", "ideal_timing")}
-            closed = f"{100 * (free['none'] - means[best]) / (free['none'] - free['ideal_timing']):.0f} %"
+            share = lambda m: f"{100 * (free['none'] - means[m]) / (free['none'] - free['ideal_timing']):.0f} %"
+            closed = share(best)
+            oracle = share(ORACLE) if ORACLE in means else "n/a"
         ratios = {(m, c): cell[(m, c)] / cell[("open_loop", c)] for m in methods for c in cases
                   if ("open_loop", c) in cell}
         worst = max(ratios, key=ratios.get) if ratios else None
         worst_text = f"{ratios[worst]:.2f}× ({worst[0]}, case {worst[1]})" if worst else "n/a"
         above = sum(v > 1.0 for v in ratios.values())
-        runaways = sum(r["limited"] >= RUNAWAY * r["updates"] for r in grp if r["updates"])
+        runaways = sum(r["limited"] >= RUNAWAY * r["updates"] for r in grp if r["updates"] and r["method"] not in REFERENCES)
         lines.append(f"| {period * 1e3:.0f} ms, {plant}, {fault} | {best} | {_fmt(means[best])} | {closed} | "
-                     f"{worst_text} | {above} of {len(ratios)} | {runaways} |")
+                     f"{oracle} | {worst_text} | {above} of {len(ratios)} | {runaways} |")
     if not lines:
         return []
     return ["## Timing faults: the best method, and every method against open loop", "",
             "| period, plant, faults | best method | its ||e||_2 | share of the fault-free none -> ideal_timing "
-            "gap it closes | worst cell against open loop | cells above open loop | runs limited ≥ 10 % |",
-            "|---|---|---|---|---|---|---|", *lines, ""]
+            f"gap it closes | the share {ORACLE} closes | worst cell against open loop | cells above open loop | "
+            "runs limited ≥ 10 % |",
+            "|---|---|---|---|---|---|---|---|", *lines, ""]
 
 
 def _fault_tag(fault: str) -> str:

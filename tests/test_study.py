@@ -73,7 +73,9 @@ def test_goal_margin_is_zero_on_the_goal_line_and_signs_each_side():
 def test_the_fault_summary_gives_the_best_method_its_share_of_the_fault_free_gap_and_open_loops_ratio():
     """Hand-made rows: fault-free, none 0.08 and ideal_timing 0.04 (gap 0.04). Under miss30
     six_rule is best at 0.06, half the gap; none is 1.2x open loop in case 2, and one run of it
-    has 10 of its 100 commands limited."""
+    has 10 of its 100 commands limited. oracle_hold, lower still at 0.044, is a reference: it
+    gets its own column (90 % of the gap), is never the best method, and its runaways and
+    ratios are not counted."""
     def row(method, case, fault, e2, limited=0):
         return {"method": method, "case": case, "seed": 0, "period": 0.03, "plant": "nominal", "fault": fault,
                 "e2": e2, "e2_late": e2, "updates": 100, "missed": 0, "late": 0, "limited": limited}
@@ -84,5 +86,9 @@ def test_the_fault_summary_gives_the_best_method_its_share_of_the_fault_free_gap
     rows += [row("none", 1, "miss30", 0.09), row("none", 2, "miss30", 0.12, limited=10)]
     md = study.summarise(rows)
     line = next(x for x in md.splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
-    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 1.20× (none, case 2) | 1 of 4 | 1 |"
+    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | n/a | 1.20× (none, case 2) | 1 of 4 | 1 |"
+    rows += [row("oracle_hold", c, "none", 0.035) for c in (1, 2)]  # a study runs every method under each fault
+    rows += [row("oracle_hold", 1, "miss30", 0.044, limited=10), row("oracle_hold", 2, "miss30", 0.044)]
+    line = next(x for x in study.summarise(rows).splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
+    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 90 % | 1.20× (none, case 2) | 1 of 4 | 1 |"
     assert "| 30 ms, nominal, none |" not in md.partition("## Timing faults")[2].partition("\n## ")[0]
