@@ -2,9 +2,13 @@
 import pytest
 
 from ptdamp.sim.closed_loop import METHODS, simulate
+from ptdamp.sim.oracle import ORACLE
 from ptdamp.sim.timing import crank_events
 
-CLOSED_LOOP = [m for m in METHODS if m != "open_loop"]
+# the oracle's own behaviour is tests/test_oracle.py's; here it would add a tenth to the set-up
+# that is already the slowest of the offline tests
+RUN = [m for m in METHODS if m != ORACLE]
+CLOSED_LOOP = [m for m in RUN if m != "open_loop"]
 
 
 @pytest.fixture(scope="module")
@@ -12,7 +16,7 @@ def results(cfg):
     out = {}
     for case in (1, 2, 3, 4):
         ev = crank_events(case, cfg.scenario.duration, 0)
-        out[case] = {m: simulate(cfg, m, ev, noise_seed=case) for m in METHODS}
+        out[case] = {m: simulate(cfg, m, ev, noise_seed=case) for m in RUN}
     return out
 
 
