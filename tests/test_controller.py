@@ -91,6 +91,31 @@ def test_a_demand_never_heard_ramps_to_zero_from_the_force_at_rest(ctrl):
     assert ctrl.demand_at(5.0) == 0.0
 
 
+def test_a_tick_decides_on_the_sample_at_its_instant_whatever_came_in_after(plant):
+    """Two controllers see the same moving body; one ticks on time, the other only after it has
+    learnt 12 ms of later samples (a late loop drains its socket first). Their u(k) and mode
+    are the same: the SDC's e(k) is X_B(t_k) - r(t_k)."""
+    on_time, late = (Controller.from_settings(plant, ControllerSettings()) for _ in range(2))
+    x_b = lambda t: -0.02 + 0.004 * np.sin(2 * np.pi * 4.0 * t)  # the 4 Hz shuffle, 4 mm
+    for c in (on_time, late):
+        for i in range(300):
+            c.encoder(i / 1000, x_b(i / 1000))
+            if i % 10 == 0:
+                c.demand(i / 1000, -3.0)
+            if i % 30 == 0 and i:
+                c.tick(i / 1000)
+    for k in range(10):
+        t_k = 0.3 + 0.03 * k
+        for i in range(int(round(t_k * 1000)) + 1, int(round(t_k * 1000)) + 13):
+            late.encoder(i / 1000, x_b(i / 1000))
+        a, b = on_time.tick(t_k), late.tick(t_k)
+        assert b.mode is a.mode is Mode.ACTIVE and b.u_k == a.u_k, k
+        for i in range(int(round(t_k * 1000)) + 1, int(round(t_k * 1000)) + 31):
+            on_time.encoder(i / 1000, x_b(i / 1000))
+            if i > int(round(t_k * 1000)) + 12:
+                late.encoder(i / 1000, x_b(i / 1000))
+
+
 def test_open_loop_sends_the_demand(plant):
     c = Controller.from_settings(plant, ControllerSettings(strategy="open_loop"))
     feed(c, 0.0, 0.2, x_b=-0.018)  # off target: feedback would act, open loop must not

@@ -6,6 +6,7 @@ two run the same code and a number in a study table is a number of the shipped c
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -28,6 +29,9 @@ from .timing_aware import HoldPredictor
 # the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
 # gap kicked the settling plant: -3.7 N in one step for a 25 ms gap at 3 s (sim, `none`).
 RESUME_WITHIN = 0.5  # s
+# The samples kept for a tick the loop comes to late: more than a period at the encoder's 1 kHz
+# (a tick later than that is skipped as an overrun)
+SAMPLES_KEPT = 128
 # Without an actuator report for this long the controller judges its updates by its own answer
 # time against the latch window (an engine ECU that sends no ActuatorFeedback)
 FEEDBACK_SILENT = 0.5  # s
@@ -41,6 +45,9 @@ class ControllerState:
 
     encoder_t: float | None = None  # the last valid sample's instant and value
     x_b: float = 0.0
+    # the recent samples (t, X_B): a tick decides on the one at its own instant t_k, however late
+    # the loop comes to it (tick)
+    samples: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
     demand_t: float | None = None
     demand: float = 0.0
     # before the first demand frame, the force that held the body where it was first measured
@@ -86,13 +93,13 @@ class Controller:
     def state(self) -> ControllerState:
         """A copy of everything learnt so far, for a controller of another design to carry on."""
         est, ref = self.estimator, self.reference
-        return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events),
+        return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events), samples=self._s.samples.copy(),
                        filter=(est.t, est.kf.x.copy(), est.kf.P.copy()), sdc_x=self.sdc.x.copy(),
                        reference=(ref.t, ref.r, ref.dr, ref.target), holds=self.holds.learnt(),
                        supervisor=self.supervisor.copy())
 
     def _restore(self, s: ControllerState) -> None:
-        self._s = replace(s, latches=s.latches.copy(), events=dict(s.events), filter=None, sdc_x=None,
+        self._s = replace(s, latches=s.latches.copy(), events=dict(s.events), samples=s.samples.copy(), filter=None, sdc_x=None,
                           reference=None, holds=None, supervisor=None)
         if s.supervisor is not None:
             self.supervisor.carry(s.supervisor)
@@ -122,6 +129,7 @@ class Controller:
             self.estimator.reset(t, x_b)
             self.sdc.reset()
             self.reference.reset(t, self.plant.K_B * x_b)
+            self._s.samples.clear()
             if self._s.demand_t is None:
                 self._s.rest = (t, self.plant.K_B * x_b)
             self._s.tick_valid = False
@@ -131,6 +139,7 @@ class Controller:
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
         self._s.encoder_t, self._s.x_b = t, x_b
+        self._s.samples.append((t, x_b))
         self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
         self.supervisor.sample(t, x_b - self.reference.at(t))
         return True
@@ -217,17 +226,30 @@ class Controller:
         self.supervisor.lost(t, frames)
 
     # --- the period -------------------------------------------------------------------
+    def sample_at(self, t: float) -> tuple[float, float] | None:
+        """The latest sample (t, X_B) taken at or before t, of those kept."""
+        for sample in reversed(self._s.samples):
+            if sample[0] <= t:
+                return sample
+        return None
+
     def tick(self, t_k: float) -> TickResult:
-        """SDC step at t_k: u(k) from the latest sample, u(k+1) from the model prediction."""
+        """SDC step at t_k: u(k) from the sample at t_k, u(k+1) from the model prediction.
+
+        The SDC is a discrete-time law on e(k) = X_B(t_k) - r(t_k). A loop that comes to its
+        deadline late has learnt samples taken after t_k (the daemon drains its socket first);
+        deciding on the latest of them would feed the SDC a body position from up to a period
+        ahead of its time."""
         h = self.settings.period
         u_ff = self.demand_at(t_k)
         r = self.reference.at(t_k)
-        mode = self.mode(t_k)
+        sample = self.sample_at(t_k)
+        mode = safety.mode(sample[0] if sample else None, t_k, self.settings.limits)
         if mode is not Mode.ACTIVE:
             self._s.tick_valid = False
             self._s.tick = TickResult(t_k, u_ff, self.demand_at(t_k + h), r, mode)
             return self._s.tick
-        u_k = u_ff + self.sdc.step(self._s.x_b - r)
+        u_k = u_ff + self.sdc.step(sample[1] - r)
         y_next = self.predictor.body_position(self.estimator.x, u_k, self.estimator.t, t_k + h)
         u_k1 = self.demand_at(t_k + h) + self.sdc.peek(y_next - self.reference.at(t_k + h))
         self._s.tick = TickResult(t_k, u_k, u_k1, r, mode)
