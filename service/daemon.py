@@ -75,6 +75,10 @@ class Daemon:
         self._supervisor_sent: float | None = None  # t_k of the last SupervisorStatus
         self._pending: BackgroundCheck | None = None  # a reload being checked beside the loop
         self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
+        # while a tick takes in the frames of a late loop: its t_k, and the triggers stamped after
+        # it, which wait for it (tick)
+        self._due: float | None = None
+        self._after_due: list[tuple[Trigger, float]] = []
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
         self.controller = Controller(checked.design)
         self._configured(checked.cfg)
@@ -141,6 +145,9 @@ class Daemon:
             self._samples.append(sample)
         elif isinstance(sample, Trigger):
             held = self.wall()
+            if self._due is not None and sample.t > self._due:
+                self._after_due.append((sample, held))
+                return
             if self._samples and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
                 self._learn_samples()  # after a stall of the loop: newer samples wait behind it
             self.answer(sample, held)
@@ -201,19 +208,34 @@ class Daemon:
 
     def tick(self, t_k: float) -> TickResult:
         # the frames that came in while the loop was late for this deadline (the host froze it, a
-        # collection ran) are taken first: the tick's mode and u(k) are decided on them, not on
-        # the last sample learnt before the stall, which may be older than the encoder timeout
-        self.drain()
-        self.learn()  # u(k) from the latest sample
-        # frames lost on the way: the consumed messages' alive-counter gaps, and on SocketCAN the
-        # kernel's drops. A dropped frame of a consumed message is a gap as well, so the larger of
-        # the two counts, never their sum; elsewhere the drops take in every other ID on the
-        # channel and are shown in the status line only (docs/bus.md)
-        dropped, gaps = self.port.take_dropped(), self.codec.take_lost()
-        self.controller.lost(t_k, max(gaps, dropped) if self.port.drops_are_consumed else gaps)
-        self._supervision_changes()
-        res = self.controller.tick(t_k)
-        self.counts.ticks += 1
+        # collection ran) are taken first, in the order of their stamps against t_k: the tick's
+        # mode and u(k) are decided on the sample at t_k (not on the last one learnt before the
+        # stall, which may be older than the encoder timeout), a trigger before t_k is answered on
+        # the tick before, and one after t_k on this tick, as offline. Answered before it, on a
+        # tick a period old, the commands of a late loop were a period stale, and the SDC's
+        # strategies ran away: at the default priority beside 2 busy loops, six_rule at twice its
+        # offline twin's error with no update missed (2026-12-18, a scratch loop of
+        # demo.run_over_bus; bench/busy_load.py measures the cell)
+        self._due = t_k
+        try:
+            self.drain()
+        finally:
+            self._due = None
+        try:
+            self.learn()
+            # frames lost on the way: the consumed messages' alive-counter gaps, and on SocketCAN
+            # the kernel's drops. A dropped frame of a consumed message is a gap as well, so the
+            # larger of the two counts, never their sum; elsewhere the drops take in every other
+            # ID on the channel and are shown in the status line only (docs/bus.md)
+            dropped, gaps = self.port.take_dropped(), self.codec.take_lost()
+            self.controller.lost(t_k, max(gaps, dropped) if self.port.drops_are_consumed else gaps)
+            self._supervision_changes()
+            res = self.controller.tick(t_k)
+            self.counts.ticks += 1
+        finally:  # exactly one answer per trigger, even past a bug in the tick
+            after, self._after_due = self._after_due, []
+            for trig, held in after:
+                self._guarded(self.answer, trig, held)
         last_u = self.controller.applied_force(t_k)
         self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r, self._last_hold), last_u,
                     pages=(0, 1, 3))

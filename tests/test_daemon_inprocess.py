@@ -173,6 +173,29 @@ def test_a_tick_the_loop_was_late_for_is_decided_on_the_frames_queued_meanwhile(
     assert status.mode == 1 and not port.queued  # active, on the samples of the stall
 
 
+def test_a_late_loop_answers_each_trigger_on_the_tick_before_it_in_time(tmp_path, monkeypatch):
+    """The loop comes to the deadline t_k 10 ms late: a trigger stamped before t_k and one after
+    it wait in the socket. Offline the second would be answered on the tick at t_k; answered
+    first, as frames are, it went out on the tick a period before, a period stale, and beside
+    busy loops six_rule ran away with no update missed (service/daemon.py, tick)."""
+    daemon, port = in_process(tmp_path)
+    t = running(daemon)  # ticks at t + 29 ms and t + 59 ms
+    answered = {}
+    answer = daemon.answer
+    monkeypatch.setattr(daemon, "answer", lambda trig, held=None: answered.setdefault(
+        trig.event, answer(trig, held).trace.t_k))
+
+    def trigger(event, at):
+        return frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002, "Event": event}, at)
+
+    port.queued = [frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3) for k in range(60, 100)]
+    port.queued.insert(25, trigger(7, t + 0.085))
+    port.queued.insert(36, trigger(8, t + 0.0955))
+    daemon.tick(t + 0.089)
+    assert answered == {7: pytest.approx(t + 0.059), 8: pytest.approx(t + 0.089)}
+    assert not port.queued
+
+
 def test_a_late_answer_is_counted_against_the_part_of_its_way_that_took_longest():
     from ptdamp.service.counts import AnswerSplit
 
