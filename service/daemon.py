@@ -12,7 +12,9 @@ trace frames, the slow part, run once the socket is empty. So a trigger never wa
 filter step or another answer's trace. The answer uses an estimate at most a sample or two
 old; the controller places each sample against its own latch history, so the order of
 ingestion does not change what it computes. A tick drains the socket too before it learns:
-one the loop was late for is decided on the frames that came in meanwhile. One exception:
+one the loop was late for is decided on the frames that came in meanwhile, in the order of
+their stamps (its u(k) on the sample at t_k; a trigger stamped after t_k is answered right
+after the tick, not on the tick a period before). One exception:
 after a stall of the loop (the host froze it, a collection ran) the last sample learnt can be
 older than the encoder timeout while newer ones wait in the queue, and the answer would go
 out in fallback; then the queued samples are learnt first.
