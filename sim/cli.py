@@ -76,6 +76,7 @@ def cmd_study(args) -> int:
 
 def cmd_tune(args) -> int:
     from . import executors, study, tune
+    from .actuator import FAULTS
     from .timing import CASES
 
     from ptdamp.service.config import to_toml
@@ -86,21 +87,26 @@ def cmd_tune(args) -> int:
     knobs = tuple(args.knobs or tune.knobs_for(strategy))
     plants = tuple(args.plants or study.PLANTS)
     cases = tuple(args.cases or CASES)
-    check_choices("tune", ("--knobs", tune.KNOBS, knobs),
-                   ("--plants", study.PLANTS, plants), ("--cases", CASES, cases))
+    faults = tuple(args.faults or ("none",))
+    check_choices("tune", ("--knobs", tune.KNOBS, knobs), ("--plants", study.PLANTS, plants),
+                  ("--cases", CASES, cases), ("--faults", FAULTS, faults))
     period = (args.period or cfg.controller.period * 1e3) / 1e3
-    job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds)
-    print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {len(cases) * len(plants) * args.seeds} runs per "
-          f"evaluation, at most {args.maxfev} evaluations, then {2 * len(cases) * len(plants) * args.validate_seeds} "
+    job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds, faults)
+    cells = len(cases) * len(plants) * len(faults)
+    checked = 2 if faults == ("none",) else 3  # hand-tuned, tuned, and open loop as the fault cells' bar
+    print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {cells * args.seeds} runs per "
+          f"evaluation, at most {args.maxfev} evaluations, then {checked * cells * args.validate_seeds} "
           f"validation runs{' on ' + args.scheduler if args.scheduler else ''}", flush=True)
     with executors.executor(args.scheduler, args.workers) as pool:
-        res = tune.tune(cfg, job, pool)
+        res = tune.tune(cfg, job, pool, log=lambda line: print(line, flush=True))  # progress of a long job, as it goes
     src = Path(args.config)
     tuned_path = src.with_name(f"{src.stem}.{strategy}.tuned.toml")
     table_path = src.with_name(f"{src.stem}.{strategy}.tune.md")
     text = tune.table(res)
     best = min(res.history, key=lambda e: e.objective)
-    header = (f"tuned by `ptdamp tune --config {src.name} --strategy {strategy}` ({res.wall:.0f} s, {res.runs} runs): "
+    with_faults = "" if faults == ("none",) else f" --faults {','.join(faults)}"
+    header = (f"tuned by `ptdamp tune --config {src.name} --strategy {strategy}{with_faults}` ({res.wall:.0f} s, "
+              f"{res.runs} runs): "
               + ", ".join(f"{k} = {v:.6g}" for k, v in best.values.items()) + f"\nsee {table_path.name}")
     tuned_path.write_text(to_toml(res.after, header))
     table_path.write_text(text)
@@ -250,5 +256,8 @@ def register(sub) -> None:
     p.add_argument("--validate-seeds", type=int, default=6, help="fresh seeds for the before/after table")
     p.add_argument("--period", type=float, help="SDC period in ms (default: the file's)")
     p.add_argument("--maxfev", type=int, default=30, help="objective evaluations at most")
+    p.add_argument("--faults", type=csv(str), help="actuator timing faults to tune on as well (none,miss10,miss30,"
+                                                     "burst,late30); default none. With faults, a cell above open "
+                                                     "loop is penalised")
     add_executor(p)
     p.set_defaults(func=cmd_tune)

@@ -1,6 +1,7 @@
 """Automatic tuning: the knob scales, the objective, a search that must find a better design,
 the command line, and the same job on a Dask cluster giving the local result."""
 import math
+from statistics import mean
 
 import pytest
 from hypothesis import given
@@ -34,16 +35,28 @@ def test_with_values_sets_the_fields_and_validates_like_a_file():
 
 
 def test_objective_averages_cells_then_penalises_limited_commands():
-    rows = [{"plant": "nominal", "period": 0.03, "case": 1, "e2": 0.1, "updates": 100, "limited": 0, "missed": 0},
-            {"plant": "nominal", "period": 0.03, "case": 1, "e2": 0.3, "updates": 100, "limited": 0, "missed": 0},
-            {"plant": "all_three", "period": 0.03, "case": 1, "e2": 0.4, "updates": 100, "limited": 6, "missed": 2}]
+    row = {"plant": "nominal", "period": 0.03, "case": 1, "fault": "none", "updates": 100, "limited": 0, "missed": 0}
+    rows = [{**row, "e2": 0.1}, {**row, "e2": 0.3},
+            {**row, "plant": "all_three", "e2": 0.4, "limited": 6, "missed": 2}]
     j, e2, frac = tune.objective(rows)
     assert e2 == pytest.approx(0.3)  # cells (0.2, 0.4), each once
-    assert frac == pytest.approx(8 / 300)
-    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 8 / 300))
+    assert frac == pytest.approx(6 / 300)  # a missed update is the actuator's, not the design's
+    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 6 / 300))
     rows[2]["limited"] = 40  # 40 of 100 commands limited: that run ran away
     j, _, frac = tune.objective(rows)
-    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 42 / 300) * (1 + tune.RUNAWAY_PENALTY / 3))
+    assert j == pytest.approx(0.3 * (1 + tune.PENALTY * 40 / 300) * (1 + tune.RUNAWAY_PENALTY / 3))
+
+
+def test_a_fault_is_a_cell_of_its_own_and_a_cell_above_open_loop_is_penalised_by_its_excess():
+    row = {"plant": "nominal", "period": 0.03, "case": 1, "updates": 100, "limited": 0, "missed": 0}
+    rows = [{**row, "fault": "none", "e2": 0.04}, {**row, "fault": "none", "e2": 0.06},
+            {**row, "fault": "miss30", "e2": 0.15, "missed": 30}]
+    bar = {("nominal", 0.03, 1, "none"): 0.1, ("nominal", 0.03, 1, "miss30"): 0.12}
+    j, e2, frac = tune.objective(rows, bar)
+    assert (e2, frac) == (pytest.approx(0.1), 0.0)  # cells (0.05, 0.15), each once
+    excess = mean([0.0, 0.15 / 0.12 - 1])
+    assert j == pytest.approx(0.1 * (1 + tune.OPEN_LOOP_PENALTY * excess))
+    assert tune.objective(rows[:2], bar)[0] == pytest.approx(0.05)  # below the bar: no penalty at all
 
 
 def _job(**kw):
@@ -96,12 +109,36 @@ def test_the_same_job_on_a_dask_cluster_gives_the_local_result():
 def test_the_validation_table_names_a_run_that_ran_away():
     job = _job(validate_seeds=1)
     res = tune.TuneResult(job, Config(), Config(), history=[tune.Evaluation({"q_xb": 1e7}, 0.05, 0.05, 0.0)])
-    row = {"plant": "nominal", "case": 7, "seed": 100, "period": 0.03, "updates": 150, "missed": 0}
+    row = {"plant": "nominal", "case": 7, "seed": 100, "period": 0.03, "fault": "none", "updates": 150, "missed": 0}
     res.validation = [{**row, "method": "six_rule", "e2": 0.05, "limited": 0},
                       {**row, "method": "six_rule@tuned", "e2": 2.1, "limited": 88}]
     text = tune.table(res)
-    assert "**tuned: 1 run(s) ran away**" in text and "nominal case 7 seed 100 (||e||_2 2.100)" in text
+    assert "**tuned: 1 run(s) ran away**" in text and "nominal case 7 none seed 100 (||e||_2 2.100)" in text
     assert "hand-tuned: " not in text.split("## Validation")[1]
+    assert "open loop" not in text  # fault-free, open loop is no bar and not run
+
+
+def test_tuning_on_faults_holds_every_cell_to_open_loop_on_the_training_and_the_fresh_seeds():
+    """The open-loop bar is run once on the training seeds (it does not depend on the knobs) and
+    again on the fresh ones; a candidate's J is the objective of its runs against that bar, and the
+    table names a cell above it."""
+    from ptdamp.sim import study
+
+    job = _job(strategy="timing_aware", knobs=("q_xb",), maxfev=2, faults=("none", "miss30"))
+    cfg = tune.with_values(Config(), {"q_xb": 1e10})  # far too stiff: worse than open loop
+    with executors.executor(workers=2) as pool:
+        res = tune.tune(cfg, job, pool, log=lambda line: None)
+    assert res.runs == 2 + 2 * len(res.history) + 3 * 2
+    train = [study._row(res.before, s) for s in tune._specs(job, 1, 0, ["timing_aware", "open_loop"])]
+    bar = tune.cell_means([r for r in train if r["method"] == "open_loop"])
+    first = tune.objective([r for r in train if r["method"] == "timing_aware"], bar)
+    assert res.history[0].objective == pytest.approx(first[0])
+    assert {r["method"] for r in res.validation} == {"timing_aware", "timing_aware@tuned", "open_loop"}
+    text = tune.table(res)
+    fresh = {m: tune.cell_means([r for r in res.validation if r["method"] == m]) for m in ("timing_aware", "open_loop")}
+    above = [k for k, e in fresh["timing_aware"].items() if e > fresh["open_loop"][k]]
+    assert above and f"**hand-tuned: {len(above)} cell(s) above open loop**: nominal case 7 {above[0][3]}" in text
+    assert "| nominal | 7 | miss30 |" in text and "open loop |" in text
 
 
 def test_the_shipped_tuned_six_rule_beats_the_hand_tuned_one_on_fresh_seeds():
