@@ -21,8 +21,15 @@ scratch loop of these calls before the rounds were here). So the strategies run 
 their order turned by one per round so that none always runs first after the loops start, and
 each is judged against the open-loop run of its own round: the ratio's geometric mean over
 the rounds, with a 95 % t-interval on its logarithm.
+
+A run worse than its round's open loop, or more than 10 % above its offline twin at the
+configured priority (the two bars of issue 10), keeps its record: the service's journal (with
+its account of late answers) and the rig's bus log (`ptdamp report` reads it) go to
+bench/results/busy_load.kept/LOAD-PRIORITY-rROUND-STRATEGY/ (emptied at the start of a run). A starved timing_aware run of
+2026-12-18 could not be explained because its journal went with the temporary folder.
 """
 import argparse
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -34,7 +41,7 @@ from scipy import stats
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from _report import write  # noqa: E402
+from _report import RESULTS, write  # noqa: E402
 from ptdamp import configs  # noqa: E402
 from ptdamp.service.config import load  # noqa: E402
 from ptdamp.sim import demo  # noqa: E402
@@ -42,13 +49,23 @@ from ptdamp.sim import demo  # noqa: E402
 BUSY = "while True: pass"
 
 
+VS_OFFLINE_BAR = 10.0  # %, at the configured priority
+
+
 def run(cfg, strategy: str, workdir: Path) -> dict:
-    rep = demo.run_over_bus(cfg, strategy, "nominal", None, workdir)
+    """One run in its own `workdir`, which then holds the service's journal and the rig's bus log."""
+    workdir.mkdir(parents=True)
+    rep = demo.run_over_bus(cfg, strategy, "nominal", workdir / "rig.blf", workdir)
     off = demo.offline(cfg, strategy, "nominal", rep.controller_tick_phase)
     return {"e2": round(rep.e2, 5), "offline_e2": round(off, 5), "vs_offline_percent": round(100 * (rep.e2 - off) / off, 1),
             "updates": rep.updates, "missed": rep.missed, "missed_in_stalls": rep.missed_in_stalls,
             "answer_rtt_p99_us": round(rep.answer_rtt_us["p99"]), "spoiled": rep.spoiled, "rig": rep.priority,
             "service_late": rep.service_late}
+
+
+def bad(row: dict, priority: str) -> bool:
+    """Worse than open loop of its round, or at the configured priority off its offline twin."""
+    return (row["vs_open_loop"] or 0.0) > 1.0 or (priority == "configured" and row["vs_offline_percent"] > VS_OFFLINE_BAR)
 
 
 def ratio_summary(ratios: list[float]) -> dict:
@@ -74,6 +91,11 @@ def main() -> None:
     strategies = args.strategies.split(",")
     priorities = {"default": 0, "configured": base.service.realtime_priority}
     results = {}
+    # another configuration's figures go beside the shipped one's, not over them
+    stem = Path(args.config).stem
+    name = "busy_load" if stem == "rig" else f"busy_load.{stem.removeprefix('rig.')}"
+    kept = RESULTS / f"{name}.kept"
+    shutil.rmtree(kept, ignore_errors=True)
     with tempfile.TemporaryDirectory() as tmp:
         for n in (int(x) for x in args.loads.split(",")):
             busy = [subprocess.Popen([sys.executable, "-c", BUSY]) for _ in range(n)]
@@ -84,16 +106,21 @@ def main() -> None:
                     rounds = []
                     for k in range(args.rounds):
                         order = strategies[k % len(strategies):] + strategies[:k % len(strategies)]
-                        rows = {s: run(cfg, s, Path(tmp)) for s in order}
+                        label = f"{n}-{prio_name}-r{k}"
+                        rows = {s: run(cfg, s, Path(tmp) / f"{label}-{s}") for s in order}
                         ol = rows.get("open_loop", {}).get("e2")
                         for s in strategies:
                             r = rows[s]
                             r["vs_open_loop"] = round(r["e2"] / ol, 3) if ol else None
+                            if bad(r, prio_name):
+                                r["kept"] = str(kept / f"{label}-{s}")
+                                shutil.copytree(Path(tmp) / f"{label}-{s}", r["kept"], dirs_exist_ok=True)
                             print(f"busy {n}, service priority {prio_name} ({prio}), round {k}: {s:>12} ||e||_2 "
                                   f"{r['e2']:.4f} (offline {r['offline_e2']:.4f}, {r['vs_offline_percent']:+.1f} %; "
                                   f"{r['vs_open_loop']}x open loop), missed {r['missed']}/{r['updates'] + r['missed']} "
                                   f"({r['missed_in_stalls']} in stalls), rtt p99 {r['answer_rtt_p99_us']} us"
-                                  f"{', SPOILED' if r['spoiled'] else ''}", flush=True)
+                                  f"{', SPOILED' if r['spoiled'] else ''}{', kept in ' + r['kept'] if 'kept' in r else ''}",
+                                  flush=True)
                         rounds.append(rows)
                     summary = {s: {"e2": [r[s]["e2"] for r in rounds], "missed": [r[s]["missed"] for r in rounds],
                                    "spoiled": sum(r[s]["spoiled"] for r in rounds)} for s in strategies}
@@ -107,9 +134,6 @@ def main() -> None:
                 for p in busy:
                     p.kill()
                     p.wait()
-    # another configuration's figures go beside the shipped one's, not over them
-    stem = Path(args.config).stem
-    name = "busy_load" if stem == "rig" else f"busy_load.{stem.removeprefix('rig.')}"
     write(name, {"config": args.config, "case": base.scenario.case, "seed": base.scenario.seed,
                  "rounds": args.rounds, "runs": results})
 
