@@ -41,8 +41,9 @@ def cmd_study(args) -> int:
             raise SystemExit(f"ptdamp study: --tuned: two files tune {tuned.controller.strategy}")
         variants[label] = tuned
     run_specs = study.specs(cases, seeds, [p / 1e3 for p in periods], plants, methods + list(variants),
-                            faults=faults, unsupervised=args.unsupervised)
-    print(f"study: {len(run_specs)} runs ({len(methods) + len(variants)} methods, cases {cases}, {seeds} seeds, "
+                            first_seed=args.first_seed, faults=faults, unsupervised=args.unsupervised)
+    seed_range = f"seeds {args.first_seed}-{args.first_seed + seeds - 1}"
+    print(f"study: {len(run_specs)} runs ({len(methods) + len(variants)} methods, cases {cases}, {seed_range}, "
           f"periods {periods} ms, plants {plants}, timing faults {faults}"
           f"{', with and without the supervisor' if args.unsupervised else ''})", flush=True)
     with executors.executor(args.scheduler, args.workers) as pool:
@@ -230,6 +231,8 @@ def register(sub) -> None:
     p.add_argument("--cases", type=csv(int), help="default all, 1-7: 1-4 are the paper's, 5-7 harsher")
     p.add_argument("--seeds", type=int,
                    help="seeds per case (noise, tick phase, and the random timing of cases 3-6); default 8, quick 2")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="the first seed (default 0); ptdamp tune trains on 0-2 and validates from 100")
     p.add_argument("--periods", type=csv(float), help="SDC periods in ms, e.g. 30,40")
     p.add_argument("--plants", type=csv(str), help="nominal,M_B+20%%,K_D-20%%,delta_x2,all_three")
     p.add_argument("--strategies", type=csv(str), help="methods to compare (default all but oracle_hold, sim/oracle.py)")

@@ -293,6 +293,8 @@ def fault_summary(groups: dict, order) -> list[str]:
         cell = {k: mean(v) for k, v in cell.items()}
         ran = method_order(r["method"] for r in grp)
         methods = [m for m in ran if m not in ("open_loop", *REFERENCES)]
+        if not methods:  # open loop or the references alone: no method to judge
+            continue
         means = {m: mean(cell[(m, c)] for c in cases) for m in (*methods, *(m for m in ran if m == ORACLE))}
         best = min(methods, key=means.get)
         closed = oracle = "n/a"

@@ -92,3 +92,17 @@ def test_the_fault_summary_gives_the_best_method_its_share_of_the_fault_free_gap
     line = next(x for x in study.summarise(rows).splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
     assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 90 % | 1.20× (none, case 2) | 1 of 4 | 1 |"
     assert "| 30 ms, nominal, none |" not in md.partition("## Timing faults")[2].partition("\n## ")[0]
+
+
+def test_the_study_command_runs_the_seeds_it_is_given_from_the_first_seed(tmp_path):
+    """--first-seed 100 is where ptdamp tune's validation starts: the seeds it was not trained on."""
+    import json
+
+    from ptdamp.cli import main
+
+    assert main(["study", "--cases", "7", "--seeds", "2", "--first-seed", "100", "--periods", "30", "--plants",
+                 "nominal", "--strategies", "open_loop", "--faults", "burst", "--out", str(tmp_path), "--workers", "1"]) == 0
+    rows = json.loads((tmp_path / "results.json").read_text())
+    assert sorted(r["seed"] for r in rows) == [100, 101] and {r["fault"] for r in rows} == {"burst"}
+    fresh = study.run_one(Config(), study.RunSpec("open_loop", 7, 101, 0.03, "nominal", fault="burst"))
+    assert [r["e2"] for r in rows if r["seed"] == 101] == [pytest.approx(fresh.e2)]
