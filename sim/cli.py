@@ -94,7 +94,7 @@ def cmd_tune(args) -> int:
     period = (args.period or cfg.controller.period * 1e3) / 1e3
     job = tune.TuneJob(strategy, knobs, cases, args.seeds, plants, period, args.maxfev, args.validate_seeds, faults)
     cells = len(cases) * len(plants) * len(faults)
-    checked = 2 if faults == ("none",) else 3  # hand-tuned, tuned, and open loop as the fault cells' bar
+    checked = 3 if job.faulted else 2  # hand-tuned, tuned, and open loop as the fault cells' bar
     print(f"tune {strategy} ({', '.join(knobs)}) from {cfg.path}: {cells * args.seeds} runs per "
           f"evaluation, at most {args.maxfev} evaluations, then {checked * cells * args.validate_seeds} "
           f"validation runs{' on ' + args.scheduler if args.scheduler else ''}", flush=True)
@@ -105,7 +105,7 @@ def cmd_tune(args) -> int:
     table_path = src.with_name(f"{src.stem}.{strategy}.tune.md")
     text = tune.table(res)
     best = min(res.history, key=lambda e: e.objective)
-    with_faults = "" if faults == ("none",) else f" --faults {','.join(faults)}"
+    with_faults = f" --faults {','.join(faults)}" if job.faulted else ""
     header = (f"tuned by `ptdamp tune --config {src.name} --strategy {strategy}{with_faults}` ({res.wall:.0f} s, "
               f"{res.runs} runs): "
               + ", ".join(f"{k} = {v:.6g}" for k, v in best.values.items()) + f"\nsee {table_path.name}")

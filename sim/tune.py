@@ -99,6 +99,11 @@ class TuneJob:
     validate_seeds: int
     faults: tuple[str, ...] = ("none",)
 
+    @property
+    def faulted(self) -> bool:
+        """Timing faults are tuned on, so every cell is held to open loop."""
+        return self.faults != ("none",)
+
 
 @dataclass
 class Evaluation:
@@ -164,7 +169,7 @@ def tune(cfg: Config, job: TuneJob, executor: Executor, log=print) -> TuneResult
     result = TuneResult(job, before, before)
     cache: dict[tuple, float] = {}
     open_loop = None
-    if job.faults != ("none",):  # the bar every fault cell must stay under, on the training seeds
+    if job.faulted:  # the bar every fault cell must stay under, on the training seeds
         rows = study.run_study(before, _specs(job, job.seeds, 0, ["open_loop"]), executor, progress=False)
         result.runs += len(rows)
         open_loop = cell_means(rows)
@@ -204,7 +209,7 @@ def table(res: TuneResult) -> str:
     and, when faults were tuned on, the cells above open loop named."""
     job, s = res.job, res.job.strategy
     tuned = f"{s}@tuned"
-    faulted = job.faults != ("none",)
+    faulted = job.faulted
     first, last = res.history[0], min(res.history, key=lambda e: e.objective)
     guard = (f" x (1 + {OPEN_LOOP_PENALTY:g} x mean relative excess of a cell over open loop)" if faulted else "")
     out = [f"# Tuning {s}", "",
