@@ -276,7 +276,11 @@ def fault_summary(groups: dict, order) -> list[str]:
     """Under each timing fault, what issue 10 asks of it: the best method and the share of the
     fault-free none -> ideal_timing gap it still closes (ideal_timing never misses, so the gap
     is the fault-free one), and every method against open loop under the same fault, per
-    case (seeds averaged): the worst ratio and how many cells are above 1. Runs with a tenth
+    case (seeds averaged): the worst ratio and how many cells are above 1. A cell's mean hides its
+    tail: one run in twenty of case 3 under bursts (two bursts straddling the tip-in) was 2.3-4.7x
+    its open-loop twin while the cell's mean was below it, so each run is also set against open
+    loop's run on the same case and seed (the same crank timing, noise and fault plan): the worst
+    ratio and how many runs are above 1. Runs with a tenth
     of their commands limited are counted as runaways. Where oracle_hold ran, the share it
     closes too: what knowing every hold would have been worth (sim/oracle.py)."""
     lines = []
@@ -309,16 +313,22 @@ def fault_summary(groups: dict, order) -> list[str]:
         worst = max(ratios, key=ratios.get) if ratios else None
         worst_text = f"{ratios[worst]:.2f}× ({worst[0]}, case {worst[1]})" if worst else "n/a"
         above = sum(v > 1.0 for v in ratios.values())
+        twin = {(r["case"], r["seed"]): r["e2"] for r in grp if r["method"] == "open_loop"}
+        runs = [(r["e2"] / twin[(r["case"], r["seed"])], r["method"], r["case"], r["seed"]) for r in grp
+                if r["method"] in methods and (r["case"], r["seed"]) in twin]
+        worst_run = max(runs, default=None)
+        worst_run_text = f"{worst_run[0]:.2f}× ({worst_run[1]}, case {worst_run[2]}, seed {worst_run[3]})" if runs else "n/a"
         runaways = sum(r["limited"] >= RUNAWAY * r["updates"] for r in grp if r["updates"] and r["method"] not in REFERENCES)
         lines.append(f"| {period * 1e3:.0f} ms, {plant}, {fault} | {best} | {_fmt(means[best])} | {closed} | "
-                     f"{oracle} | {worst_text} | {above} of {len(ratios)} | {runaways} |")
+                     f"{oracle} | {worst_text} | {above} of {len(ratios)} | {worst_run_text} | "
+                     f"{sum(x[0] > 1.0 for x in runs)} of {len(runs)} | {runaways} |")
     if not lines:
         return []
     return ["## Timing faults: the best method, and every method against open loop", "",
             "| period, plant, faults | best method | its ||e||_2 | share of the fault-free none -> ideal_timing "
             f"gap it closes | the share {ORACLE} closes | worst cell against open loop | cells above open loop | "
-            "runs limited ≥ 10 % |",
-            "|---|---|---|---|---|---|---|---|", *lines, ""]
+            "worst run against its open-loop twin | runs above their twin | runs limited ≥ 10 % |",
+            "|---|---|---|---|---|---|---|---|---|---|", *lines, ""]
 
 
 def _fault_tag(fault: str) -> str:

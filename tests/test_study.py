@@ -86,12 +86,26 @@ def test_the_fault_summary_gives_the_best_method_its_share_of_the_fault_free_gap
     rows += [row("none", 1, "miss30", 0.09), row("none", 2, "miss30", 0.12, limited=10)]
     md = study.summarise(rows)
     line = next(x for x in md.splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
-    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | n/a | 1.20× (none, case 2) | 1 of 4 | 1 |"
+    assert line == ("| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | n/a | 1.20× (none, case 2) | 1 of 4 | "
+                    "1.20× (none, case 2, seed 0) | 1 of 4 | 1 |")
     rows += [row("oracle_hold", c, "none", 0.035) for c in (1, 2)]  # a study runs every method under each fault
     rows += [row("oracle_hold", 1, "miss30", 0.044, limited=10), row("oracle_hold", 2, "miss30", 0.044)]
     line = next(x for x in study.summarise(rows).splitlines() if x.startswith("| 30 ms, nominal, miss30 |"))
-    assert line == "| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 90 % | 1.20× (none, case 2) | 1 of 4 | 1 |"
+    assert line == ("| 30 ms, nominal, miss30 | six_rule | 0.0600 | 50 % | 90 % | 1.20× (none, case 2) | 1 of 4 | "
+                    "1.20× (none, case 2, seed 0) | 1 of 4 | 1 |")
     assert "| 30 ms, nominal, none |" not in md.partition("## Timing faults")[2].partition("\n## ")[0]
+
+
+def test_the_fault_summary_sets_each_run_against_open_loops_run_of_the_same_seed():
+    """A cell below open loop on its mean can hold a run far above open loop's run of the same
+    seed: open loop 0.2 and 0.1 on seeds 0 and 1, six_rule 0.1 and 0.13. The cell is 0.77x, the
+    run of seed 1 1.30x its twin (against the cell's open-loop mean it would be 0.87x)."""
+    def row(method, seed, e2):
+        return {"method": method, "case": 3, "seed": seed, "period": 0.03, "plant": "nominal", "fault": "burst",
+                "e2": e2, "e2_late": e2, "updates": 100, "missed": 0, "late": 0, "limited": 0}
+    rows = [row("open_loop", 0, 0.2), row("open_loop", 1, 0.1), row("six_rule", 0, 0.1), row("six_rule", 1, 0.13)]
+    line = next(x for x in study.summarise(rows).splitlines() if x.startswith("| 30 ms, nominal, burst |"))
+    assert line.split(" | ")[5:9] == ["0.77× (six_rule, case 3)", "0 of 1", "1.30× (six_rule, case 3, seed 1)", "1 of 2"]
 
 
 def test_the_study_command_runs_the_seeds_it_is_given_from_the_first_seed(tmp_path):
