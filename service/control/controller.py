@@ -43,7 +43,6 @@ class ControllerState:
     basis does not change with the numbers), so a reload at a period boundary is
     `Controller(new_design, old.state())`: no estimator restart, no drop to feed-forward."""
 
-    encoder_t: float | None = None  # the last valid sample's instant
     # the recent samples (t, X_B): a tick decides on the one at its own instant t_k, however late
     # the loop comes to it (tick)
     samples: deque = field(default_factory=lambda: deque(maxlen=SAMPLES_KEPT))
@@ -68,6 +67,11 @@ class ControllerState:
     reference: tuple[float | None, float, float, float] | None = None
     holds: tuple[float, float | None, float | None, float] | None = None
     supervisor: Supervisor | None = None
+
+    @property
+    def encoder_t(self) -> float | None:
+        """The last valid sample's instant."""
+        return self.samples[-1][0] if self.samples else None
 
 
 class Controller:
@@ -137,7 +141,6 @@ class Controller:
             self._s.tick_valid = False
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
-        self._s.encoder_t = t
         self._s.samples.append((t, x_b))
         self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
         self.supervisor.sample(t, x_b - self.reference.at(t))
