@@ -63,6 +63,14 @@ def run(cfg, strategy: str, workdir: Path) -> dict:
             "service_late": rep.service_late}
 
 
+def keep(run_dir: Path, kept: Path) -> None:
+    """Copy a run's record: its regular files (journal, bus log, config). The service's sd_notify
+    socket is in the same folder and cannot be copied (a run of 2026-12-18 crashed on it and lost
+    the whole table)."""
+    shutil.copytree(run_dir, kept, dirs_exist_ok=True,
+                    ignore=lambda folder, names: [n for n in names if not (Path(folder, n).is_file() or Path(folder, n).is_dir())])
+
+
 def bad(row: dict, priority: str) -> bool:
     """Worse than open loop of its round, or at the configured priority off its offline twin."""
     return (row["vs_open_loop"] or 0.0) > 1.0 or (priority == "configured" and row["vs_offline_percent"] > VS_OFFLINE_BAR)
@@ -114,7 +122,7 @@ def main() -> None:
                             r["vs_open_loop"] = round(r["e2"] / ol, 3) if ol else None
                             if bad(r, prio_name):
                                 r["kept"] = str(kept / f"{label}-{s}")
-                                shutil.copytree(Path(tmp) / f"{label}-{s}", r["kept"], dirs_exist_ok=True)
+                                keep(Path(tmp) / f"{label}-{s}", Path(r["kept"]))
                             print(f"busy {n}, service priority {prio_name} ({prio}), round {k}: {s:>12} ||e||_2 "
                                   f"{r['e2']:.4f} (offline {r['offline_e2']:.4f}, {r['vs_offline_percent']:+.1f} %; "
                                   f"{r['vs_open_loop']}x open loop), missed {r['missed']}/{r['updates'] + r['missed']} "
