@@ -147,13 +147,16 @@ def _commands_before_their_trigger(log) -> list:
     return bad
 
 
-@pytest.mark.parametrize("strategy, window", [("timing_aware", None), ("six_rule", None), ("six_rule", 0.0003)])
+@pytest.mark.parametrize("strategy, window", [("timing_aware", None), ("six_rule", None), ("six_rule", 0.0002)])
 def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_trigger(tmp_path, strategy, window):
     """The rig judges a latch window by the stamps a log holds (the command's receive stamp
     against the trigger's send stamp), so `ptdamp report` on its log counts the same misses.
-    The default 5 ms window is rarely missed here; a 0.3 ms one, about the median round trip on
-    udp_multicast with the rig at real-time priority (p50 270-310 us measured), misses about half
-    the updates, so the counts are also compared where they are not both 0.
+    The default 5 ms window is rarely missed here; a 0.2 ms one, below the median round trip on
+    udp_multicast with the rig at real-time priority, misses many of the updates, so the counts
+    are also compared where they are not both 0. (The window was 0.3 ms, about the median round
+    trip when it was set, p50 270-310 us; on an idle machine on 2026-12-18 the service answered
+    150 of 151 triggers between 0.15 and 0.3 ms, only 5 missed it, and the test could not judge
+    the counts. Only 1 of its answers came within 0.15 ms, so a shorter window adds misses.)
     Both logs, the rig's and the service's own, are causal: a sent frame is stamped before it
     went out, a received one by the kernel when it came in."""
     from dataclasses import replace
@@ -172,7 +175,7 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
     assert sum(rep.missed_by_cause.values()) == rep.missed, rep.missed_by_cause
     if window < 0.001:
         assert rep.missed >= 10, rep.line()  # the comparison above was not 0 == 0
-        # a 0.3 ms window is missed by the answer, not by the trigger's way to the service,
+        # a 0.2 ms window is missed by the answer, not by the trigger's way to the service,
         # which takes tens of microseconds on loopback (p50 15-17 us, max 72-88 us measured)
         assert rep.missed_by_cause["service answered late"] >= 10, rep.line()
     assert len(from_rig.triggers) == len(from_service.triggers)
