@@ -22,6 +22,7 @@ study's own run_one (same crank timing, noise, phase and fault plan per seed).
 """
 import argparse
 import sys
+from dataclasses import replace
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from statistics import mean
@@ -56,11 +57,10 @@ def install(rule: dict | None) -> None:
         outcome(self, t, missed, late)
         st = self.__dict__.setdefault("_candidate", {"rule": sup.Hysteresis(), "latch": t, "run": 0})
         rule_state = st["rule"]
-        if "share" in rule:  # the shipped rules' hysteresis: good evidence for recover_after clears
-            share = sum(self.outcomes) / len(self.outcomes)
+        if "share" in rule:  # the shipped timing rule's tests and hysteresis, at other shares
             trip, clear = rule["share"]
-            rule_state.update(t, len(self.outcomes) >= self.s.window and share >= trip, share <= clear,
-                              self.s.recover_after)
+            s = replace(self.s, miss_trip=trip, miss_clear=clear)
+            rule_state.update(t, sup.timing_bad(self.outcomes, s), sup.timing_good(self.outcomes, s), s.recover_after)
             return
         held = missed and t - st["latch"] >= rule["held"]
         st["run"] = 0 if missed else st["run"] + 1
@@ -81,7 +81,7 @@ def install(rule: dict | None) -> None:
 def runs(task: tuple[str | None, int, str]) -> dict[str, list[float]]:
     """||e||_2 of each seed of one cell: open loop (rule None) or every method under one rule."""
     rule, case, fault = task
-    install(RULES[rule] if rule else None)
+    install(RULES.get(rule))
     cfg = load(configs.path("rig.toml"))
     methods = METHODS if rule else ("open_loop",)
     return {m: [study.run_one(cfg, study.RunSpec(m, case, s, 0.03, "nominal", fault=fault)).e2 for s in SEEDS]
