@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ptdamp.service.config import Config, ConfigError, load
+from ptdamp.service.config import Config, ConfigError, from_dict, load
 from ptdamp.sim import executors, tune
 
 
@@ -124,19 +124,23 @@ def test_tuning_on_faults_holds_every_cell_to_open_loop_on_the_training_and_the_
     table names a cell above it."""
     from ptdamp.sim import study
 
-    job = _job(strategy="timing_aware", knobs=("q_xb",), maxfev=2, faults=("none", "miss30"))
-    cfg = tune.with_values(Config(), {"q_xb": 1e10})  # far too stiff: worse than open loop
+    job = _job(strategy="none", knobs=("q_xb",), maxfev=2, faults=("none", "miss30"))
+    # an SDC far too stiff, unsupervised: 50x open loop under miss30 in case 7 (5.6 and 7.2 m on
+    # seeds 0 and 100). A stiff timing_aware was the bad candidate until 2026-12-21, at the edge
+    # of running away: on the same commit (08fabe4), its validation run was above open loop in
+    # the CI of 2026-12-18 and at 0.57x of it in a fresh install on 2026-12-21
+    cfg = tune.with_values(from_dict({"supervisor": {"enabled": False}}), {"q_xb": 1e10})
     with executors.executor(workers=2) as pool:
         res = tune.tune(cfg, job, pool, log=lambda line: None)
     assert res.runs == 2 + 2 * len(res.history) + 3 * 2
-    train = [study._row(res.before, s) for s in tune._specs(job, 1, 0, ["timing_aware", "open_loop"])]
+    train = [study._row(res.before, s) for s in tune._specs(job, 1, 0, ["none", "open_loop"])]
     bar = tune.cell_means([r for r in train if r["method"] == "open_loop"])
-    first = tune.objective([r for r in train if r["method"] == "timing_aware"], bar)
+    first = tune.objective([r for r in train if r["method"] == "none"], bar)
     assert res.history[0].objective == pytest.approx(first[0])
-    assert {r["method"] for r in res.validation} == {"timing_aware", "timing_aware@tuned", "open_loop"}
+    assert {r["method"] for r in res.validation} == {"none", "none@tuned", "open_loop"}
     text = tune.table(res)
-    fresh = {m: tune.cell_means([r for r in res.validation if r["method"] == m]) for m in ("timing_aware", "open_loop")}
-    above = [k for k, e in fresh["timing_aware"].items() if e > fresh["open_loop"][k]]
+    fresh = {m: tune.cell_means([r for r in res.validation if r["method"] == m]) for m in ("none", "open_loop")}
+    above = [k for k, e in fresh["none"].items() if e > fresh["open_loop"][k]]
     assert above and f"**hand-tuned: {len(above)} cell(s) above open loop**: nominal case 7 {above[0][3]}" in text
     assert "| nominal | 7 | miss30 |" in text and "open loop |" in text
 
