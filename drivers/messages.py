@@ -122,7 +122,7 @@ class SupervisorStatusOut:
 
 
 # the supervisor's rules as bits of SupervisorStatus.Rules (docs/bus.md)
-RULE_BITS = ("timing", "latency", "loss", "envelope", "limited", "starved")
+RULE_BITS = ("timing", "latency", "loss", "envelope", "limited", "starved", "held")
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,10 @@
 """The actuator's timing faults (sim/actuator.py) and what the offline loop makes of them."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from ptdamp.sim import study
 from ptdamp.sim.actuator import BURST_LENGTHS, FAULTS, LATE_SHARE, FaultPlan
 from ptdamp.sim.closed_loop import simulate
 from ptdamp.sim.timing import crank_events
@@ -88,6 +91,21 @@ def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cf
         for m in e2:
             e2[m].append(simulate(cfg, m, ev, noise_seed=seed, faults=fault).e2)
     assert np.mean(e2[method]) <= np.mean(e2["open_loop"])
+
+
+@pytest.mark.parametrize("case,seed", [(3, 100), (4, 109)])
+def test_the_held_rule_keeps_a_feedback_command_from_being_held_until_the_actuator_lets_go(cfg, case, seed):
+    """The two worst runs of `ptdamp study --first-seed 100 --seeds 20 --faults burst` before the
+    held rule: two bursts straddle the tip-in with one latch between them, and `none`'s command
+    of that latch was held 200 ms, to 4.0x and 6.5x open loop's run of the same seed. With the
+    rule the command of that latch is the demand; the run stays under 2x (1.81x and 1.66x
+    measured: the first burst still holds a feedback command, which no rule can take back)."""
+    spec = study.RunSpec("none", case, seed, 0.03, "nominal", fault="burst")
+    open_loop = study.run_one(cfg, replace(spec, method="open_loop")).e2
+    c = cfg.controller
+    without = replace(cfg, controller=replace(c, supervisor=replace(c.supervisor, held_trip=60.0)))
+    assert study.run_one(without, spec).e2 > 3.5 * open_loop
+    assert study.run_one(cfg, spec).e2 < 2.0 * open_loop
 
 
 def test_the_ideal_timing_latches_each_command_at_its_own_tick(cfg):

@@ -141,11 +141,16 @@ def test_the_estimate_follows_the_applied_force_not_the_commanded_one(plant):
 
 
 # --- the supervisor's degraded modes in the controller --------------------------------------------
-def _miss_many(c: Controller, t0: float, n: int, latency: float = 0.0003) -> float:
+def _miss_many(c: Controller, t0: float, n: int, latency: float = 0.0003, every: int = 2) -> float:
+    """n updates 40 ms apart, every `every`-th missed and the others latched on time: every
+    other one keeps the hold under the held rule's trip, every one is a hold that trips it."""
     t = t0
     for k in range(n):
-        answer(c, t, k % 256, latency)
-        c.actuator(t + WINDOW, k % 256, -3.0, latch=2)
+        cmd = answer(c, t, k % 256, latency)
+        if k % every == 0:
+            c.actuator(t + WINDOW, k % 256, -3.0, latch=2)
+        else:
+            c.actuator(t + LATCH_DELAY, k % 256, cmd.u, latch=0)
         t += 0.04
         feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
     return t
@@ -164,10 +169,36 @@ def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_la
 
     def held_law(missed):
         return c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, missed)
-    # every update missed: the gain is planned for the share, the table's last level (50 %)
-    assert c.supervisor.miss_share() == 1.0
-    assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(held_law(1.0)) == pytest.approx(held_law(0.5))
+    # half the updates missed: the gain is planned for the share, the table's last level (50 %)
+    assert c.supervisor.miss_share() == 0.5
+    assert cmd.trace.degrade == 1 and cmd.u == pytest.approx(held_law(0.5)) == pytest.approx(held_law(1.0))
     assert abs(held_law(0.0) - cmd.u) > 0.1  # the gain for no misses would ask for another force
+
+
+@pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
+def test_a_force_held_past_held_trip_gives_the_feedback_up_until_two_latches_in_a_row(plant, strategy):
+    """Every update missed: once one is missed 0.16 s after the first report the commands are
+    the demand, and the feedback comes back once two updates in a row have latched. Six misses
+    are too short a history for the timing rule: the held rule alone acts."""
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 6, every=1)
+    assert c.supervisor.active() == ("held",)
+    cmd = answer(c, t, 100, 0.0003)
+    assert cmd.trace.degrade == 3 and cmd.u == c.demand_at(t + LATCH_DELAY)
+    c.actuator(t + LATCH_DELAY, 100, cmd.u, latch=0)
+    assert "held" in c.supervisor.active()  # one latch is not enough
+    t += 0.04
+    feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
+    cmd = answer(c, t, 101, 0.0003)
+    assert cmd.u == c.demand_at(t + LATCH_DELAY)
+    c.actuator(t + LATCH_DELAY, 101, cmd.u, latch=0)
+    assert "held" not in c.supervisor.active() and c.supervisor.trips["held"] == 1
+    t += 0.04
+    feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
+    cmd = answer(c, t, 102, 0.0003)
+    assert cmd.trace.degrade == 0 and abs(cmd.u - c.demand_at(t + LATCH_DELAY)) > 0.01
 
 
 @pytest.mark.parametrize("strategy", ["none", "six_rule"])

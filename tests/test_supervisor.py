@@ -19,8 +19,9 @@ class TestSupervisor:
     LIMITED_FOR = 0.2  # s
     RECOVER_AFTER = 1.0  # s
     GENTLE_GAIN = 0.5
+    HELD_TRIP, HELD_CLEAR = 0.15, 2  # s since the last latch, updates latched in a row
     SETTINGS = SupervisorSettings(True, WINDOW, MISS_TRIP, MISS_CLEAR, LATENCY_TRIP, LOSS_TRIP, LOSS_SPAN, ENVELOPE,
-                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, LATCH_WINDOW)
+                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, HELD_TRIP, HELD_CLEAR, LATCH_WINDOW)
     DT = 0.04  # s between updates
 
     def sup(self) -> Supervisor:
@@ -46,6 +47,7 @@ class TestSupervisor:
         assert safety.supervisor_faults(("timing",)) == Fault.TIMING
         assert safety.supervisor_faults(("latency", "loss")) == Fault.TIMING
         assert safety.supervisor_faults(("envelope", "limited")) == Fault.DIVERGED
+        assert safety.supervisor_faults(("held",)) == Fault.TIMING
         assert safety.supervisor_faults(()) == Fault.NONE
 
     # --- timing: the share of missed updates -------------------------------------------------
@@ -79,7 +81,7 @@ class TestSupervisor:
         s = self.sup()
         for i in range(self.WINDOW - 1):
             s.outcome(i * self.DT, missed=True)
-        assert s.active() == ()
+        assert s.active() == ("held",)  # the held rule's evidence is the hold, not a window
 
     def test_late_latches_inside_the_window_are_counted_but_do_not_trip(self):
         s = self.sup()
@@ -105,6 +107,68 @@ class TestSupervisor:
         t = self.updates(s, 2, missed_every=1, t0=t)  # 2 of 20 > MISS_CLEAR: recovery starts again
         self.updates(s, int(self.RECOVER_AFTER / self.DT) - 2, t0=t)
         assert s.active() == ("timing",)  # without the restart it would have cleared by now
+
+    # --- held: one force held too long ------------------------------------------------------
+    def test_a_miss_held_trip_after_the_last_latch_falls_back_to_feed_forward(self):
+        s = self.sup()
+        s.outcome(0.0, missed=False)
+        for t in (0.04, 0.08, 0.12):
+            s.outcome(t, missed=True)
+        assert s.active() == ()  # held 0.12 s so far
+        s.outcome(self.HELD_TRIP + 0.01, missed=True)
+        assert s.active() == ("held",) and s.degrade() is Degrade.FEED_FORWARD
+        assert s.trips["held"] == 1 and safety.supervisor_faults(s.active()) == Fault.TIMING
+
+    def test_the_hold_is_timed_from_the_last_latch_not_from_the_misses(self):
+        s = self.sup()
+        s.outcome(0.0, missed=False)
+        s.outcome(0.10, missed=True)
+        s.outcome(0.12, missed=False)  # latched: the hold starts again
+        s.outcome(0.12 + self.HELD_TRIP - 0.001, missed=True)
+        assert s.active() == ()
+        s.outcome(0.12 + self.HELD_TRIP, missed=True)
+        assert s.active() == ("held",)
+
+    def test_the_first_report_starts_the_clock(self):
+        """Before any report there is no latch to time from; the first one, missed or not, is."""
+        s = self.sup()
+        s.outcome(5.0, missed=True)
+        s.outcome(5.0 + self.HELD_TRIP - 0.01, missed=True)
+        assert s.active() == ()
+        s.outcome(5.0 + self.HELD_TRIP, missed=True)
+        assert s.active() == ("held",)
+
+    def test_held_clears_after_held_clear_latches_in_a_row_without_waiting_recover_after(self):
+        s = self.sup()
+        s.outcome(0.0, missed=False)
+        s.outcome(0.2, missed=True)
+        s.outcome(0.24, missed=False)
+        s.outcome(0.28, missed=True)  # not a held miss (0.04 s), but it breaks the row
+        s.outcome(0.32, missed=False)
+        assert s.active() == ("held",)
+        s.outcome(0.36, missed=False)  # the second in a row, 0.16 s after the trip
+        assert s.active() == () and s.trips["held"] == 1
+
+    def test_a_held_miss_while_held_keeps_it_and_is_not_a_new_trip(self):
+        s = self.sup()
+        s.outcome(0.0, missed=False)
+        s.outcome(0.2, missed=True)
+        s.outcome(0.24, missed=False)
+        s.outcome(0.40, missed=True)
+        s.outcome(0.44, missed=False)
+        assert s.active() == ("held",) and s.trips["held"] == 1
+        s.sample(0.45, 0.0)  # other evidence does not clear it
+        assert s.active() == ("held",)
+
+    def test_random_misses_at_a_fifth_of_the_updates_hold_for_held_trip_rarely(self):
+        """Four misses in a row at the rig's 40 ms are 0.16 s held: at 20 % independent misses
+        that is 1 update in 600 or so, so the rule is for runs of misses, not for their share."""
+        import random
+        rnd = random.Random(7)
+        s = self.sup()
+        for k in range(6000):
+            s.outcome(k * self.DT, missed=rnd.random() < 0.2)
+        assert 3 <= s.trips["held"] <= 25
 
     # --- latency: the service's own answer time ----------------------------------------------
     def test_median_latency_above_the_trip_share_of_the_window_trips_gentle(self):
@@ -238,7 +302,7 @@ class TestSupervisor:
         assert s.degrade() is Degrade.GENTLE and s.plans_for_misses()
         off = Supervisor(SupervisorSettings(enabled=False))
         self.updates(off, self.WINDOW, missed_every=1)
-        assert off.active() == ("timing",) and not off.plans_for_misses()
+        assert off.active() == ("timing", "held") and not off.plans_for_misses()
 
     def test_gentle_keeps_gentle_gain_of_the_feedback(self):
         assert supervisor.blend(Degrade.GENTLE, 10.0, 2.0, self.SETTINGS) == pytest.approx(2.0 + self.GENTLE_GAIN * 8)
@@ -248,7 +312,7 @@ class TestSupervisor:
     def test_disabled_it_counts_and_judges_but_never_degrades(self):
         s = Supervisor(SupervisorSettings(enabled=False))
         self.updates(s, self.WINDOW, missed_every=1)
-        assert s.active() == ("timing",) and s.degrade() is Degrade.NONE
+        assert s.active() == ("timing", "held") and s.degrade() is Degrade.NONE
 
     def test_a_carried_supervisor_keeps_its_evidence_under_new_thresholds(self):
         s = self.sup()

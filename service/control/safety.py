@@ -29,13 +29,14 @@ class Fault(IntFlag):
     SLEW_LIMITED = 8
     BUS = 16  # a send failed, or the interface was down, since the last status
     OVERRUN = 32  # a deadline was missed by a whole period since the last status
-    TIMING = 64  # the supervisor's timing, latency, receive-loss or starved rule holds
+    TIMING = 64  # the supervisor's timing, latency, receive-loss, starved or held rule holds
     DIVERGED = 128  # the supervisor's envelope or limit rule holds: feed-forward only
 
 
 # which supervisor rule (supervisor.RULE_MODES) sets which bit
 SUPERVISOR_BITS = {"timing": Fault.TIMING, "latency": Fault.TIMING, "loss": Fault.TIMING,
-                   "envelope": Fault.DIVERGED, "limited": Fault.DIVERGED, "starved": Fault.TIMING}
+                   "envelope": Fault.DIVERGED, "limited": Fault.DIVERGED, "starved": Fault.TIMING,
+                   "held": Fault.TIMING}
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,9 @@ has been healthy for `recover_after`:
 - receive loss: frames lost (alive-counter gaps, kernel drops) within `loss_span` -> gentle;
 - envelope: the body error |X_B - r| outside `envelope` -> feed-forward;
 - limited: at least half the commands of the last `limited_for` changed by the clamp or the
-  slew limit (and at least LIMITED_AT_LEAST of them) -> gentle.
+  slew limit (and at least LIMITED_AT_LEAST of them) -> gentle;
+- held: an update missed `held_trip` after the last latch (the force has been held that long)
+  -> feed-forward, until `held_clear` updates in a row have latched again.
 
 Missed updates that the controller knows of (reported by the actuator, or inferred from its
 own late answers) do not falsify the switched Kalman filter: the applied forces it integrates
@@ -47,6 +49,15 @@ service misses its own updates and answers late, so the timing and latency rules
 together; the gentle blend of the strategy's own law then brought back the wound-up SDC
 observer in the middle of the misses (4 busy loops, six_rule 0.79 against open loop's 0.51
 in the same round, in a scratch loop over demo.run_over_bus as bench/busy_load.py calls it).
+The held rule is there for the tail that the means hide. Under bursts of misses, one run in a
+few hundred had two bursts straddle the tip-in with a single latch between them: the feedback
+command of that latch was held until the actuator let go, 200 ms later, and the run ended at
+4-8x open loop's run of the same seed (ptdamp study --first-seed 100 --seeds 20, case 3 seed 100
+and case 4 seed 109). A held demand is harmless where a held feedback command is not, and an
+actuator that has just held one force for several intervals is likely to do so again; so once
+it has, the commands are the demand alone until it latches on consecutive updates again. It
+clears on latches, not after recover_after: a time-based clearing kept the feedback off for a
+second after every run of misses and cost twice as much of the mean (bench/hold_rules.py).
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
@@ -84,6 +95,8 @@ class SupervisorSettings:
     limited_for: float = 0.2  # s over which the share of limited commands is judged
     recover_after: float = 1.0  # s of healthy evidence before a rule clears
     gentle_gain: float = 0.5  # the share of the law's feedback kept in the gentle mode
+    held_trip: float = 0.15  # s since the last latch at which a missed update trips the held rule
+    held_clear: int = 2  # updates latched in a row that clear it
     # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
     # [actuator] latch_window, the contract the rig and the engine ECU keep
     latch_window: float = 0.005
@@ -142,13 +155,25 @@ def limited_bad(limits: deque, t: float, s: SupervisorSettings) -> bool:
     return n >= LIMITED_AT_LEAST and 2 * n >= len(recent)
 
 
+def held_bad(missed: bool, since_latch: float, s: SupervisorSettings) -> bool:
+    """The actuator has held one force for `held_trip` and goes on holding it."""
+    return missed and since_latch >= s.held_trip
+
+
+def held_good(latched_in_a_row: int, s: SupervisorSettings) -> bool:
+    return latched_in_a_row >= s.held_clear
+
+
 # How fast the long-run miss rate follows the outcomes, per update: a memory of about 50
 # updates (2 s at the rig's intervals), longer than the window and than the usual gap between
 # two bursts of misses (sim/actuator.py: a burst starts at 5 % of the updates)
 MISS_RATE_GAIN = 0.02
 
 RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
-              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE, "starved": Degrade.FEED_FORWARD}
+              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE, "starved": Degrade.FEED_FORWARD,
+              "held": Degrade.FEED_FORWARD}
+# the rules that clear as soon as their good evidence holds, not after recover_after of it
+CLEAR_AT_ONCE = frozenset({"held"})
 
 
 class Hysteresis:
@@ -167,9 +192,10 @@ class Hysteresis:
         if self.active:
             if not good:
                 self.good_since = None
-            elif self.good_since is None:
+                return False
+            if self.good_since is None:
                 self.good_since = t
-            elif t - self.good_since >= recover_after:
+            if t - self.good_since >= recover_after:  # at once, for recover_after 0
                 self.active, self.good_since = False, None
         return False
 
@@ -195,6 +221,9 @@ class Supervisor:
         self.losses: deque[tuple[float, int]] = deque()
         self.body_error = 0.0
         self.limits: deque[tuple[float, bool]] = deque()  # (instant, limited) of the recent commands
+        self.last_latch: float | None = None  # instant of the last update the actuator latched
+        self.held_miss = False  # the last update was missed held_trip or more after that latch
+        self.latched_in_a_row = 0
         self.rules = {name: Hysteresis() for name in RULE_MODES}
         self.trips: Counter[str] = Counter()  # rule -> times it tripped
         self.counts: Counter[str] = Counter()  # missed, late, lost frames, answers judged late
@@ -212,6 +241,7 @@ class Supervisor:
         self.losses.extend(old.losses)
         self.body_error = old.body_error
         self.limits.extend(old.limits)
+        self.last_latch, self.held_miss, self.latched_in_a_row = old.last_latch, old.held_miss, old.latched_in_a_row
         for name, rule in old.rules.items():
             self.rules[name].active, self.rules[name].good_since = rule.active, rule.good_since
         self.trips, self.counts = Counter(old.trips), Counter(old.counts)
@@ -223,6 +253,12 @@ class Supervisor:
         self.counts["late"] += late and not missed
         self.outcomes.append(int(missed))
         self.miss_rate += MISS_RATE_GAIN * (int(missed) - self.miss_rate)
+        if self.last_latch is None:  # the force before the first report: from the first one on
+            self.last_latch = t
+        self.held_miss = held_bad(missed, t - self.last_latch, self.s)
+        self.latched_in_a_row = 0 if missed else self.latched_in_a_row + 1
+        if not missed:
+            self.last_latch = t
         self._judge(t)
 
     def answered(self, t: float, latency: float) -> None:
@@ -252,10 +288,13 @@ class Supervisor:
         s = self.s
         bad = {"timing": timing_bad(self.outcomes, s), "latency": latency_bad(self.latencies, s),
                "loss": loss_bad(self.losses, t, s), "envelope": envelope_bad(self.body_error, s),
-               "limited": limited_bad(self.limits, t, s), "starved": starved_bad(self.latencies, s)}
-        good = {"timing": timing_good(self.outcomes, s), "starved": starved_good(self.latencies, s)}
+               "limited": limited_bad(self.limits, t, s), "starved": starved_bad(self.latencies, s),
+               "held": self.held_miss}
+        good = {"timing": timing_good(self.outcomes, s), "starved": starved_good(self.latencies, s),
+                "held": held_good(self.latched_in_a_row, s)}
         for name, rule in self.rules.items():
-            if rule.update(t, bad[name], good.get(name, not bad[name]), s.recover_after):
+            after = 0.0 if name in CLEAR_AT_ONCE else s.recover_after
+            if rule.update(t, bad[name], good.get(name, not bad[name]), after):
                 self.trips[name] += 1
 
     def miss_share(self) -> float:
