@@ -16,8 +16,8 @@ noise, phase and fault plan per seed).
 - shipped: the held rule as configs/rig.toml sets it ([supervisor] held_trip 0.15 s,
   held_clear 2 latches in a row);
 - without the held rule: held_trip 60 s, the supervisor before it;
-- held, cleared after 3 latches: held_clear 3;
-- held, then gentle for 1 s: the shipped rule, and the gentle blend for recover_after after
+- held cleared after 3 latches: held_clear 3;
+- held then gentle for 1 s: the shipped rule, and the gentle blend for recover_after after
   it clears (a prototype installed on supervisor.Supervisor in its worker process);
 - window 0.4 and let-go / 1 s, prototypes on the supervisor without the held rule: the windowed
   share of missed updates reaches 0.4 (clears at 0.25); an update missed 0.19 s after the last
@@ -48,8 +48,8 @@ WITHOUT_HELD = {"held_trip": 60.0}
 # gentle blend for recover_after once the shipped held rule clears
 RULES = {"shipped": ({}, None),
          "without the held rule": (WITHOUT_HELD, None),
-         "held, cleared after 3 latches": ({"held_clear": 3}, None),
-         "held, then gentle for 1 s": ({}, {"gentle_after": True}),
+         "held cleared after 3 latches": ({"held_clear": 3}, None),
+         "held then gentle for 1 s": ({}, {"gentle_after": True}),
          "window 0.4": (WITHOUT_HELD, {"share": (0.4, 0.25)}),
          "let-go / 1 s": (WITHOUT_HELD, {"held": 0.19, "quiet": 1.0})}
 
