@@ -13,10 +13,10 @@ in the tail and costs in the mean on the same runs: nominal plant, cases 3, 4 an
 `miss30` and bursts, seeds 100-119, every method on the study's own run_one (same crank timing,
 noise, phase and fault plan per seed).
 
-- shipped: the held rule as configs/rig.toml sets it ([supervisor] held_trip 0.15 s,
+- shipped: the held rule as configs/rig.toml sets it ([supervisor] held_trip 0.19 s,
   held_clear 2 latches in a row);
 - without the held rule: held_trip 60 s, the supervisor before it;
-- held cleared after 3 latches: held_clear 3;
+- held at 0.15 s: held_trip 0.15 s, the rule as first shipped (82f1b0c);
 - held then gentle for 1 s: the shipped rule, and the gentle blend for recover_after after
   it clears (a prototype installed on supervisor.Supervisor in its worker process);
 - window 0.4 and let-go / 1 s, prototypes on the supervisor without the held rule: the windowed
@@ -48,7 +48,7 @@ WITHOUT_HELD = {"held_trip": 60.0}
 # gentle blend for recover_after once the shipped held rule clears
 RULES = {"shipped": ({}, None),
          "without the held rule": (WITHOUT_HELD, None),
-         "held cleared after 3 latches": ({"held_clear": 3}, None),
+         "held at 0.15 s": ({"held_trip": 0.15}, None),
          "held then gentle for 1 s": ({}, {"gentle_after": True}),
          "window 0.4": (WITHOUT_HELD, {"share": (0.4, 0.25)}),
          "let-go / 1 s": (WITHOUT_HELD, {"held": 0.19, "quiet": 1.0})}

@@ -177,7 +177,7 @@ def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_la
 
 @pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
 def test_a_force_held_past_held_trip_gives_the_feedback_up_until_two_latches_in_a_row(plant, strategy):
-    """Every update missed: once one is missed 0.16 s after the first report the commands are
+    """Every update missed: once one is missed 0.2 s after the first report the commands are
     the demand, and the feedback comes back once two updates in a row have latched. Six misses
     are too short a history for the timing rule: the held rule alone acts."""
     c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))

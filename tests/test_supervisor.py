@@ -19,7 +19,7 @@ class TestSupervisor:
     LIMITED_FOR = 0.2  # s
     RECOVER_AFTER = 1.0  # s
     GENTLE_GAIN = 0.5
-    HELD_TRIP, HELD_CLEAR = 0.15, 2  # s since the last latch, updates latched in a row
+    HELD_TRIP, HELD_CLEAR = 0.19, 2  # s since the last latch, updates latched in a row
     SETTINGS = SupervisorSettings(True, WINDOW, MISS_TRIP, MISS_CLEAR, LATENCY_TRIP, LOSS_TRIP, LOSS_SPAN, ENVELOPE,
                                   LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, HELD_TRIP, HELD_CLEAR, LATCH_WINDOW)
     DT = 0.04  # s between updates
@@ -154,20 +154,20 @@ class TestSupervisor:
         s.outcome(0.0, missed=False)
         s.outcome(0.2, missed=True)
         s.outcome(0.24, missed=False)
-        s.outcome(0.40, missed=True)
-        s.outcome(0.44, missed=False)
+        s.outcome(0.24 + self.HELD_TRIP, missed=True)
+        s.outcome(0.48, missed=False)
         assert s.active() == ("held",) and s.trips["held"] == 1
-        s.sample(0.45, 0.0)  # other evidence does not clear it
+        s.sample(0.49, 0.0)  # other evidence does not clear it
         assert s.active() == ("held",)
 
-    def test_random_misses_at_a_fifth_of_the_updates_hold_for_held_trip_rarely(self):
-        """Four misses in a row at the rig's 40 ms are 0.16 s held: at 20 % independent misses
+    def test_random_misses_at_30_percent_hold_for_held_trip_rarely(self):
+        """Five misses in a row at the rig's 40 ms are 0.2 s held: at 30 % independent misses
         that is 1 update in 600 or so, so the rule is for runs of misses, not for their share."""
         import random
         rnd = random.Random(7)
         s = self.sup()
         for k in range(6000):
-            s.outcome(k * self.DT, missed=rnd.random() < 0.2)
+            s.outcome(k * self.DT, missed=rnd.random() < 0.3)
         assert 3 <= s.trips["held"] <= 25
 
     # --- latency: the service's own answer time ----------------------------------------------

@@ -56,8 +56,11 @@ command of that latch was held until the actuator let go, 200 ms later, and the 
 and case 4 seed 109). A held demand is harmless where a held feedback command is not, and an
 actuator that has just held one force for several intervals is likely to do so again; so once
 it has, the commands are the demand alone until it latches on consecutive updates again. It
-clears on latches, not after recover_after: a time-based clearing kept the feedback off for a
-second after every run of misses and cost twice as much of the mean (bench/hold_rules.py).
+trips just before the actuator lets go (command_timeout, 0.2 s): at 0.15 s it tripped on four
+misses in a row, which 30 % random misses give about once a run, and cost 5-8 % of the mean on
+the runs of bench/hold_rules.py for the same cut of the tail under bursts. It clears on
+latches, not after recover_after: a time-based clearing kept the feedback off for a second
+after every run of misses and cost 13-19 % of the mean.
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
@@ -95,7 +98,7 @@ class SupervisorSettings:
     limited_for: float = 0.2  # s over which the share of limited commands is judged
     recover_after: float = 1.0  # s of healthy evidence before a rule clears
     gentle_gain: float = 0.5  # the share of the law's feedback kept in the gentle mode
-    held_trip: float = 0.15  # s since the last latch at which a missed update trips the held rule
+    held_trip: float = 0.19  # s since the last latch at which a missed update trips the held rule
     held_clear: int = 2  # updates latched in a row that clear it
     # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
     # [actuator] latch_window, the contract the rig and the engine ECU keep
