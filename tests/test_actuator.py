@@ -84,8 +84,8 @@ def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cf
     """The issue's bar (issue 10): under 30 % random misses and under bursts, supervised, every
     strategy at or below open loop on the same faults, as the study judges it: the mean over a
     case's seeds (case 3, seeds 0-3). A single run can be worse: a burst that begins just after
-    a large feedback command at the tip-in holds it (case 3 seed 0, bursts: `none` 1.40x, six_rule
-    1.26x), and no rule can take back the first hold."""
+    a large feedback command at the tip-in holds it (case 3 seed 0, bursts: `none` 1.15x, six_rule
+    1.04x), and no rule can take back the first hold."""
     e2 = {m: [] for m in ("open_loop", method)}
     for seed in range(4):
         ev = crank_events(3, cfg.scenario.duration, seed)
