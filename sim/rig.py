@@ -50,6 +50,11 @@ SPOILED_FRACTION = 0.01
 # loop saw stalls of up to 9.8 ms in 6 s, 17 of them over 4 ms in one run, none in the next).
 
 
+def _overlapping(windows: list[tuple[float, float]], stalls: list[tuple[float, float]]) -> int:
+    """How many of the (from, to) windows some stall overlaps."""
+    return sum(any(a < w1 and w0 < b for a, b in stalls) for w0, w1 in windows)
+
+
 class VirtualRig:
     def __init__(self, cfg: Config, port: BusPort, events: np.ndarray, plant: PlantParams | None = None,
                  noise_seed: int = 0, plant_name: str = "nominal"):
@@ -83,6 +88,8 @@ class VirtualRig:
         self._stalls: list[tuple[float, float]] = []  # (from, to) on the bus clock, rig > SPOILED_US late
         # (trigger sent, window end) of updates the service missed (the plan's are counted apart)
         self._missed_windows: list[tuple[float, float]] = []
+        # (trigger sent, answer received) of updates the service's late answers latched late
+        self._late_windows: list[tuple[float, float]] = []
         self._tick_times: list[int] = []  # the service's t_k (us mod 2^32, bus clock) from its trace
         # (trigger sent, its way to the service, the service's answer back), from the answer's trace
         self.answer_split: list[tuple[float, float, float]] = []
@@ -145,6 +152,8 @@ class VirtualRig:
                 self._due[got.event] = due  # _settle latches it
             return
         late = after > act.latch_delay
+        if late:
+            self._late_windows.append((sent, frame.timestamp))
         if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
             self._latch(got.event, late=late)
 
@@ -298,8 +307,8 @@ class VirtualRig:
                          updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
                          faults=self.cfg.actuator.faults, injected_missed=self.injected_missed,
                          injected_late=self.injected_late,
-                         missed_in_stalls=sum(any(a < w1 and w0 < b for a, b in stalls)
-                                              for w0, w1 in self._missed_windows),
+                         missed_in_stalls=_overlapping(self._missed_windows, stalls),
+                         late_in_stalls=_overlapping(self._late_windows, stalls),
                          service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
                                       f"{service_cpu.priority}" if service_cpu else ""),
                          missed_by_cause=self.miss_causes(),

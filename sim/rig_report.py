@@ -31,6 +31,7 @@ class RigReport:
     # stalled (> SPOILED_US late): the machine froze the stand-in for hardware or the service's
     # CPU, so the miss is the machine's, not the service's
     missed_in_stalls: int = 0
+    late_in_stalls: int = 0  # the same of the late latches the service's late answers made
     priority: str = ""  # the scheduling the rig ran under, as granted or not
     # the largest lateness of the watch on the service's CPU (sim/canary.py); "" if not watched
     service_cpu: str = ""
@@ -56,7 +57,7 @@ class RigReport:
                     if self.faults != "none" else "")
         return (f"||e||_2 {self.e2:.4f} (t >= 2.5 s: {self.e2_late:.4f}); updates {self.updates}, "
                 f"missed {self.missed} ({self.missed_in_stalls} while the machine stalled), late latches "
-                f"{self.late_latches}"
+                f"{self.late_latches} ({self.late_in_stalls} while the machine stalled)"
                 + (f" (missed: {', '.join(f'{k} {v}' for k, v in self.missed_by_cause.items() if v)})"
                    if self.missed else "") + injected + "; rejected frames "
                 f"{sum(self.rejected.values())}; rig lateness p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, "

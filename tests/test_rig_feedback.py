@@ -142,6 +142,8 @@ def test_late30_latches_the_plans_updates_late_at_the_answers_force():
     assert rep.injected_late == sum(by_event[k].latch == LATCH_LATE for k in planned)
     assert rep.injected_late >= 1 and rep.late_latches >= rep.injected_late
     assert rep.injected_missed == 0
+    # a late latch of the plan's is no stall of the machine's: only the service's own can be
+    assert rep.late_in_stalls <= rep.late_latches - rep.injected_late
 
 
 def test_without_faults_nothing_is_injected_and_every_update_is_still_reported():

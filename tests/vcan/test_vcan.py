@@ -75,12 +75,15 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     # The rig flags every guest run SPOILED by its 1 ms rule (one slow CPU), so that cannot pick
     # the runs to judge. A run in which more than 2 updates were missed while the rig itself
     # stalled is one the machine froze (seen in CI: rig lateness p50 653 us against 150 us,
-    # 16 of 16 misses inside its own stalls): it is run again, up to four runs per result.
+    # 16 of 16 misses inside its own stalls): it is run again, up to four runs per result. So is
+    # one with more than 2 late latches inside those stalls: the stalled rig applies the force
+    # when it runs again, so the run's timing is the machine's (CI, 2026-12-21: a run with 2
+    # misses, both in stalls, and 33 late latches, 0.0939 against 0.0639 offline).
     while len(pairs) < 2:
         rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{len(pairs)}.blf", tmp_path,
                                 interface="socketcan", channel="vcan0")
         print(f"vcan0 {plant}: {rep.line()}; round trip {rep.answer_rtt_us}", flush=True)
-        if rep.missed_in_stalls > 2:
+        if rep.missed_in_stalls > 2 or rep.late_in_stalls > 2:
             frozen.append(rep.line())
             if len(frozen) > 2 * len(pairs) + 3:
                 pytest.skip(f"no result: the machine froze the guest in {len(frozen)} runs: {frozen}")
