@@ -21,7 +21,11 @@ noise, phase and fault plan per seed).
   it clears (a prototype installed on supervisor.Supervisor in its worker process);
 - window 0.4 and let-go / 1 s, prototypes on the supervisor without the held rule: the windowed
   share of missed updates reaches 0.4 (clears at 0.25); an update missed 0.19 s after the last
-  latch (the actuator lets go at 0.2 s), cleared after 1 s with no update missed.
+  latch (the actuator lets go at 0.2 s), cleared after 1 s with no update missed;
+- held and half missed (gentle), prototypes on the shipped rule for the dense misses that never
+  hold one force for 0.19 s (case 7 seed 108 under `miss30`): the windowed share of missed
+  updates reaches 0.5, the top of the held-input law's gain table (clears at 0.25), and the
+  commands are the demand alone, or the gentle blend.
 """
 import argparse
 import sys
@@ -51,7 +55,9 @@ RULES = {"shipped": ({}, None),
          "held at 0.15 s": ({"held_trip": 0.15}, None),
          "held then gentle for 1 s": ({}, {"gentle_after": True}),
          "window 0.4": (WITHOUT_HELD, {"share": (0.4, 0.25)}),
-         "let-go / 1 s": (WITHOUT_HELD, {"held": 0.19, "quiet": 1.0})}
+         "let-go / 1 s": (WITHOUT_HELD, {"held": 0.19, "quiet": 1.0}),
+         "held and half missed": ({}, {"share": (0.5, 0.25)}),
+         "held and half missed gentle": ({}, {"share": (0.5, 0.25), "mode": sup.Degrade.GENTLE})}
 
 
 def install(rule: dict | None) -> None:
@@ -78,7 +84,7 @@ def install(rule: dict | None) -> None:
             if not missed:
                 st["latch"] = t
 
-    mode = sup.Degrade.GENTLE if "gentle_after" in rule else sup.Degrade.FEED_FORWARD
+    mode = rule.get("mode", sup.Degrade.GENTLE if "gentle_after" in rule else sup.Degrade.FEED_FORWARD)
     sup.Supervisor.outcome = judged
     sup.Supervisor.degrade = lambda self: max(
         degrade(self), mode if self.s.enabled and "_candidate" in self.__dict__
