@@ -1,4 +1,5 @@
-"""The supervisor's held rule against no held rule and against the other candidates (issue 10).
+"""The supervisor's held rule and authority bound against each other and against the other
+candidates (issue 10).
 
     python bench/hold_rules.py [--workers 2] [--rules "shipped,without the held rule"]
 
@@ -6,26 +7,28 @@ On the fresh seeds 100-119 (`ptdamp study --first-seed 100 --seeds 20 --faults m
 no cell of the supervisor before the held rule was above open loop on its mean, but about one
 run in thirty was above open loop's run of the same seed, and a few far above: case 4 seed 109
 and case 3 seed 100 under bursts, 2-8x. In both, two bursts straddle the tip-in with a single
-latch between them, and a feedback command is held 200 ms until the actuator lets go. Each rule
-below gives the feedback up (feed-forward, what open loop does) on some evidence of an actuator
-that holds its commands too long, and clears on other evidence. This measures what each buys
-in the tail and costs in the mean on the same runs: nominal plant, cases 3, 4 and 7 under
-`miss30` and bursts, seeds 100-119, every method on the study's own run_one (same crank timing,
-noise, phase and fault plan per seed).
+latch between them, and a feedback command is held 200 ms until the actuator lets go. With the
+held rule the worst left was case 7 seed 108 under `miss30`: dense misses that never hold one
+force for 0.19 s, and the held-input law's 10-15 N commands pumping the shuffle. Each variant
+below gives the feedback up or bounds it on some evidence of an actuator that holds its commands
+too long. This measures what each buys in the tail and costs in the mean on the same runs:
+nominal plant, cases 3, 4 and 7 under `miss30` and bursts, seeds 100-119, every method on the
+study's own run_one (same crank timing, noise, phase and fault plan per seed).
 
-- shipped: the held rule as configs/rig.toml sets it ([supervisor] held_trip 0.19 s,
-  held_clear 2 latches in a row);
-- without the held rule: held_trip 60 s, the supervisor before it;
+- shipped: configs/rig.toml's [supervisor]: the held rule (held_trip 0.19 s, held_clear 2
+  latches in a row) and the authority bound (6 N from the demand in the expected-hold and
+  gentle modes);
+- without the authority bound, without the held rule, without either (the supervisor before
+  both), and the bound at 4 N and at 8 N: settings of the shipped code;
 - held at 0.15 s: held_trip 0.15 s, the rule as first shipped (82f1b0c);
 - held then gentle for 1 s: the shipped rule, and the gentle blend for recover_after after
   it clears (a prototype installed on supervisor.Supervisor in its worker process);
 - window 0.4 and let-go / 1 s, prototypes on the supervisor without the held rule: the windowed
   share of missed updates reaches 0.4 (clears at 0.25); an update missed 0.19 s after the last
   latch (the actuator lets go at 0.2 s), cleared after 1 s with no update missed;
-- held and half missed (gentle), prototypes on the shipped rule for the dense misses that never
-  hold one force for 0.19 s (case 7 seed 108 under `miss30`): the windowed share of missed
-  updates reaches 0.5, the top of the held-input law's gain table (clears at 0.25), and the
-  commands are the demand alone, or the gentle blend.
+- half missed (gentle), prototypes on the shipped supervisor for the dense misses: the windowed
+  share of missed updates reaches 0.5, the top of the held-input law's gain table (clears at
+  0.25), and the commands are the demand alone, or the gentle blend.
 """
 import argparse
 import sys
@@ -50,14 +53,19 @@ WITHOUT_HELD = {"held_trip": 60.0}
 # (trip, clear) of the window's missed updates; "held", the time since the last latch at which a
 # missed update trips, cleared by "quiet" seconds with no update missed; or "gentle_after", the
 # gentle blend for recover_after once the shipped held rule clears
+UNBOUNDED = {"authority": 1e4}
 RULES = {"shipped": ({}, None),
+         "without the authority bound": (UNBOUNDED, None),
          "without the held rule": (WITHOUT_HELD, None),
+         "without either": ({**WITHOUT_HELD, **UNBOUNDED}, None),
+         "authority 4 N": ({"authority": 4.0}, None),
+         "authority 8 N": ({"authority": 8.0}, None),
          "held at 0.15 s": ({"held_trip": 0.15}, None),
          "held then gentle for 1 s": ({}, {"gentle_after": True}),
          "window 0.4": (WITHOUT_HELD, {"share": (0.4, 0.25)}),
          "let-go / 1 s": (WITHOUT_HELD, {"held": 0.19, "quiet": 1.0}),
-         "held and half missed": ({}, {"share": (0.5, 0.25)}),
-         "held and half missed gentle": ({}, {"share": (0.5, 0.25), "mode": sup.Degrade.GENTLE})}
+         "half missed": ({}, {"share": (0.5, 0.25)}),
+         "half missed gentle": ({}, {"share": (0.5, 0.25), "mode": sup.Degrade.GENTLE})}
 
 
 def install(rule: dict | None) -> None:

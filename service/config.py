@@ -126,7 +126,8 @@ RULES: dict[str, dict[str, tuple]] = {
                    "loss_trip": (1, 100000, "frames"), "loss_span": (0.01, 60.0, "s"),
                    "envelope": (1e-5, 1.0, "m"), "limited_for": (0.0, 60.0, "s"),
                    "recover_after": (0.0, 60.0, "s"), "gentle_gain": (0.0, 1.0, ""),
-                   "held_trip": (0.001, 60.0, "s"), "held_clear": (1, 1000, "updates")},
+                   "held_trip": (0.001, 60.0, "s"), "held_clear": (1, 1000, "updates"),
+                   "authority": (0.01, 1e4, "N")},
     "scenario": {
         "force_before": (-1e3, 1e3, "N"), "force_after": (-1e3, 1e3, "N"), "t_step": (0.0, 3600.0, "s"),
         "ramp": (0.0, 10.0, "s"), "duration": (0.1, 3600.0, "s"), "case": (1, 7, ""),

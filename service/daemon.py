@@ -270,7 +270,7 @@ class Daemon:
     def _supervisor_counts(self) -> str:
         sup = self.controller.supervisor
         trips = ", ".join(f"{k} {v}" for k, v in sorted(sup.trips.items())) or "none"
-        seen = ", ".join(f"{k} {sup.counts[k]}" for k in ("missed", "late", "lost frames"))
+        seen = ", ".join(f"{k} {sup.counts[k]}" for k in ("missed", "late", "lost frames", "capped"))
         return f"{seen}; trips {trips}"
 
     def _rejected(self) -> dict[str, int]:

@@ -94,19 +94,35 @@ def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cf
     assert np.mean(e2[method]) <= np.mean(e2["open_loop"])
 
 
-@pytest.mark.parametrize("case,seed", [(3, 100), (4, 109)])
-def test_the_held_rule_keeps_a_feedback_command_from_being_held_until_the_actuator_lets_go(cfg, case, seed):
-    """The two worst runs of `ptdamp study --first-seed 100 --seeds 20 --faults burst` before the
-    held rule: two bursts straddle the tip-in with one latch between them, and `none`'s command
-    of that latch was held 200 ms, to 4.0x and 6.5x open loop's run of the same seed. With the
-    rule the command of that latch is the demand; the run stays under 2x (1.81x and 1.66x
-    measured: the first burst still holds a feedback command, which no rule can take back)."""
-    spec = study.RunSpec("none", case, seed, 0.03, "nominal", fault="burst")
+def test_the_held_rule_keeps_a_feedback_command_from_being_held_until_the_actuator_lets_go(cfg):
+    """The worst run of `ptdamp study --first-seed 100 --seeds 20 --faults burst` before the held
+    rule: case 4 seed 109, two bursts straddle the tip-in with one latch between them, and
+    `none`'s command of that latch was held 200 ms, to 6.5x open loop's run of the same seed.
+    The authority bound alone takes it to 2.98x; with the rule the command of that latch is the
+    demand, 1.66x (the first burst still holds a feedback command, which no rule can take back).
+    In the other such run, case 3 seed 100, the bound alone does better than with the rule
+    (1.64x against 1.81x): the tip-in's command latched just before the first burst is the one
+    held, and the rule only takes the feedback away after it."""
+    spec = study.RunSpec("none", 4, 109, 0.03, "nominal", fault="burst")
     open_loop = study.run_one(cfg, replace(spec, method="open_loop")).e2
     c = cfg.controller
     without = replace(cfg, controller=replace(c, supervisor=replace(c.supervisor, held_trip=60.0)))
-    assert study.run_one(without, spec).e2 > 3.5 * open_loop
+    assert study.run_one(without, spec).e2 > 2.5 * open_loop
     assert study.run_one(cfg, spec).e2 < 2.0 * open_loop
+
+
+def test_the_authority_bound_keeps_dense_misses_from_pumping_the_shuffle(cfg):
+    """The worst run of `ptdamp study --first-seed 100 --seeds 20 --faults miss30` with the held
+    rule: case 7 seed 108, 16 of the 26 updates from 2.11 to 2.82 s missed, never more than
+    three in a row, so the held rule never trips. The held-input law's commands of 10-15 N off
+    the demand, each held two to four intervals, pumped the shuffle to 2.18x open loop's run of
+    the same seed. Within `authority` (6 N) of the demand: 0.84x measured."""
+    spec = study.RunSpec("six_rule", 7, 108, 0.03, "nominal", fault="miss30")
+    open_loop = study.run_one(cfg, replace(spec, method="open_loop")).e2
+    c = cfg.controller
+    unbounded = replace(cfg, controller=replace(c, supervisor=replace(c.supervisor, authority=1e4)))
+    assert study.run_one(unbounded, spec).e2 > 2.0 * open_loop
+    assert study.run_one(cfg, spec).e2 < open_loop
 
 
 def test_the_ideal_timing_latches_each_command_at_its_own_tick(cfg):

@@ -27,6 +27,7 @@ def test_shipped_rig_config_is_the_defaults():
     ({"actuator": {"latch_delay": 0.01, "latch_window": 0.005}}, "latch_delay = 0.01: must be below latch_window"),
     ({"supervisor": {"held_trip": 0.0}}, "[supervisor] held_trip = 0.0: allowed range [0.001, 60] s"),
     ({"supervisor": {"held_clear": 1.5}}, "[supervisor] held_clear = 1.5: must be an integer"),
+    ({"supervisor": {"authority": 0.0}}, "[supervisor] authority = 0.0: allowed range [0.01, 10000] N"),
     ({"service": {"lock_memory": 1}}, "[service] lock_memory = 1: must be true or false"),
     ({"bus": {"interface": "serial"}}, "[bus] interface = 'serial': must be one of"),
 ])

@@ -20,8 +20,10 @@ class TestSupervisor:
     RECOVER_AFTER = 1.0  # s
     GENTLE_GAIN = 0.5
     HELD_TRIP, HELD_CLEAR = 0.19, 2  # s since the last latch, updates latched in a row
+    AUTHORITY = 6.0  # N from the demand, in the modes that keep some feedback
     SETTINGS = SupervisorSettings(True, WINDOW, MISS_TRIP, MISS_CLEAR, LATENCY_TRIP, LOSS_TRIP, LOSS_SPAN, ENVELOPE,
-                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, HELD_TRIP, HELD_CLEAR, LATCH_WINDOW)
+                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, HELD_TRIP, HELD_CLEAR, AUTHORITY,
+                                  LATCH_WINDOW)
     DT = 0.04  # s between updates
 
     def sup(self) -> Supervisor:
@@ -308,6 +310,21 @@ class TestSupervisor:
         assert supervisor.blend(Degrade.GENTLE, 10.0, 2.0, self.SETTINGS) == pytest.approx(2.0 + self.GENTLE_GAIN * 8)
         assert supervisor.blend(Degrade.FEED_FORWARD, 10.0, 2.0, self.SETTINGS) == 2.0
         assert supervisor.blend(Degrade.NONE, 10.0, 2.0, self.SETTINGS) == 10.0
+
+    @pytest.mark.parametrize("degrade", [Degrade.EXPECTED_HOLD, Degrade.GENTLE])
+    def test_the_modes_that_keep_feedback_keep_it_within_authority_of_the_demand(self, degrade):
+        s = self.sup()
+        far, near = 2.0 + 3 * self.AUTHORITY, 2.0 - 0.5 * self.AUTHORITY
+        assert s.allow(degrade, far, 2.0) == pytest.approx(2.0 + self.AUTHORITY)
+        assert s.allow(degrade, -far, 2.0) == pytest.approx(2.0 - self.AUTHORITY)
+        assert s.allow(degrade, near, 2.0) == supervisor.blend(degrade, near, 2.0, self.SETTINGS)
+        assert s.counts["capped"] == 2
+
+    def test_the_full_law_and_feed_forward_are_not_capped(self):
+        s = self.sup()
+        assert s.allow(Degrade.NONE, 100.0, 2.0) == 100.0  # the safety layer's clamp and slew act on it
+        assert s.allow(Degrade.FEED_FORWARD, 100.0, 2.0) == 2.0
+        assert s.counts["capped"] == 0
 
     def test_disabled_it_counts_and_judges_but_never_degrades(self):
         s = Supervisor(SupervisorSettings(enabled=False))

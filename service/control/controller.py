@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import compensation, safety, strategies, supervisor
+from . import compensation, safety, strategies
 from .design import Command, ControllerDesign, ControllerSettings, TickResult, Trace
 from .estimator import SwitchedKalman
 from .latches import Latches
@@ -283,7 +283,7 @@ class Controller:
             law = self.design.held
         u_comp = (law if feedback else FALLBACK).command(self, t, tick, s, v, hold)
         if feedback:
-            u_comp = supervisor.blend(degrade, u_comp, self.demand_at(t), self.settings.supervisor)
+            u_comp = self.supervisor.allow(degrade, u_comp, self.demand_at(t))
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
         self.supervisor.limited(t, bool(limited))
         self._s.last_u = u

@@ -61,6 +61,14 @@ misses in a row, which 30 % random misses give about once a run, and cost 5-8 % 
 the runs of bench/hold_rules.py for the same cut of the tail under bursts. It clears on
 latches, not after recover_after: a time-based clearing kept the feedback off for a second
 after every run of misses and cost 13-19 % of the mean.
+Both modes that keep some feedback (expected hold, gentle) bound it: the force is at most
+`authority` from the demand. Fault-free the loop never asks for more than 4.2 N beyond the
+demand (seeds 100-119, every case, nominal plant); under dense misses the held-input law asked
+for 12-14 N, and such a command held two to four intervals pumped the shuffle (case 7 seed 108
+under `miss30`: 16 of 26 updates missed, never more than three in a row and so never tripping
+the held rule, ended at 1.8-2.2x open loop's run of the same seed). At 6 N it took that run to
+0.84x and cost nothing of the mean (bench/hold_rules.py, 4 and 8 N beside it); feed-forward once
+half the window was missed made it worse (2.9-3.2x): by then the shuffle is excited.
 Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
@@ -100,6 +108,9 @@ class SupervisorSettings:
     gentle_gain: float = 0.5  # the share of the law's feedback kept in the gentle mode
     held_trip: float = 0.19  # s since the last latch at which a missed update trips the held rule
     held_clear: int = 2  # updates latched in a row that clear it
+    # N: in the expected-hold and gentle modes the feedback moves the force at most this far
+    # from the demand (fault-free, the loop never asks for more than 4.2 N)
+    authority: float = 6.0
     # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
     # [actuator] latch_window, the contract the rig and the engine ECU keep
     latch_window: float = 0.005
@@ -212,6 +223,13 @@ def blend(degrade: Degrade, u_law: float, u_ff: float, s: SupervisorSettings) ->
     return u_law
 
 
+def capped(degrade: Degrade, u: float, u_ff: float, s: SupervisorSettings) -> float:
+    """The command of a mode that keeps some feedback, within `authority` of the demand."""
+    if degrade in (Degrade.EXPECTED_HOLD, Degrade.GENTLE):
+        return min(max(u, u_ff - s.authority), u_ff + s.authority)
+    return u
+
+
 class Supervisor:
     """The evidence, the rules' states and the counts. Fed by the controller at each update,
     answer, actuator report and encoder sample."""
@@ -299,6 +317,14 @@ class Supervisor:
             after = 0.0 if name in CLEAR_AT_ONCE else s.recover_after
             if rule.update(t, bad[name], good.get(name, not bad[name]), after):
                 self.trips[name] += 1
+
+    def allow(self, degrade: Degrade, u_law: float, u_ff: float) -> float:
+        """The command the degraded mode allows (blend, then capped); commands the cap changed
+        are counted."""
+        u = blend(degrade, u_law, u_ff, self.s)
+        allowed = capped(degrade, u, u_ff, self.s)
+        self.counts["capped"] += allowed != u
+        return allowed
 
     def miss_share(self) -> float:
         """The share of missed updates the held-input law plans its gain for, supervised or
