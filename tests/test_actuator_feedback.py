@@ -176,6 +176,27 @@ def test_while_updates_are_missed_every_feedback_strategy_runs_the_held_input_la
 
 
 @pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
+def test_while_updates_are_missed_the_held_input_law_stays_within_authority_of_the_demand(plant, strategy):
+    """15 mm off target (inside the envelope) with the timing rule holding: the held-input law
+    asks for more than `authority` beyond the demand, and the command is the demand plus it."""
+    c = Controller.from_settings(plant, ControllerSettings(strategy=strategy))
+    feed(c, 0.0, 0.2)
+    feed(c, 0.2, 0.3, x_b=-0.017)
+    t = _miss_many(c, 0.30, 20)
+    feed(c, t, t + 0.1, x_b=-0.005)
+    t += 0.1
+    assert c.supervisor.active() == ("timing",)
+    cmd = c.update(t + LATCH_DELAY, event=200)
+    r, dr = c.reference.state(t + LATCH_DELAY)
+    x, force = c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY)
+    law = c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, c.supervisor.miss_share())
+    authority = c.settings.supervisor.authority
+    assert abs(law - force) > authority + 1.0
+    assert cmd.trace.degrade == 1 and abs(cmd.u - force) == pytest.approx(authority)
+    assert np.sign(cmd.u - force) == np.sign(law - force) and c.supervisor.counts["capped"] >= 1
+
+
+@pytest.mark.parametrize("strategy", ["none", "six_rule", "timing_aware"])
 def test_a_force_held_past_held_trip_gives_the_feedback_up_until_two_latches_in_a_row(plant, strategy):
     """Every update missed: once one is missed 0.2 s after the first report the commands are
     the demand, and the feedback comes back once two updates in a row have latched. Six misses

@@ -86,6 +86,10 @@ def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_th
     daemon.tick(t + 1.05)
     (status,) = sent_status()
     assert (status.mode, status.rules, status.missed, status.late, status.lost) == (1, 1, 12, 2, 0)
+    # the journal's counts: the body on target, so no command needed the authority bound; twelve
+    # misses in a row tripped the held rule too, which the latches since have cleared
+    assert ("supervisor expected_hold (missed 12, late 2, lost frames 0, capped 0; trips held 1, timing 1)"
+            in daemon._status_line())
 
 
 def test_a_reload_is_checked_beside_the_loop_which_answers_with_the_running_design_meanwhile(tmp_path, monkeypatch):
