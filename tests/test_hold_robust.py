@@ -151,14 +151,17 @@ def _forget_solved():
 
 def _tuned_run(monkeypatch, tuned: dict, spec: RunSpec, **levels):
     """The run `spec` of a timing_aware with the `tuned` knobs, its table solved on `levels`
-    (SPREAD_LEVELS, MISS_LEVELS) in place of the shipped ones."""
+    (SPREAD_LEVELS, MISS_LEVELS) in place of the shipped ones. The supervisor's authority bound
+    is off: these runs judge the gain table, and the bound would hide a gain's runaway (case 5
+    seed 5 below: 0.30 with it, 0.55 without; case 3 seed 1 under misses: 0.33 and 0.86)."""
     for name, value in levels.items():
         monkeypatch.setattr(timing_aware, name, value)
     _forget_solved()  # the study solves a design once per settings: not this time
     base = Config()
     c = base.controller
     ctrl = replace(c, weights=replace(c.weights, q_xb=tuned["q_xb"], q_vb=tuned["q_vb"]),
-                   timing=replace(c.timing, trust=tuned["trust"]))
+                   timing=replace(c.timing, trust=tuned["trust"]),
+                   supervisor=replace(c.supervisor, authority=1e4))
     return run_one(replace(base, controller=ctrl), spec)
 
 
