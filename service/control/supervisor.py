@@ -62,8 +62,9 @@ the runs of bench/hold_rules.py for the same cut of the tail under bursts. It cl
 latches, not after recover_after: a time-based clearing kept the feedback off for a second
 after every run of misses and cost 13-19 % of the mean.
 Both modes that keep some feedback (expected hold, gentle) bound it: the force is at most
-`authority` from the demand. Fault-free the loop never asks for more than 4.2 N beyond the
-demand (seeds 100-119, every case, nominal plant); under dense misses the held-input law asked
+`authority` from the demand. Fault-free, none and six_rule never ask for more than 4.2 N beyond
+the demand, timing_aware for up to 7.6 N (bench/authority.py: seeds 100-119, every case, nominal
+plant), and a fault-free run never enters these modes; under dense misses the held-input law asked
 for 12-14 N, and such a command held two to four intervals pumped the shuffle (case 7 seed 108
 under `miss30`: 16 of 26 updates missed, never more than three in a row and so never tripping
 the held rule, ended at 1.8-2.2x open loop's run of the same seed). At 6 N it took that run to
@@ -109,7 +110,7 @@ class SupervisorSettings:
     held_trip: float = 0.19  # s since the last latch at which a missed update trips the held rule
     held_clear: int = 2  # updates latched in a row that clear it
     # N: in the expected-hold and gentle modes the feedback moves the force at most this far
-    # from the demand (fault-free, the loop never asks for more than 4.2 N)
+    # from the demand (fault-free, none and six_rule ask for up to 4.2 N, timing_aware 7.6 N)
     authority: float = 6.0
     # the actuator's latch window (s), judged against; not a field of [supervisor]: it is
     # [actuator] latch_window, the contract the rig and the engine ECU keep
