@@ -20,7 +20,7 @@ study's own run_one (same crank timing, noise, phase and fault plan per seed).
   gentle modes);
 - without the authority bound, without the held rule, without either (the supervisor before
   both), and the bound at 4 N and at 8 N: settings of the shipped code;
-- held at 0.15 s: held_trip 0.15 s, the rule as first shipped (82f1b0c);
+- held at 0.15 s: held_trip 0.15 s, as the rule was first shipped (82f1b0c), here with the bound;
 - held then gentle for 1 s: the shipped rule, and the gentle blend for recover_after after
   it clears (a prototype installed on supervisor.Supervisor in its worker process);
 - window 0.4 and let-go / 1 s, prototypes on the supervisor without the held rule: the windowed
@@ -52,7 +52,8 @@ WITHOUT_HELD = {"held_trip": 60.0}
 # name -> ([supervisor] fields over rig.toml's, prototype rule or None). A prototype is "share"
 # (trip, clear) of the window's missed updates; "held", the time since the last latch at which a
 # missed update trips, cleared by "quiet" seconds with no update missed; or "gentle_after", the
-# gentle blend for recover_after once the shipped held rule clears
+# gentle blend for recover_after once the shipped held rule clears. "mode" is the degraded mode
+# a prototype's rule applies (feed-forward unless said)
 UNBOUNDED = {"authority": 1e4}
 RULES = {"shipped": ({}, None),
          "without the authority bound": (UNBOUNDED, None),
