@@ -20,8 +20,8 @@ from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 from .dbc import DbcError, load_dbc, pin_range, unrepresentable
 from .frame import Frame
 from .messages import (ActuatorFeedbackOut, ActuatorReport, CommandSample, DemandSample, EncoderSample, Reason,
-                       Rejection, StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceTickOut,
-                       TraceTimingOut, TraceWeightsOut, Trigger)
+                       Rejection, StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut,
+                       TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
 
 
 # outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
@@ -40,6 +40,9 @@ OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool | tuple[str, ...]]] 
                       True),
     TraceTickOut: ("ControllerTrace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32,
                                                  "Hold": m.hold}, True),
+    TraceInputOut: ("ControllerTrace", lambda m: {"Page": 4, "TakenIn": m.taken_in % 2**32,
+                                                  "AnswerDelay": m.answer_delay or 0.0,
+                                                  "Sent": int(m.answer_delay is not None)}, True),
     SupervisorStatusOut: ("SupervisorStatus", lambda m: {
         "Mode": m.mode, "Rules": m.rules, "MissedUpdates": m.missed % 65536, "LateUpdates": m.late % 256,
         "LostFrames": m.lost % 256}, False),
@@ -69,6 +72,7 @@ TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     1: lambda s: TraceTimingOut(s["TStar"], s["R"]),
     2: lambda s: TraceWeightsOut(tuple(s[f"W{i}"] for i in range(1, 7))),
     3: lambda s: TraceTickOut(s["TickTime"] * 1e-6, s["Hold"]),  # the microseconds modulo 2^32
+    4: lambda s: TraceInputOut(int(s["TakenIn"]), s["AnswerDelay"] if s["Sent"] else None),
 }
 CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
 CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace", "SupervisorStatus")
@@ -88,7 +92,7 @@ CONTRACT: dict[str, dict[int | None, tuple[str, ...]]] = {
                                 "MissedDeadlines")},
     "SupervisorStatus": {None: ("Mode", "Rules", "MissedUpdates", "LateUpdates", "LostFrames")},
     "ControllerTrace": {0: ("UK", "UK1", "UTStar"), 1: ("TStar", "R"), 2: tuple(f"W{i}" for i in range(1, 7)),
-                        3: ("TickTime", "Hold")},
+                        3: ("TickTime", "Hold"), 4: ("TakenIn", "AnswerDelay", "Sent")},
 }
 E2E_LAYOUT = {"CRC": (0, 8), "Counter": (8, 4)}  # signal -> (start bit, length), little endian
 FRAME_LENGTH = 8

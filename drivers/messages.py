@@ -111,6 +111,12 @@ class TraceTickOut:  # page 3
     hold: float  # s
 
 
+@dataclass(frozen=True)
+class TraceInputOut:  # page 4, with every tick and every answer: where it stood in the input
+    taken_in: int  # frames received whose content the controller had taken in (modulo 2^32)
+    answer_delay: float | None  # s from the trigger to the command's send; None: a tick, or not sent
+
+
 # --- outgoing: what the rig sends (its periodic frames go by name through Codec.encode) ------
 @dataclass(frozen=True)
 class SupervisorStatusOut:

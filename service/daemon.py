@@ -7,11 +7,14 @@ controller with its bus timestamp. A CrankTrigger is answered at once with exact
 TorqueCommand; the trace follows the command, never before it.
 
 Answer first, learn after: when the loop wakes it drains every frame already queued,
-answering triggers on the spot and only queueing encoder samples; the Kalman steps and the
-trace frames, the slow part, run once the socket is empty. So a trigger never waits behind a
-filter step or another answer's trace. The answer uses an estimate at most a sample or two
-old; the controller places each sample against its own latch history, so the order of
-ingestion does not change what it computes. A tick drains the socket too before it learns:
+answering triggers on the spot and only queueing the rest (encoder samples, demand, the
+actuator's reports); the Kalman steps and the trace frames, the slow part, run once the
+socket is empty, and the queue is taken in in the order it was received. So a trigger never
+waits behind a filter step or another answer's trace, and its answer is computed on the
+inputs as they stood before its batch: an estimate at most a sample or two old on a punctual
+loop. Each trace says how far the input had been taken in and how long the answer took
+(page 4), so a log of the frames received is enough to compute every command again
+(sim/replay.py). A tick drains the socket too before it learns:
 one the loop was late for is decided on the frames that came in meanwhile, in the order of
 their stamps (its u(k) on the sample at t_k; a trigger stamped after t_k is answered right
 after the tick, not on the tick a period before). One exception:
@@ -32,8 +35,8 @@ import time
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.messages import (RULE_BITS, ActuatorReport, DemandSample, EncoderSample, Reason, Rejection,
-                                     StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceTickOut,
-                                     TraceTimingOut, TraceWeightsOut, Trigger)
+                                     StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut,
+                                     TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
 
 from . import realtime
 from .checks import Checked
@@ -76,12 +79,15 @@ class Daemon:
         self._supervised: set[str] = set()  # the supervisor rules active at the last tick
         self._supervisor_sent: float | None = None  # t_k of the last SupervisorStatus
         self._pending: BackgroundCheck | None = None  # a reload being checked beside the loop
-        self._samples: list[EncoderSample] = []  # validated, not yet given to the filter
+        # validated, not yet given to the controller: samples, demand, the actuator's reports
+        self._inputs: list[EncoderSample | DemandSample | ActuatorReport] = []
         # while a tick takes in the frames of a late loop: its t_k, and the triggers stamped after
         # it, which wait for it (tick)
         self._due: float | None = None
         self._after_due: list[tuple[Trigger, float]] = []
         self._outbox: list[Frame] = []  # trace frames waiting for a quiet moment
+        self._received = 0  # frames handed to on_frame
+        self._taken_in = 0  # ... of which the queue had been taken in at the last learn (page 4)
         self.controller = Controller(checked.design)
         self._configured(checked.cfg)
 
@@ -138,25 +144,22 @@ class Daemon:
 
     # --- frames ---------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> None:
+        self._received += 1
         sample = self.codec.decode(frame)
         if sample is None:
             return
         if isinstance(sample, Rejection):
             log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
-        elif isinstance(sample, EncoderSample):
-            self._samples.append(sample)
         elif isinstance(sample, Trigger):
             held = self.wall()
             if self._due is not None and sample.t > self._due:
                 self._after_due.append((sample, held))
                 return
-            if self._samples and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
-                self._learn_samples()  # after a stall of the loop: newer samples wait behind it
+            if self._inputs and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
+                self._take_in()  # after a stall of the loop: newer samples wait behind it
             self.answer(sample, held)
-        elif isinstance(sample, DemandSample):
-            self.controller.demand(sample.t, sample.force)
-        elif isinstance(sample, ActuatorReport):
-            self.controller.actuator(sample.t, sample.event, sample.torque, sample.latch)
+        else:
+            self._inputs.append(sample)
 
     def answer(self, trig: Trigger, held: float | None = None) -> Command:
         """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches.
@@ -166,6 +169,7 @@ class Daemon:
         self._last_event = trig.event
         cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
+        sent = None
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
             sent = self.port.last_send_at
@@ -179,26 +183,36 @@ class Daemon:
                                 trig.event, 1e3 * (sent - trig.t),
                                 ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in missed.items()))
         self._last_hold = cmd.trace.hold
-        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2))
+        self._trace(cmd.trace, cmd.u, pages=(0, 1, 2, 4), answer_delay=None if sent is None else sent - trig.t)
         return cmd
 
-    def _trace(self, tr: Trace, u_cmd: float, pages) -> None:
+    def _trace(self, tr: Trace, u_cmd: float, pages, answer_delay: float | None = None) -> None:
+        """`answer_delay`: from the trigger to the command's send; None for a tick, or an answer
+        that was not sent."""
         page = (TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), TraceTimingOut(tr.t_star, tr.r), TraceWeightsOut(tr.weights),
-                TraceTickOut(tr.t_k, tr.hold))
+                TraceTickOut(tr.t_k, tr.hold), TraceInputOut(self._taken_in, answer_delay))
         self._outbox.extend(self.codec.pack(page[n]) for n in pages)
 
     def learn(self) -> None:
         """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
-        self._learn_samples()
+        self._take_in()
         for frame in self._outbox:
             self.port.send(frame)
         self._outbox.clear()
 
-    def _learn_samples(self) -> None:
-        for sample in sorted(self._samples, key=lambda s: s.t):
-            if not self.controller.encoder(sample.t, sample.x_b):
-                self.counts.out_of_order += 1
-        self._samples.clear()
+    def _take_in(self) -> None:
+        """The queued input, in the order it was received: what the core computes from it then
+        depends on that order alone, not on when the loop found time for it."""
+        for item in self._inputs:
+            if isinstance(item, EncoderSample):
+                if not self.controller.encoder(item.t, item.x_b):
+                    self.counts.out_of_order += 1
+            elif isinstance(item, DemandSample):
+                self.controller.demand(item.t, item.force)
+            else:
+                self.controller.actuator(item.t, item.event, item.torque, item.latch)
+        self._inputs.clear()
+        self._taken_in = self._received
 
     # --- the period -----------------------------------------------------------------------
     def drain(self) -> None:
@@ -234,13 +248,14 @@ class Daemon:
             self._supervision_changes()
             res = self.controller.tick(t_k)
             self.counts.ticks += 1
+            # traced before the answers that waited for it: the trace keeps the order of computation
+            last_u = self.controller.applied_force(t_k)
+            self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r, self._last_hold),
+                        last_u, pages=(0, 1, 3, 4))
         finally:  # exactly one answer per trigger, even past a bug in the tick
             after, self._after_due = self._after_due, []
             for trig, held in after:
                 self._guarded(self.answer, trig, held)
-        last_u = self.controller.applied_force(t_k)
-        self._trace(Trace(t_k, 0.0, 0.0, 0.0, (0.0,) * 6, res.u_k, res.u_k1, last_u, res.r, self._last_hold), last_u,
-                    pages=(0, 1, 3))
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self._status(t_k)
         self._supervisor_status(t_k)

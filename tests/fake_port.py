@@ -1,6 +1,9 @@
 """A bus port in memory, for running the daemon in-process: frames handed to it are kept,
-frames queued on it are received in order."""
+frames queued on it are received in order, and both go into `log` as a recording port would
+write them (a sent frame stamped `now`)."""
 from __future__ import annotations
+
+from dataclasses import replace
 
 from ptdamp.drivers.bus import PortStats
 from ptdamp.drivers.frame import Frame
@@ -12,6 +15,8 @@ class FakePort:
         self.queued: list[Frame] = []
         self.up = True
         self.last_send_at = 0.0
+        self.now = 0.0  # the stamp of what is sent: a test's clock
+        self.log: list[tuple[Frame, bool]] = []  # (frame, received), in order
         self.recv_began = 0.0
         self.stats = PortStats()
         self.drops = 0  # what the kernel is to have dropped by the next poll
@@ -19,10 +24,16 @@ class FakePort:
 
     def send(self, frame: Frame) -> bool:
         self.sent.append(frame)
+        self.last_send_at = self.now
+        self.log.append((replace(frame, timestamp=self.now), False))
         return True
 
     def recv(self, timeout):
-        return self.queued.pop(0) if self.queued else None
+        if not self.queued:
+            return None
+        frame = self.queued.pop(0)
+        self.log.append((frame, True))
+        return frame
 
     def open(self):
         return True

@@ -11,8 +11,8 @@ from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, C
 from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.messages import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, ActuatorReport,
                                      CommandSample, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
-                                     TorqueOut, TraceCommandsOut, TraceTickOut, TraceTimingOut, TraceWeightsOut,
-                                     Trigger)
+                                     TorqueOut, TraceCommandsOut, TraceInputOut, TraceTickOut, TraceTimingOut,
+                                     TraceWeightsOut, Trigger)
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
 
@@ -77,6 +77,9 @@ def test_typed_messages_carry_their_values_to_the_wire(pair):
          {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}, None),
         (TraceTickOut(tick_time, 0.03751), {"Page": 3, "TickTime": 4295001250 - 2**32, "Hold": 0.03751},
          TraceTickOut((4295001250 - 2**32) * 1e-6, 0.03751)),
+        (TraceInputOut(2**32 + 7, 0.0012345), {"Page": 4, "TakenIn": 7, "AnswerDelay": 0.001234, "Sent": 1},
+         TraceInputOut(7, pytest.approx(0.001234, abs=1e-9))),  # modulo 2^32; 2 us steps
+        (TraceInputOut(12, None), {"Page": 4, "TakenIn": 12, "AnswerDelay": 0.0, "Sent": 0}, None),  # a tick
         (TraceCommandsOut(500.0, -500.0, 0.0), {"Page": 0, "UK": 65.0, "UK1": -65.0, "UTStar": 0.0},
          TraceCommandsOut(65.0, -65.0, 0.0)),  # a diagnostic is pinned to the DBC's range
     ]

@@ -87,7 +87,7 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     assert len(status) >= 55, (len(status), daemon.log_text()[-500:])  # one per 30 ms period
     assert all(s["RejectedCrc"] == 0 for _, s in status), [s for s in status if s[1]["RejectedCrc"]][:3]
     pages = {int(s["Page"]) for _, s in peer.heard.trace}
-    assert pages == {0, 1, 2, 3}  # commands, t* and r, weights, the tick instant and hold
+    assert pages == {0, 1, 2, 3, 4}  # commands, t* and r, weights, the tick instant and hold, newest sample
     # the peer's triggers say 800 rpm: 180 deg of crank to the next one take 37.5 ms
     holds = {round(s["Hold"], 5) for t, s in peer.heard.trace if t > t0 and int(s["Page"]) == 3}
     assert holds == {0.0375}, holds

@@ -243,7 +243,7 @@ def test_the_journal_gives_each_answer_past_the_window_and_the_count_by_cause_as
     send = port.send
 
     def stamped(f):
-        port.last_send_at = daemon.wall()
+        port.now = daemon.wall()
         return send(f)
     port.send = stamped
     with caplog.at_level(logging.INFO, logger="ptdamp"):
