@@ -1,4 +1,4 @@
-"""The lab commands of `ptdamp`: `sim`, `demo`, `study`, `tune` and `report`.
+"""The lab commands of `ptdamp`: `sim`, `demo`, `study`, `tune`, `report` and `replay`.
 
 They play the rig, run the offline studies and draw the figures; none of them is needed on a
 rig PC. The rig-PC commands live in service/cli.py; ptdamp/cli.py composes both into one
@@ -198,6 +198,18 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    from . import replay
+
+    got = replay.replay(args.log, load(args.config))
+    print(f"{args.log}: {got.line()}")
+    for m in got.mismatches[:args.show]:
+        print(f"  {m.line()}")
+    if len(got.mismatches) > args.show:
+        print(f"  ... and {len(got.mismatches) - args.show} more")
+    return 0 if got.equal else 1
+
+
 def register(sub) -> None:
     p = sub.add_parser("sim", help="the virtual rig (plant, encoder, engine, actuator, sequencer) on the bus")
     add_config(p)
@@ -225,6 +237,13 @@ def register(sub) -> None:
     add_config(p, help="the rig's configuration: its [actuator] latch_window decides what counts as missed")
     p.add_argument("--out", default="out/report")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("replay", help="compute every command of a run again from the service's own bus log, "
+                                      "and compare")
+    p.add_argument("log", help="the service's log of the run ([bus] record)")
+    add_config(p, help="the service's configuration for that run")
+    p.add_argument("--show", type=int, default=10, help="differences to print")
+    p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
     add_config(p)

@@ -112,6 +112,28 @@ def test_under_30_percent_missed_updates_the_service_uses_the_actuators_reports(
     assert abs(bus - with_reports) < abs(bus - without), (bus, with_reports, without, [r.line() for r, _ in pairs])
 
 
+@pytest.mark.parametrize("strategy, faults", [("six_rule", "miss30"), ("timing_aware", "burst")])
+def test_every_command_on_the_bus_is_the_cores_for_what_the_service_received(tmp_path, strategy, faults):
+    """The service's own log of a run, replayed through a fresh controller (sim/replay.py), gives
+    every command it sent and every tick it traced, to one step of the DBC's resolution. This
+    holds for a run the machine spoiled as well: what a stall changes is what the service
+    received and when, not that its commands are the core's for it, so no run is skipped. Under
+    faults, so the actuator's reports and the supervisor's rules are in it."""
+    from dataclasses import replace
+
+    from ptdamp.sim import replay
+
+    cfg = replace(Config(), actuator=replace(Config().actuator, faults=faults))
+    rep = demo.run_over_bus(cfg, strategy, "nominal", tmp_path / "rig.blf", tmp_path,
+                            service_record=tmp_path / "service.blf")
+    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+                                                                                       strategy=strategy)))
+    print(rep.line(), got.line(), flush=True)
+    assert got.commands == rep.updates + rep.missed >= 150, (rep.line(), got.line())  # every trigger answered
+    assert got.ticks >= 195  # 6 s at 30 ms
+    assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
+
+
 def test_report_redraws_the_run_from_its_bus_log(tmp_path):
     from ptdamp.sim import report
 

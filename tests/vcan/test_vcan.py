@@ -104,6 +104,30 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     assert abs(bus - off) <= 0.10 * off, pairs
 
 
+def test_every_command_on_vcan0_is_the_cores_for_what_the_service_received(tmp_path):
+    """The closed loop's timing on vcan0 is the machine's as much as the service's (above: a
+    guest that runs slow or freezes gives no result). What is the service's alone is that each
+    command it sends is its control core's for the frames it received, in their order: its
+    own log, replayed through a fresh controller (sim/replay.py), gives every command and every
+    tick again, to one step of the DBC's resolution. A frozen run changes what was received and
+    when, not that, so this test judges every run and skips none. Under bursts of misses, so the
+    actuator's reports and the supervisor's rules are in it."""
+    from dataclasses import replace
+
+    from ptdamp.service.config import Config
+    from ptdamp.sim import demo, replay
+
+    cfg = Config()
+    cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY),
+                  actuator=replace(cfg.actuator, faults="burst"))
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.blf", tmp_path, interface="socketcan",
+                            channel="vcan0", service_record=tmp_path / "service.blf")
+    got = replay.replay(str(tmp_path / "service.blf"), cfg)
+    print(f"vcan0: {rep.line()}; replay: {got.line()}", flush=True)
+    assert got.commands == rep.updates + rep.missed >= 150, (rep.line(), got.line())
+    assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
+
+
 def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tmp_path):
     """On SocketCAN a recorded sent frame carries the kernel's timestamp of its echo: the rig's
     and the service's logs hold every frame each sent, no command before its trigger, and

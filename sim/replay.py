@@ -1,0 +1,213 @@
+"""`ptdamp replay LOG`: every command of a run computed again from the service's own log of it.
+
+The control core is fed stamped values and returns commands; all the daemon adds is the order
+and the moment in which it feeds them, and the moment depends on the loop's timing: it
+answers a trigger on the spot, on the input it had taken in before, and takes the rest in
+(samples, demand, the actuator's reports, in the order received) when it has time. Page 4 of
+each trace frame says, for every tick and every answer, how many of the frames received had
+been taken in, and how long the answer took to go out. With the frames the service received,
+which its log (`[bus] record`) holds in the order it received them, a fresh controller of the
+same configuration then gets the very same calls, and its commands must be the ones on the
+bus, to one step of the DBC's resolution (the value sent is rounded, and a log holds the
+stamps to a fraction of a microsecond). A difference is a fault of the shell (a frame decoded,
+stamped or ordered otherwise than the core saw it), or a run that was reloaded: a replay
+starts from the configuration it is given and follows no reload.
+
+This judges the deployed path on any machine, however loaded: a frozen guest changes what the
+service received and when, and so its commands, but not that they are the core's. What it
+cannot see is what the log does not hold: on SocketCAN the receive-loss rule counts the
+kernel's drops as well as the counter gaps, and a replay sees the gaps only (docs/bus.md).
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Rejection, Trigger
+from ptdamp.drivers.record import read_log
+from ptdamp.service.config import Config
+from ptdamp.service.control.controller import Controller
+from ptdamp.service.control.design import ControllerDesign
+
+TAKEN_IN_MOD = 2**32  # page 4's TakenIn
+STAMP_MOD = 2**32  # microseconds, page 3's TickTime
+
+
+@dataclass
+class Mismatch:
+    t: float  # the command's latch instant, or the tick's t_k
+    what: str  # "command EVENT", "tick"
+    bus: tuple  # what the service sent: (u, mode) or (u_k, u_k1)
+    replay: tuple
+
+    def line(self) -> str:
+        return f"{self.what} at {self.t:.4f}: bus {self.bus}, replay {tuple(round(x, 4) for x in self.replay)}"
+
+
+@dataclass
+class Replay:
+    commands: int = 0  # answers compared
+    ticks: int = 0  # ticks compared
+    received: int = 0  # frames the service received, by the log
+    mismatches: list[Mismatch] = field(default_factory=list)
+    # traced answers the replay found no trigger or no command for (a frame the log lacks)
+    unmatched: int = 0
+
+    @property
+    def equal(self) -> bool:
+        return not self.mismatches and not self.unmatched and self.commands > 0
+
+    def line(self) -> str:
+        head = (f"{self.commands} commands and {self.ticks} ticks computed again from the {self.received} frames "
+                f"received: {len(self.mismatches)} differ")
+        return head + (f", {self.unmatched} could not be placed" if self.unmatched else "")
+
+
+def _unwrap(value: int, modulo: int, at_or_before: int) -> int:
+    """The largest integer at or before `at_or_before` that is `value` modulo `modulo`."""
+    return at_or_before - (at_or_before - value) % modulo
+
+
+@dataclass
+class _Step:
+    """One computation of the service, a tick or an answer, with `taken_in` frames taken in."""
+    taken_in: int
+    tick: tuple[float, float, float] | None = None  # (t_k, u_k, u_k1) as traced
+    answer_delay: float | None = None  # s, None if the command was not sent
+    command: tuple[float, float, int, int] | None = None  # (stamp, u, mode, event) as sent
+
+
+def _steps(frames, codec: Codec) -> tuple[list[_Step], int]:
+    """The service's ticks and answers from its own frames in the log, in the order it computed
+    them, and the number of frames it received."""
+    tx = set(codec.tx_ids())
+    commands, groups = [], []
+    received = 0
+    for frame in frames:
+        if frame.arbitration_id not in tx:
+            received += 1
+            continue
+        named = codec.decode_any(frame)
+        if named is None:
+            continue
+        name, s = named
+        if name == "TorqueCommand" and int(s["Mode"]) != 0:  # not the final off command
+            commands.append((frame.timestamp, s["Torque"], int(s["Mode"]), int(s["Event"])))
+        elif name == "ControllerTrace":
+            page = int(s["Page"])
+            if page == 0:
+                groups.append({"stamp": frame.timestamp, "received": received})
+            if groups:
+                groups[-1][page] = s
+    sent = iter(commands)
+    steps = []
+    for g in groups:
+        if 4 not in g:
+            continue
+        taken_in = _unwrap(int(g[4]["TakenIn"]), TAKEN_IN_MOD, g["received"])
+        if 3 in g:
+            t_k = _unwrap(int(g[3]["TickTime"]), STAMP_MOD, round(g["stamp"] * 1e6)) * 1e-6
+            steps.append(_Step(taken_in, tick=(t_k, g[0]["UK"], g[0]["UK1"])))
+        elif 2 in g:
+            delay = g[4]["AnswerDelay"] if g[4]["Sent"] else None
+            steps.append(_Step(taken_in, answer_delay=delay, command=next(sent, None) if delay is not None else None))
+    return steps, received
+
+
+class _Input:
+    """The frames the service received, decoded once each in their order by a codec of its own
+    (the E2E checks keep state), and taken in up to a count."""
+
+    def __init__(self, frames, codec: Codec, controller: Controller):
+        self._frames = iter(frames)
+        self.codec, self.controller = codec, controller
+        self.decoded: deque = deque()  # (position, item) not yet taken in
+        self.triggers: deque[Trigger] = deque()  # decoded, not yet answered
+        self.position = 0  # frames decoded
+        self.taken_in = 0
+
+    def _decode_one(self) -> bool:
+        frame = next(self._frames, None)
+        if frame is None:
+            return False
+        self.position += 1
+        item = self.codec.decode(frame)
+        if isinstance(item, Trigger):
+            self.triggers.append(item)
+        elif isinstance(item, (EncoderSample, DemandSample, ActuatorReport)):
+            self.decoded.append((self.position, item))
+        elif item is not None and not isinstance(item, Rejection):
+            raise TypeError(f"a frame the service consumes that the replay does not: {item}")
+        return True
+
+    def take_in(self, upto: int) -> None:
+        while self.position < upto and self._decode_one():
+            pass
+        c = self.controller
+        while self.decoded and self.decoded[0][0] <= upto:
+            _, item = self.decoded.popleft()
+            if isinstance(item, EncoderSample):
+                c.encoder(item.t, item.x_b)
+            elif isinstance(item, DemandSample):
+                c.demand(item.t, item.force)
+            else:
+                c.actuator(item.t, item.event, item.torque, item.latch)
+        self.taken_in = upto
+
+    def next_trigger(self) -> Trigger | None:
+        """The oldest trigger not yet answered, decoding further if none is pending."""
+        while not self.triggers and self._decode_one():
+            pass
+        return self.triggers.popleft() if self.triggers else None
+
+
+def replay(log: str, cfg: Config) -> Replay:
+    """Feed a fresh controller of `cfg` what the service of the log was fed, in its order, and
+    compare what comes out with what it sent."""
+    codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
+    frames = list(read_log(log))
+    steps, received = _steps(frames, codec)
+    out = Replay(received=received)
+    controller = Controller(ControllerDesign.solve(cfg.plant, cfg.controller))
+    tx = set(codec.tx_ids())
+    fed = _Input([f for f in frames if f.arbitration_id not in tx], codec, controller)
+    trace = {x.name: x for x in codec.db.get_message_by_name("ControllerTrace").signals}
+    signals = {"Torque": codec.db.get_message_by_name("TorqueCommand").get_signal_by_name("Torque"),
+               "UK": trace["UK"], "UK1": trace["UK1"]}
+    longest_delay = trace["AnswerDelay"].maximum - trace["AnswerDelay"].scale / 2
+
+    def close(sent: float, computed: float, name: str) -> bool:
+        """Within one step of the signal, the computed value pinned to its range as a trace is."""
+        sig = signals[name]
+        return abs(min(max(computed, sig.minimum), sig.maximum) - sent) <= sig.scale * (1 + 1e-9)
+
+    for step in steps:
+        fed.take_in(step.taken_in)
+        if step.tick is not None:
+            t_k, u_k, u_k1 = step.tick
+            controller.lost(t_k, codec.take_lost())
+            res = controller.tick(t_k)
+            out.ticks += 1
+            if not (close(u_k, res.u_k, "UK") and close(u_k1, res.u_k1, "UK1")):
+                out.mismatches.append(Mismatch(t_k, "tick", (u_k, u_k1), (res.u_k, res.u_k1)))
+            continue
+        trig = fed.next_trigger()
+        if trig is None:
+            out.unmatched += 1
+            continue
+        cmd = controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
+        if step.answer_delay is None:  # the bus refused it: the daemon reports nothing of it
+            continue
+        if step.command is None or step.command[3] != trig.event:
+            out.unmatched += 1
+            continue
+        stamp, u, mode, event = step.command
+        # the delay saturates at its signal's range: an answer later than that went out at its
+        # stamp in the log (on SocketCAN its echo's, a little after the send)
+        sent = trig.t + step.answer_delay if step.answer_delay < longest_delay else max(stamp, trig.t + longest_delay)
+        controller.answered(trig.event, trig.t, sent)
+        out.commands += 1
+        if not (close(u, cmd.u, "Torque") and int(cmd.mode) == mode):
+            out.mismatches.append(Mismatch(cmd.t, f"command {event}", (u, mode), (cmd.u, int(cmd.mode))))
+    return out
