@@ -261,6 +261,14 @@ class Codec:
         s = m.get_signal_by_name(signal)
         return s.minimum, s.maximum
 
+    def as_sent(self, message: str, signal: str, value: float) -> float | None:
+        """`value` as a frame of ours carries it, rounded to the signal's step: what its reader
+        decodes. None where the frame would carry a bound of the signal's range instead."""
+        sig = self._tx[message].get_signal_by_name(signal)
+        lo, hi = self._tx_pins[message][signal]
+        carried = sig.raw_to_scaled(sig.scaled_to_raw(value), decode_choices=False)
+        return carried if lo < carried < hi else None
+
     def pack(self, message) -> Frame:
         """The frame for a typed outgoing message (OUTGOING), with its counter and CRC."""
         name, signals, saturate = OUTGOING[type(message)]

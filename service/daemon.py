@@ -174,7 +174,11 @@ class Daemon:
             self.counts.commands += 1
             sent = self.port.last_send_at
             self.latency.add(sent - trig.t)  # the stamps a log of the run holds
-            self.controller.answered(trig.event, trig.t, sent)
+            # the controller is told the send instant to the step page 4 carries, so that a replay
+            # of the log tells it the same; past the page's range, the instant itself (which the
+            # log's stamp of the command gives)
+            delay = self.codec.as_sent("ControllerTrace", "AnswerDelay", sent - trig.t)
+            self.controller.answered(trig.event, trig.t, sent if delay is None else trig.t + delay)
             missed = self.split.add(trig.t, self.port.recv_began + self.offset, held, sent)
             if missed:
                 n = sum(self.split.missed.values())
@@ -223,6 +227,7 @@ class Daemon:
             frame = self.port.recv(0.0)
 
     def tick(self, t_k: float) -> TickResult:
+        t_k = round(t_k * 1e6) / 1e6  # on the microsecond grid of the trace's TickTime: a replay ticks the same
         # the frames that came in while the loop was late for this deadline (the host froze it, a
         # collection ran) are taken first, in the order of their stamps against t_k: the tick's
         # mode and u(k) are decided on the sample at t_k (not on the last one learnt before the

@@ -24,6 +24,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
+from ptdamp.drivers.dbc import pin_range
 from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Rejection, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import Config
@@ -107,7 +108,7 @@ def _steps(frames, codec: Codec) -> tuple[list[_Step], int]:
             continue
         taken_in = _unwrap(int(g[4]["TakenIn"]), TAKEN_IN_MOD, g["received"])
         if 3 in g:
-            t_k = _unwrap(int(g[3]["TickTime"]), STAMP_MOD, round(g["stamp"] * 1e6)) * 1e-6
+            t_k = _unwrap(int(g[3]["TickTime"]), STAMP_MOD, round(g["stamp"] * 1e6)) / 1e6  # as the daemon rounds
             steps.append(_Step(taken_in, tick=(t_k, g[0]["UK"], g[0]["UK1"])))
         elif 2 in g:
             delay = g[4]["AnswerDelay"] if g[4]["Sent"] else None
@@ -175,7 +176,7 @@ def replay(log: str, cfg: Config) -> Replay:
     trace = {x.name: x for x in codec.db.get_message_by_name("ControllerTrace").signals}
     signals = {"Torque": codec.db.get_message_by_name("TorqueCommand").get_signal_by_name("Torque"),
                "UK": trace["UK"], "UK1": trace["UK1"]}
-    longest_delay = trace["AnswerDelay"].maximum - trace["AnswerDelay"].scale / 2
+    carried = pin_range(trace["AnswerDelay"])  # page 4's AnswerDelay between these is the delay itself
 
     def close(sent: float, computed: float, name: str) -> bool:
         """Within one step of the signal, the computed value pinned to its range as a trace is."""
@@ -203,10 +204,11 @@ def replay(log: str, cfg: Config) -> Replay:
             out.unmatched += 1
             continue
         stamp, u, mode, event = step.command
-        # the delay saturates at its signal's range: an answer later than that went out at its
-        # stamp in the log (on SocketCAN its echo's, a little after the send)
-        sent = trig.t + step.answer_delay if step.answer_delay < longest_delay else max(stamp, trig.t + longest_delay)
-        controller.answered(trig.event, trig.t, sent)
+        # the delay as the daemon told the controller; one at a bound of its signal's range was
+        # told the send instant itself, which the log's stamp of the command gives (on SocketCAN
+        # its echo's, a little after the send)
+        delay = step.answer_delay
+        controller.answered(trig.event, trig.t, trig.t + delay if carried[0] < delay < carried[1] else stamp)
         out.commands += 1
         if not (close(u, cmd.u, "Torque") and int(cmd.mode) == mode):
             out.mismatches.append(Mismatch(cmd.t, f"command {event}", (u, mode), (cmd.u, int(cmd.mode))))

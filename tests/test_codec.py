@@ -77,8 +77,8 @@ def test_typed_messages_carry_their_values_to_the_wire(pair):
          {"Page": 2, "W1": 0.2, "W2": 0.8, "W3": 0.0, "W4": 0.4, "W5": 0.0, "W6": 1.0}, None),
         (TraceTickOut(tick_time, 0.03751), {"Page": 3, "TickTime": 4295001250 - 2**32, "Hold": 0.03751},
          TraceTickOut((4295001250 - 2**32) * 1e-6, 0.03751)),
-        (TraceInputOut(2**32 + 7, 0.0012345), {"Page": 4, "TakenIn": 7, "AnswerDelay": 0.001234, "Sent": 1},
-         TraceInputOut(7, pytest.approx(0.001234, abs=1e-9))),  # modulo 2^32; 2 us steps
+        (TraceInputOut(2**32 + 7, 0.0012345), {"Page": 4, "TakenIn": 7, "AnswerDelay": 0.00123, "Sent": 1},
+         TraceInputOut(7, pytest.approx(0.00123, abs=1e-12))),  # modulo 2^32; 10 us steps
         (TraceInputOut(12, None), {"Page": 4, "TakenIn": 12, "AnswerDelay": 0.0, "Sent": 0}, None),  # a tick
         (TraceCommandsOut(500.0, -500.0, 0.0), {"Page": 0, "UK": 65.0, "UK1": -65.0, "UTStar": 0.0},
          TraceCommandsOut(65.0, -65.0, 0.0)),  # a diagnostic is pinned to the DBC's range
@@ -326,3 +326,16 @@ def test_frames_lost_are_counted_even_while_the_counter_check_refuses_every_fram
     got = [ctrl.decode(frames[i]) for i in (0, 3, 6, 9, 12, 15)]  # five jumps of 3: invalid after five
     assert [isinstance(g, EncoderSample) for g in got] == [True, True, True, True, True, False]
     assert ctrl.take_lost() == 10 and ctrl.rejected == {Reason.COUNTER: 1}
+
+
+def test_as_sent_is_what_a_reader_of_the_frame_decodes(pair):
+    """The daemon tells the controller an answer's delay as page 4 carries it (sim/replay.py):
+    the value rounded to the signal's step, or None where the frame would pin it at a bound."""
+    ctrl, _ = pair
+    listener = Codec(consume=("ControllerTrace",), produce=())
+    for delay in (1.234567e-3, 0.1, 0.32765):
+        got = listener.decode(ctrl.pack(TraceInputOut(1, delay)))
+        assert ctrl.as_sent("ControllerTrace", "AnswerDelay", delay) == got.answer_delay
+        assert abs(got.answer_delay - delay) <= 0.5e-5 + 1e-12
+    assert ctrl.as_sent("ControllerTrace", "AnswerDelay", 0.5) is None  # pinned at the top
+    assert ctrl.as_sent("ControllerTrace", "AnswerDelay", 1e-6) is None  # rounds to the bound 0

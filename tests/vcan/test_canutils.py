@@ -429,8 +429,8 @@ def test_a_full_transmit_queue_is_counted_as_enobufs_and_the_loop_keeps_its_peri
     does. For 1 s the service (no rig: the queue would take its frames too) sends into it. Every
     send error must be ENOBUFS, the port must stay up (no reopen), and the loop must have gone on
     ticking: its tick trace (page 3, TickTime on the tick grid) resumes after the window, and
-    the ENOBUFS count is the frames of the ticks missing from candump's log, 4 per tick (the
-    status and the 3 trace pages), give or take one tick at each edge and less any period the
+    the ENOBUFS count is the frames of the ticks missing from candump's log, 5 per tick (the
+    status and the 4 trace pages), give or take one tick at each edge and less any period the
     service counted as overrun."""
     from ptdamp.sim.service_process import ServiceProcess
 
@@ -461,4 +461,6 @@ def test_a_full_transmit_queue_is_counted_as_enobufs_and_the_loop_keeps_its_peri
     assert enobufs > 0 and final.send_errors == enobufs, final.line
     assert final.reopens == 0 and final.bus_up and final.internal_errors == 0, final.line
     assert [g for g in gaps if g > 1] and len(ticks) > 0.5 / h, gaps  # ticks before and after the window
-    assert 4 * (lost - final.overruns) - 4 <= enobufs <= 4 * lost + 4, (enobufs, lost, final.overruns)
+    per_tick = 5  # ControllerStatus and ControllerTrace pages 0, 1, 3, 4
+    assert per_tick * (lost - final.overruns) - per_tick <= enobufs <= per_tick * lost + per_tick, \
+        (enobufs, lost, final.overruns)
