@@ -12,7 +12,9 @@ priority. The rig runs at SCHED_FIFO 50 where allowed, as hardware keeps real ti
 is judged against open loop under the same load and priority, and against the offline run with
 the same timing (same case, seed, noise and tick phase). The bus runs carry the actuator's
 ActuatorFeedback, so the supervisor sees each miss. A run the rig flags SPOILED is reported as
-such: it is not a result about the controller.
+such: it is not a result about the controller's timing. What a spoiled run still says is
+whether the service's commands were its core's for what it received: each run's own log is
+replayed (`ptdamp replay`), and the count of commands that differ is printed and kept.
 
 A starved service misses a different share of its updates in each run, and one run per
 strategy compared runs starved to different degrees: in one round six_rule scored 0.79 against
@@ -44,7 +46,7 @@ sys.path.insert(0, str(ROOT))
 from _report import RESULTS, write  # noqa: E402
 from ptdamp import configs  # noqa: E402
 from ptdamp.service.config import load  # noqa: E402
-from ptdamp.sim import demo  # noqa: E402
+from ptdamp.sim import demo, replay  # noqa: E402
 
 BUSY = "while True: pass"
 
@@ -53,14 +55,20 @@ VS_OFFLINE_BAR = 10.0  # %, at the configured priority
 
 
 def run(cfg, strategy: str, workdir: Path) -> dict:
-    """One run in its own `workdir`, which then holds the service's journal and the rig's bus log."""
+    """One run in its own `workdir`, which then holds the service's journal, its own bus log and
+    the rig's. The service's log is replayed (sim/replay.py): however starved, every command it
+    sent must be its core's for what it received; `replay_differ` counts those that are not."""
     workdir.mkdir(parents=True)
-    rep = demo.run_over_bus(cfg, strategy, "nominal", workdir / "rig.blf", workdir)
+    rep = demo.run_over_bus(cfg, strategy, "nominal", workdir / "rig.blf", workdir,
+                            service_record=workdir / "service.blf")
     off = demo.offline(cfg, strategy, "nominal", rep.controller_tick_phase)
+    again = replay.replay(str(workdir / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+                                                                                        strategy=strategy)))
     return {"e2": round(rep.e2, 5), "offline_e2": round(off, 5), "vs_offline_percent": round(100 * (rep.e2 - off) / off, 1),
             "updates": rep.updates, "missed": rep.missed, "missed_in_stalls": rep.missed_in_stalls,
             "answer_rtt_p99_us": round(rep.answer_rtt_us["p99"]), "spoiled": rep.spoiled, "rig": rep.priority,
-            "service_late": rep.service_late}
+            "service_late": rep.service_late, "replayed": again.commands,
+            "replay_differ": len(again.mismatches) + again.unmatched}
 
 
 def keep(run_dir: Path, kept: Path) -> None:
@@ -126,12 +134,14 @@ def main() -> None:
                             print(f"busy {n}, service priority {prio_name} ({prio}), round {k}: {s:>12} ||e||_2 "
                                   f"{r['e2']:.4f} (offline {r['offline_e2']:.4f}, {r['vs_offline_percent']:+.1f} %; "
                                   f"{r['vs_open_loop']}x open loop), missed {r['missed']}/{r['updates'] + r['missed']} "
-                                  f"({r['missed_in_stalls']} in stalls), rtt p99 {r['answer_rtt_p99_us']} us"
+                                  f"({r['missed_in_stalls']} in stalls), rtt p99 {r['answer_rtt_p99_us']} us, "
+                                  f"replayed {r['replayed']} commands, {r['replay_differ']} differ"
                                   f"{', SPOILED' if r['spoiled'] else ''}{', kept in ' + r['kept'] if 'kept' in r else ''}",
                                   flush=True)
                         rounds.append(rows)
                     summary = {s: {"e2": [r[s]["e2"] for r in rounds], "missed": [r[s]["missed"] for r in rounds],
-                                   "spoiled": sum(r[s]["spoiled"] for r in rounds)} for s in strategies}
+                                   "spoiled": sum(r[s]["spoiled"] for r in rounds),
+                                   "replay_differ": sum(r[s]["replay_differ"] for r in rounds)} for s in strategies}
                     if "open_loop" in strategies:
                         for s in strategies:
                             summary[s]["vs_open_loop"] = ratio_summary([r[s]["vs_open_loop"] for r in rounds])
