@@ -195,6 +195,7 @@ class Codec:
                            for name, m in self._tx.items()}
         self._tx_pins = {name: {s.name: pin_range(s) for s in m.signals if s.minimum is not None}
                          for name, m in self._tx.items()}
+        self._tx_signals = {name: {s.name: s for s in m.signals} for name, m in self._tx.items()}
         self._tx_counter = {name: 0 for name in produce}
         self.rejected: Counter[Reason] = Counter()
         # frames lost by consumed message, from the gaps in its alive counter (CounterCheck.gap)
@@ -264,7 +265,7 @@ class Codec:
     def as_sent(self, message: str, signal: str, value: float) -> float | None:
         """`value` as a frame of ours carries it, rounded to the signal's step: what its reader
         decodes. None where the frame would carry a bound of the signal's range instead."""
-        sig = self._tx[message].get_signal_by_name(signal)
+        sig = self._tx_signals[message][signal]
         lo, hi = self._tx_pins[message][signal]
         carried = sig.raw_to_scaled(sig.scaled_to_raw(value), decode_choices=False)
         return carried if lo < carried < hi else None

@@ -38,7 +38,7 @@ from ptdamp.drivers.messages import (RULE_BITS, ActuatorReport, DemandSample, En
                                      StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut,
                                      TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
 
-from . import realtime
+from . import inputs, realtime
 from .checks import Checked
 from .config import Config, ConfigError
 from .control.controller import Controller
@@ -167,7 +167,7 @@ class Daemon:
         held = self.wall() if held is None else held
         self.counts.triggers += 1
         self._last_event = trig.event
-        cmd = self.controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
+        cmd = inputs.command_for(self.controller, trig)
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
         sent = None
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
@@ -208,13 +208,8 @@ class Daemon:
         """The queued input, in the order it was received: what the core computes from it then
         depends on that order alone, not on when the loop found time for it."""
         for item in self._inputs:
-            if isinstance(item, EncoderSample):
-                if not self.controller.encoder(item.t, item.x_b):
-                    self.counts.out_of_order += 1
-            elif isinstance(item, DemandSample):
-                self.controller.demand(item.t, item.force)
-            else:
-                self.controller.actuator(item.t, item.event, item.torque, item.latch)
+            if not inputs.take_in(self.controller, item):
+                self.counts.out_of_order += 1
         self._inputs.clear()
         self._taken_in = self._received
 

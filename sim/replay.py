@@ -25,8 +25,9 @@ from dataclasses import dataclass, field
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
 from ptdamp.drivers.dbc import pin_range
-from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Rejection, Trigger
+from ptdamp.drivers.messages import Rejection, Trigger
 from ptdamp.drivers.record import read_log
+from ptdamp.service import inputs
 from ptdamp.service.config import Config
 from ptdamp.service.control.controller import Controller
 from ptdamp.service.control.design import ControllerDesign
@@ -126,7 +127,6 @@ class _Input:
         self.decoded: deque = deque()  # (position, item) not yet taken in
         self.triggers: deque[Trigger] = deque()  # decoded, not yet answered
         self.position = 0  # frames decoded
-        self.taken_in = 0
 
     def _decode_one(self) -> bool:
         frame = next(self._frames, None)
@@ -136,7 +136,7 @@ class _Input:
         item = self.codec.decode(frame)
         if isinstance(item, Trigger):
             self.triggers.append(item)
-        elif isinstance(item, (EncoderSample, DemandSample, ActuatorReport)):
+        elif isinstance(item, inputs.QUEUED):
             self.decoded.append((self.position, item))
         elif item is not None and not isinstance(item, Rejection):
             raise TypeError(f"a frame the service consumes that the replay does not: {item}")
@@ -145,16 +145,8 @@ class _Input:
     def take_in(self, upto: int) -> None:
         while self.position < upto and self._decode_one():
             pass
-        c = self.controller
         while self.decoded and self.decoded[0][0] <= upto:
-            _, item = self.decoded.popleft()
-            if isinstance(item, EncoderSample):
-                c.encoder(item.t, item.x_b)
-            elif isinstance(item, DemandSample):
-                c.demand(item.t, item.force)
-            else:
-                c.actuator(item.t, item.event, item.torque, item.latch)
-        self.taken_in = upto
+            inputs.take_in(self.controller, self.decoded.popleft()[1])
 
     def next_trigger(self) -> Trigger | None:
         """The oldest trigger not yet answered, decoding further if none is pending."""
@@ -197,7 +189,7 @@ def replay(log: str, cfg: Config) -> Replay:
         if trig is None:
             out.unmatched += 1
             continue
-        cmd = controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
+        cmd = inputs.command_for(controller, trig)
         if step.answer_delay is None:  # the bus refused it: the daemon reports nothing of it
             continue
         if step.command is None or step.command[3] != trig.event:

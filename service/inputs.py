@@ -1,0 +1,28 @@
+"""How a decoded frame reaches the controller: the one way, used by the daemon and by a replay
+of its log (sim/replay.py), so that the two cannot drift apart and a replay feeds the core
+exactly what the service fed it."""
+from __future__ import annotations
+
+from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Trigger
+
+from .control.controller import Controller
+from .control.design import Command
+
+QUEUED = (EncoderSample, DemandSample, ActuatorReport)  # taken in in the order received, after the answers
+
+
+def take_in(controller: Controller, item: EncoderSample | DemandSample | ActuatorReport) -> bool:
+    """One queued input handed to the controller. False for an encoder sample it refused as not
+    newer than the last."""
+    if isinstance(item, EncoderSample):
+        return controller.encoder(item.t, item.x_b)
+    if isinstance(item, DemandSample):
+        controller.demand(item.t, item.force)
+    else:
+        controller.actuator(item.t, item.event, item.torque, item.latch)
+    return True
+
+
+def command_for(controller: Controller, trig: Trigger) -> Command:
+    """The command for a trigger's update, computed for the instant the actuator latches it."""
+    return controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
