@@ -52,18 +52,20 @@ class Replay:
     commands: int = 0  # answers compared
     ticks: int = 0  # ticks compared
     received: int = 0  # frames the service received, by the log
+    sent: int = 0  # commands the service sent, by the log (the final off command aside)
     mismatches: list[Mismatch] = field(default_factory=list)
     # traced answers the replay found no trigger or no command for (a frame the log lacks)
     unmatched: int = 0
 
     @property
     def equal(self) -> bool:
-        return not self.mismatches and not self.unmatched and self.commands > 0
+        return not self.mismatches and not self.unmatched and 0 < self.commands == self.sent
 
     def line(self) -> str:
         head = (f"{self.commands} commands and {self.ticks} ticks computed again from the {self.received} frames "
                 f"received: {len(self.mismatches)} differ")
-        return head + (f", {self.unmatched} could not be placed" if self.unmatched else "")
+        return (head + (f", {self.unmatched} could not be placed" if self.unmatched else "")
+                + (f", {self.sent - self.commands} of the {self.sent} commands sent without a trace" if self.sent != self.commands else ""))
 
 
 def _unwrap(value: int, modulo: int, at_or_before: int) -> int:
@@ -80,9 +82,9 @@ class _Step:
     command: tuple[float, float, int, int] | None = None  # (stamp, u, mode, event) as sent
 
 
-def _steps(frames, codec: Codec) -> tuple[list[_Step], int]:
+def _steps(frames, codec: Codec) -> tuple[list[_Step], int, int]:
     """The service's ticks and answers from its own frames in the log, in the order it computed
-    them, and the number of frames it received."""
+    them, the number of frames it received and the number of commands it sent."""
     tx = set(codec.tx_ids())
     commands, groups = [], []
     received = 0
@@ -114,7 +116,7 @@ def _steps(frames, codec: Codec) -> tuple[list[_Step], int]:
         elif 2 in g:
             delay = g[4]["AnswerDelay"] if g[4]["Sent"] else None
             steps.append(_Step(taken_in, answer_delay=delay, command=next(sent, None) if delay is not None else None))
-    return steps, received
+    return steps, received, len(commands)
 
 
 class _Input:
@@ -160,8 +162,8 @@ def replay(log: str, cfg: Config) -> Replay:
     compare what comes out with what it sent."""
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
     frames = list(read_log(log))
-    steps, received = _steps(frames, codec)
-    out = Replay(received=received)
+    steps, received, sent = _steps(frames, codec)
+    out = Replay(received=received, sent=sent)
     controller = Controller(ControllerDesign.solve(cfg.plant, cfg.controller))
     tx = set(codec.tx_ids())
     fed = _Input([f for f in frames if f.arbitration_id not in tx], codec, controller)

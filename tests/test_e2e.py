@@ -118,7 +118,10 @@ def test_every_command_on_the_bus_is_the_cores_for_what_the_service_received(tmp
     every command it sent and every tick it traced, to one step of the DBC's resolution. This
     holds for a run the machine spoiled as well: what a stall changes is what the service
     received and when, not that its commands are the core's for it, so no run is skipped. Under
-    faults, so the actuator's reports and the supervisor's rules are in it."""
+    faults, so the actuator's reports and the supervisor's rules are in it. Every command sent
+    is judged (the log's count), not one per trigger the rig sent, nor a tick per period: a
+    machine that stalls the service for a second stops it before it has received the last
+    triggers and makes its loop skip periods, and neither is the core's doing."""
     from dataclasses import replace
 
     from ptdamp.sim import replay
@@ -129,8 +132,6 @@ def test_every_command_on_the_bus_is_the_cores_for_what_the_service_received(tmp
     got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
                                                                                        strategy=strategy)))
     print(rep.line(), got.line(), flush=True)
-    assert got.commands == rep.updates + rep.missed >= 150, (rep.line(), got.line())  # every trigger answered
-    assert got.ticks >= 195  # 6 s at 30 ms
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
 
 

@@ -138,3 +138,20 @@ def test_a_retuned_configuration_does_not_replay_the_run(tmp_path):
     retuned = replace(cfg, controller=replace(cfg.controller, v_max=0.5 * cfg.controller.v_max))
     got = replay.replay(str(log), retuned)
     assert len(got.mismatches) > 0.3 * got.commands
+
+
+def test_a_command_the_log_holds_without_its_trace_is_not_called_replayed(tmp_path):
+    """A command whose trace frames the bus refused (ENOBUFS on SocketCAN) cannot be computed
+    again: the replay counts it as sent and not compared, and does not call the run equal."""
+    _, cfg, daemon = run_in_process(tmp_path, 5)
+    torque, trace = RIG.frame_id("TorqueCommand"), RIG.frame_id("ControllerTrace")
+    last = max(i for i, (f, _) in enumerate(daemon.port.log) if f.arbitration_id == torque)
+    log = tmp_path / "traceless.blf"
+    recorder = Recorder(str(log))
+    for i, (f, received) in enumerate(daemon.port.log):
+        if not (i > last and f.arbitration_id == trace):
+            recorder.write(f, rx=received)
+    recorder.close()
+    got = replay.replay(str(log), cfg)
+    assert (got.sent, got.commands, got.equal) == (daemon.counts.commands, daemon.counts.commands - 1, False)
+    assert "1 of the" in got.line()
