@@ -3,6 +3,7 @@ import pytest
 
 from ptdamp.service.config import Config
 from ptdamp.service.control.model import PlantParams
+from tests.untraced import untraced
 
 
 @pytest.fixture(scope="session")
@@ -18,15 +19,11 @@ def cfg() -> Config:
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
     """A `realtime` test runs untraced: under coverage's tracer the rig, which runs in this
-    process, ran late enough to flag its runs spoiled (pyproject.toml)."""
-    import coverage
-
-    cov = coverage.Coverage.current() if item.get_closest_marker("realtime") else None
-    if cov is None:
+    process, ran late enough to flag its runs spoiled. A `study` test too: its many closed-loop
+    runs spend their time in lines the unit tests cover, and traced they took 2-3 times as long
+    (pyproject.toml)."""
+    if item.get_closest_marker("realtime") or item.get_closest_marker("study"):
+        with untraced():
+            yield
+    else:
         yield
-        return
-    cov.stop()
-    try:
-        yield
-    finally:
-        cov.start()

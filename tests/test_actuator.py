@@ -78,6 +78,7 @@ def test_late_latches_are_counted_and_none_missed(cfg):
     assert r.missed == 0 and 0.2 * r.updates < r.late < 0.4 * r.updates
 
 
+@pytest.mark.study
 @pytest.mark.parametrize("fault", ["miss30", "burst"])
 @pytest.mark.parametrize("method", ["none", "six_rule", "timing_aware"])
 def test_with_the_supervisor_no_strategy_is_worse_than_open_loop_under_faults(cfg, fault, method):
@@ -139,6 +140,7 @@ def test_the_ideal_timing_latches_each_command_at_its_own_tick(cfg):
     assert np.array_equal(r.u[held], forces[i[held]])
 
 
+@pytest.mark.study
 def test_the_envelope_leaves_fault_free_runs_three_times_their_largest_error(cfg):
     """The envelope rule is for a loop that diverges, not for a tip-in: `none`, the least damped
     feedback strategy, stays under a third of it in fault-free runs (7.3 mm at most measured)."""

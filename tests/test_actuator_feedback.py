@@ -260,6 +260,7 @@ def test_open_loop_stays_open_loop_whatever_is_missed(plant):
     assert c.update(t + LATCH_DELAY, event=200).u == c.demand_at(t + LATCH_DELAY)
 
 
+@pytest.mark.study
 def test_reports_cut_the_filters_error_after_a_miss():
     """`python -m ptdamp.sim.miss_estimate` (cases 3 and 7, 3 seeds): over the 100 ms after each
     missed latch instant the body position is known to the encoder's 2.3 um either way (the

@@ -4,6 +4,7 @@ import pytest
 from ptdamp.sim.closed_loop import METHODS, simulate
 from ptdamp.sim.oracle import ORACLE
 from ptdamp.sim.timing import crank_events
+from tests.untraced import untraced
 
 # the oracle's own behaviour is tests/test_oracle.py's; here it would add a tenth to the set-up
 # that is already the slowest of the offline tests
@@ -13,10 +14,12 @@ CLOSED_LOOP = [m for m in RUN if m != "open_loop"]
 
 @pytest.fixture(scope="module")
 def results(cfg):
+    """Untraced, as a `study` test runs (conftest.py)."""
     out = {}
-    for case in (1, 2, 3, 4):
-        ev = crank_events(case, cfg.scenario.duration, 0)
-        out[case] = {m: simulate(cfg, m, ev, noise_seed=case) for m in RUN}
+    with untraced():
+        for case in (1, 2, 3, 4):
+            ev = crank_events(case, cfg.scenario.duration, 0)
+            out[case] = {m: simulate(cfg, m, ev, noise_seed=case) for m in RUN}
     return out
 
 
@@ -49,6 +52,7 @@ def test_runs_are_reproducible(cfg):
     assert simulate(cfg, "six_rule", ev, noise_seed=9).e2 == simulate(cfg, "six_rule", ev, noise_seed=9).e2
 
 
+@pytest.mark.study
 @pytest.mark.parametrize("gap", [0.025, 0.3, 1.0])
 def test_an_encoder_dropout_costs_the_run_almost_nothing(cfg, monkeypatch, gap):
     """A dropout just past the timeout restarted the filter from a static guess and zeroed the

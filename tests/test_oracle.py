@@ -43,6 +43,7 @@ def test_the_oracle_plans_each_command_for_the_hold_the_fault_plan_gives_it(cfg,
     assert sum(h > 0.06 for h in expected.values()) > 20  # many of them stretched by a miss
 
 
+@pytest.mark.study
 def test_knowing_the_holds_is_worth_most_under_bursts(cfg):
     """What the reference is for: under bursts, the command before a burst is held 4-6 intervals
     (or until the actuator lets go), and only a law told so can plan for it. Measured on cases 3

@@ -105,6 +105,7 @@ def run_in_process(tmp_path, seed: int, daemon_class=Daemon, strategy: str = "si
     return log, load(str(path)), daemon
 
 
+@pytest.mark.study
 @settings(max_examples=6, deadline=None)
 @given(seed=st.integers(0, 2**31))
 def test_the_log_is_enough_to_compute_every_command_whatever_the_loops_wake_ups(tmp_path_factory, seed):

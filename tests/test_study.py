@@ -36,6 +36,7 @@ def test_method_order_puts_each_variant_after_its_method():
     assert got == ["none", "six_rule", "six_rule@tuned", "timing_aware", "timing_aware@tuned", "ideal_timing"]
 
 
+@pytest.mark.study
 def test_a_variant_runs_on_its_own_configuration_through_any_executor():
     cfg = Config()
     other = tune.with_values(cfg, {"q_xb": 1e8})
@@ -108,6 +109,7 @@ def test_the_fault_summary_sets_each_run_against_open_loops_run_of_the_same_seed
     assert line.split(" | ")[5:9] == ["0.77× (six_rule, case 3)", "0 of 1", "1.30× (six_rule, case 3, seed 1)", "1 of 2"]
 
 
+@pytest.mark.study
 def test_the_study_command_runs_the_seeds_it_is_given_from_the_first_seed(tmp_path):
     """--first-seed 100 is where ptdamp tune's validation starts: the seeds it was not trained on."""
     import json

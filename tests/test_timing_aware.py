@@ -124,6 +124,7 @@ def test_engine_speed_is_measured_over_the_interval_that_just_ended():
     assert list(crank_angles(events[:3])) == [0.0, 180.0, 360.0]
 
 
+@pytest.mark.study
 def test_timing_aware_closes_the_gap_to_ideal_timing_in_closed_loop():
     """Cases 3 (random intervals) and 7 (engine-speed step), two seeds each: at least 90 % of
     the none -> ideal_timing gap closed (measured: more than 100 %, see the README study)."""

@@ -65,6 +65,7 @@ def _job(**kw):
     return tune.TuneJob(**{**base, **kw})
 
 
+@pytest.mark.study
 def test_a_weak_design_is_tuned_to_a_clearly_better_one():
     """Starting from a feedback 100x too weak on X_B, the search must cut the objective by a fifth."""
     cfg = tune.with_values(Config(), {"q_xb": 1e5})
@@ -76,6 +77,7 @@ def test_a_weak_design_is_tuned_to_a_clearly_better_one():
     assert res.runs == len(res.history)
 
 
+@pytest.mark.study
 def test_cli_writes_a_loadable_tuned_config_and_a_table_beside_the_input(tmp_path, capsys):
     from ptdamp.cli import main
 
@@ -91,6 +93,7 @@ def test_cli_writes_a_loadable_tuned_config_and_a_table_beside_the_input(tmp_pat
     assert "simulated s per s" in capsys.readouterr().out
 
 
+@pytest.mark.study
 def test_the_same_job_on_a_dask_cluster_gives_the_local_result():
     distributed = pytest.importorskip("distributed")
     cfg = Config()
@@ -118,6 +121,7 @@ def test_the_validation_table_names_a_run_that_ran_away():
     assert "open loop" not in text  # fault-free, open loop is no bar and not run
 
 
+@pytest.mark.study
 def test_tuning_on_faults_holds_every_cell_to_open_loop_on_the_training_and_the_fresh_seeds():
     """The open-loop bar is run once on the training seeds (it does not depend on the knobs) and
     again on the fresh ones; a candidate's J is the objective of its runs against that bar, and the
@@ -145,6 +149,7 @@ def test_tuning_on_faults_holds_every_cell_to_open_loop_on_the_training_and_the_
     assert "| nominal | 7 | miss30 |" in text and "open loop |" in text
 
 
+@pytest.mark.study
 def test_the_shipped_tuned_six_rule_beats_the_hand_tuned_one_on_fresh_seeds():
     """configs/rig.six_rule.tuned.toml (ptdamp tune on rig.toml): on seeds it was neither tuned
     nor validated on, cases 3 and 7, it must be better with no command limited."""
