@@ -174,11 +174,7 @@ class Daemon:
             self.counts.commands += 1
             sent = self.port.last_send_at
             self.latency.add(sent - trig.t)  # the stamps a log of the run holds
-            # the controller is told the send instant to the step page 4 carries, so that a replay
-            # of the log tells it the same; past the page's range, the instant itself (which the
-            # log's stamp of the command gives)
-            delay = self.codec.as_sent("ControllerTrace", "AnswerDelay", sent - trig.t)
-            self.controller.answered(trig.event, trig.t, sent if delay is None else trig.t + delay)
+            inputs.answered(self.controller, self.codec, trig, sent - trig.t, sent)
             missed = self.split.add(trig.t, self.port.recv_began + self.offset, held, sent)
             if missed:
                 n = sum(self.split.missed.values())

@@ -26,3 +26,11 @@ def take_in(controller: Controller, item: EncoderSample | DemandSample | Actuato
 def command_for(controller: Controller, trig: Trigger) -> Command:
     """The command for a trigger's update, computed for the instant the actuator latches it."""
     return controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
+
+
+def answered(controller: Controller, codec, trig: Trigger, delay: float, sent: float) -> None:
+    """Tell the controller when the command for `trig` went out: `delay` after the trigger as
+    page 4 of the trace carries it (`codec.as_sent`), so that a replay of the log tells it the
+    same; past the page's range, `sent` itself (the instant the log's stamp of the command gives)."""
+    carried = codec.as_sent("ControllerTrace", "AnswerDelay", delay)
+    controller.answered(trig.event, trig.t, sent if carried is None else trig.t + carried)

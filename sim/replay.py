@@ -24,7 +24,6 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
-from ptdamp.drivers.dbc import pin_range
 from ptdamp.drivers.messages import Rejection, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service import inputs
@@ -170,7 +169,6 @@ def replay(log: str, cfg: Config) -> Replay:
     trace = {x.name: x for x in codec.db.get_message_by_name("ControllerTrace").signals}
     signals = {"Torque": codec.db.get_message_by_name("TorqueCommand").get_signal_by_name("Torque"),
                "UK": trace["UK"], "UK1": trace["UK1"]}
-    carried = pin_range(trace["AnswerDelay"])  # page 4's AnswerDelay between these is the delay itself
 
     def close(sent: float, computed: float, name: str) -> bool:
         """Within one step of the signal, the computed value pinned to its range as a trace is."""
@@ -198,11 +196,8 @@ def replay(log: str, cfg: Config) -> Replay:
             out.unmatched += 1
             continue
         stamp, u, mode, event = step.command
-        # the delay as the daemon told the controller; one at a bound of its signal's range was
-        # told the send instant itself, which the log's stamp of the command gives (on SocketCAN
-        # its echo's, a little after the send)
-        delay = step.answer_delay
-        controller.answered(trig.event, trig.t, trig.t + delay if carried[0] < delay < carried[1] else stamp)
+        # as the daemon told the controller; on SocketCAN the stamp is the echo's, a little after the send
+        inputs.answered(controller, codec, trig, step.answer_delay, stamp)
         out.commands += 1
         if not (close(u, cmd.u, "Torque") and int(cmd.mode) == mode):
             out.mismatches.append(Mismatch(cmd.t, f"command {event}", (u, mode), (cmd.u, int(cmd.mode))))
