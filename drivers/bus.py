@@ -110,7 +110,8 @@ class BusPort:
         self.interface, self.channel, self.port = interface, channel, port
         self.echo = bool(record) and interface == "socketcan"
         if self.echo and filters is not None:
-            filters = [*filters, *({"can_id": i, "can_mask": 0x7FF, "extended": False} for i in tx_ids)]
+            filters = [*filters, *({"can_id": i, "can_mask": 0x1FFFFFFF if i > 0x7FF else 0x7FF, "extended": i > 0x7FF}
+                                   for i in tx_ids)]
         self.filters = filters
         self.clock = clock
         self.recv_began = 0.0  # on `clock`: when the last recv() call began

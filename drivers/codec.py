@@ -1,11 +1,12 @@
-"""Frames <-> typed values, through the DBC and AUTOSAR E2E profile 2 (cantools).
+"""Frames <-> typed values, through the mapping of roles onto the DBC (mapping.py): cantools
+decodes and encodes, each message's protection (protection.py) checks and seals.
 
 A received frame becomes a typed sample, or a Rejection with its reason, or None for an
 ID this side does not consume. Nothing unvalidated reaches the controller. A typed outgoing
-message becomes a frame with its counter and CRC: the daemon hands over values, never signal
-names, and the DBC's names live here alone (docs/bus.md). What can be worked out once
-(message objects, data IDs, signal ranges, the sample builders) is worked out when the codec
-is made, so decoding a frame is a dictionary lookup, a CRC and a cantools decode.
+message becomes a frame with its counter and checksum: the daemon hands over values, never
+signal names, and the DBC's names live here and in the mapping alone (docs/bus.md). What can be
+worked out once (messages, protections, signal ranges, the sample builders) is worked out when
+the codec is made, so decoding a frame is a dictionary lookup, a checksum and a cantools decode.
 """
 from __future__ import annotations
 
@@ -15,58 +16,57 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
-
-from .dbc import DbcError, load_dbc, pin_range, unrepresentable
+from .dbc import DbcError, pin_range
 from .frame import Frame
+from .mapping import Binding, Mapping, MappingError, data_id, pgn_of  # noqa: F401  (data_id: the contract's)
 from .messages import (ActuatorFeedbackOut, ActuatorReport, CommandSample, DemandSample, EncoderSample, Reason,
                        Rejection, StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut,
                        TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
+from .roles import CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, ROLES  # noqa: F401  (the sides' roles)
 
 
-# outgoing type -> (message, its signals, saturate): the trace saturates, since a pinned value
-# in a diagnostic beats a lost frame; a command or a status out of range is an error. A tuple
-# of signal names saturates those only: ActuatorFeedback pins HeldFor (a hold past 0.655 s is
-# long, however long) and refuses anything else out of range
+# outgoing type -> (role, its fields, saturate): the trace saturates, since a pinned value in a
+# diagnostic beats a lost frame; a command or a status out of range is an error. A tuple of field
+# names saturates those only: ActuatorFeedback pins held_for (a hold past 0.655 s is long, however
+# long) and refuses anything else out of range. The fields of ptdamp's own frames (status, trace,
+# supervisor status) are their signals; the others are the roles' fields (roles.py), which the
+# mapping carries in the rig's signals
 OUTGOING: dict[type, tuple[str, Callable[[Any], dict], bool | tuple[str, ...]]] = {
-    TorqueOut: ("TorqueCommand", lambda m: {"Torque": m.torque, "Mode": m.mode, "Event": m.event}, False),
-    StatusOut: ("ControllerStatus", lambda m: {
+    TorqueOut: ("torque_command", lambda m: {"torque": m.torque, "mode": m.mode, "event": m.event}, False),
+    StatusOut: ("status", lambda m: {
         "Mode": m.mode, "Faults": m.faults, "RejectedCrc": m.rejected_crc % 256,
         "RejectedCounter": m.rejected_counter % 256, "RejectedOther": m.rejected_other % 256,
         "MissedDeadlines": m.missed_deadlines % 256}, False),
-    TraceCommandsOut: ("ControllerTrace", lambda m: {"Page": 0, "UK": m.u_k, "UK1": m.u_k1, "UTStar": m.u_cmd}, True),
-    TraceTimingOut: ("ControllerTrace", lambda m: {"Page": 1, "TStar": m.t_star, "R": m.r}, True),
-    TraceWeightsOut: ("ControllerTrace", lambda m: {"Page": 2, **{f"W{i + 1}": w for i, w in enumerate(m.weights)}},
-                      True),
-    TraceTickOut: ("ControllerTrace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32,
-                                                 "Hold": m.hold}, True),
-    TraceInputOut: ("ControllerTrace", lambda m: {"Page": 4, "TakenIn": m.taken_in % 2**32,
-                                                  "AnswerDelay": m.answer_delay or 0.0,
-                                                  "Sent": int(m.answer_delay is not None)}, True),
-    SupervisorStatusOut: ("SupervisorStatus", lambda m: {
+    TraceCommandsOut: ("trace", lambda m: {"Page": 0, "UK": m.u_k, "UK1": m.u_k1, "UTStar": m.u_cmd}, True),
+    TraceTimingOut: ("trace", lambda m: {"Page": 1, "TStar": m.t_star, "R": m.r}, True),
+    TraceWeightsOut: ("trace", lambda m: {"Page": 2, **{f"W{i + 1}": w for i, w in enumerate(m.weights)}}, True),
+    TraceTickOut: ("trace", lambda m: {"Page": 3, "TickTime": int(round(m.t_k * 1e6)) % 2**32, "Hold": m.hold}, True),
+    TraceInputOut: ("trace", lambda m: {"Page": 4, "TakenIn": m.taken_in % 2**32,
+                                        "AnswerDelay": m.answer_delay or 0.0,
+                                        "Sent": int(m.answer_delay is not None)}, True),
+    SupervisorStatusOut: ("supervisor_status", lambda m: {
         "Mode": m.mode, "Rules": m.rules, "MissedUpdates": m.missed % 65536, "LateUpdates": m.late % 256,
         "LostFrames": m.lost % 256}, False),
-    ActuatorFeedbackOut: ("ActuatorFeedback", lambda m: {"AppliedTorque": m.torque, "Event": m.event,
-                                                         "Latch": m.latch, "HeldFor": m.held_for}, ("HeldFor",)),
+    # what the rig sends
+    EncoderSample: ("body_position", lambda m: {"x_b": m.x_b}, False),
+    Trigger: ("crank_trigger", lambda m: {"crank_angle": m.crank_angle, "engine_speed": m.engine_speed,
+                                          "latch_delay": m.latch_delay, "event": m.event}, False),
+    DemandSample: ("driver_demand", lambda m: {"force": m.force}, False),
+    ActuatorFeedbackOut: ("actuator_feedback", lambda m: {"torque": m.torque, "event": m.event, "latch": m.latch,
+                                                          "held_for": m.held_for}, ("held_for",)),
 }
 
 
-# --- incoming: message name -> builder from (timestamp, decoded signals); the contract's names
-BUILDERS: dict[str, Callable[[float, dict], Any]] = {
-    "BodyEncoder": lambda t, s: EncoderSample(t, s["Position"]),
-    "CrankTrigger": lambda t, s: Trigger(t, s["CrankAngle"], s["EngineSpeed"], s["LatchDelay"], int(s["Event"])),
-    "DriverDemand": lambda t, s: DemandSample(t, s["Force"]),
-    "TorqueCommand": lambda t, s: CommandSample(t, s["Torque"], int(s["Mode"]), int(s["Event"])),
-    "ActuatorFeedback": lambda t, s: ActuatorReport(t, s["AppliedTorque"], int(s["Event"]), int(s["Latch"]),
-                                                    s["HeldFor"]),
-    # the controller's own diagnostics, for a listener (the rig, a test, a log reader)
-    "ControllerStatus": lambda t, s: StatusOut(int(s["Mode"]), int(s["Faults"]), int(s["RejectedCrc"]),
-                                               int(s["RejectedCounter"]), int(s["RejectedOther"]),
-                                               int(s["MissedDeadlines"])),
-    "ControllerTrace": lambda t, s: TRACE_PAGES[int(s["Page"])](s),
-    "SupervisorStatus": lambda t, s: SupervisorStatusOut(int(s["Mode"]), int(s["Rules"]), int(s["MissedUpdates"]),
-                                                         int(s["LateUpdates"]), int(s["LostFrames"])),
+# --- ptdamp's own frames, received by a listener (the rig, a test, a log reader): by signal
+OWN_BUILDERS: dict[str, Callable[[float, dict], Any]] = {
+    "status": lambda t, s: StatusOut(int(s["Mode"]), int(s["Faults"]), int(s["RejectedCrc"]),
+                                     int(s["RejectedCounter"]), int(s["RejectedOther"]), int(s["MissedDeadlines"])),
+    "trace": lambda t, s: TRACE_PAGES[int(s["Page"])](s),
+    "supervisor_status": lambda t, s: SupervisorStatusOut(int(s["Mode"]), int(s["Rules"]), int(s["MissedUpdates"]),
+                                                          int(s["LateUpdates"]), int(s["LostFrames"])),
 }
+_ZERO: dict = {s: 0 for s in ("UK", "UK1", "UTStar", "TStar", "R", "TickTime", "Hold", "TakenIn", "AnswerDelay",
+                               "Sent", *(f"W{i}" for i in range(1, 7)))}
 TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     0: lambda s: TraceCommandsOut(s["UK"], s["UK1"], s["UTStar"]),
     1: lambda s: TraceTimingOut(s["TStar"], s["R"]),
@@ -74,61 +74,13 @@ TRACE_PAGES: dict[int, Callable[[dict], Any]] = {
     3: lambda s: TraceTickOut(s["TickTime"] * 1e-6, s["Hold"]),  # the microseconds modulo 2^32
     4: lambda s: TraceInputOut(int(s["TakenIn"]), s["AnswerDelay"] if s["Sent"] else None),
 }
-CONTROLLER_RX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
-CONTROLLER_TX = ("TorqueCommand", "ControllerStatus", "ControllerTrace", "SupervisorStatus")
-RIG_RX = ("TorqueCommand",)
-RIG_TX = ("BodyEncoder", "CrankTrigger", "DriverDemand", "ActuatorFeedback")
-E2E_SIGNALS = ("CRC", "Counter")
-# What the codec relies on in a DBC, message by message: the signals it reads or writes (for a
-# multiplexed message, per page). Every message is classic CAN with 8 bytes, E2E profile 2: the
-# CRC in byte 0 and the alive counter in the low nibble of byte 1 (docs/bus.md).
-CONTRACT: dict[str, dict[int | None, tuple[str, ...]]] = {
-    "BodyEncoder": {None: ("Position",)},
-    "CrankTrigger": {None: ("CrankAngle", "EngineSpeed", "LatchDelay", "Event")},
-    "DriverDemand": {None: ("Force",)},
-    "TorqueCommand": {None: ("Torque", "Mode", "Event")},
-    "ActuatorFeedback": {None: ("AppliedTorque", "Event", "Latch", "HeldFor")},
-    "ControllerStatus": {None: ("Mode", "Faults", "RejectedCrc", "RejectedCounter", "RejectedOther",
-                                "MissedDeadlines")},
-    "SupervisorStatus": {None: ("Mode", "Rules", "MissedUpdates", "LateUpdates", "LostFrames")},
-    "ControllerTrace": {0: ("UK", "UK1", "UTStar"), 1: ("TStar", "R"), 2: tuple(f"W{i}" for i in range(1, 7)),
-                        3: ("TickTime", "Hold"), 4: ("TakenIn", "AnswerDelay", "Sent")},
-}
-E2E_LAYOUT = {"CRC": (0, 8), "Counter": (8, 4)}  # signal -> (start bit, length), little endian
-FRAME_LENGTH = 8
 
 
-def contract_problems(db, messages) -> list[str]:
-    """What `messages` of `db` lack of CONTRACT, one line each; empty if the codec can use them."""
-    problems = []
-    for name in messages:
-        try:
-            m = db.get_message_by_name(name)
-        except KeyError:
-            problems.append(f"no message {name}")
-            continue
-        if m.length != FRAME_LENGTH or m.is_extended_frame or m.is_fd:
-            problems.append(f"{name}: must be a classic CAN frame of {FRAME_LENGTH} bytes with an 11-bit ID")
-        by_name = {s.name: s for s in m.signals}
-        for e2e, (start, length) in E2E_LAYOUT.items():
-            sig = by_name.get(e2e)
-            if sig is None or sig.start != start or sig.length != length or sig.byte_order != "little_endian":
-                problems.append(f"{name}: E2E profile 2 needs signal {e2e} at bit {start}, {length} bits, "
-                                f"little endian")
-        for page, signals in CONTRACT[name].items():
-            problems += [f"{name}.{x}: {why}" for x in signals if x in by_name and (why := unrepresentable(by_name[x]))]
-            missing = [x for x in signals if x not in by_name]
-            if page is not None:
-                missing += [x for x in signals if x in by_name and page not in (by_name[x].multiplexer_ids or ())]
-            if missing:
-                where = f" page {page}" if page is not None else ""
-                problems.append(f"{name}{where}: no signal {', '.join(missing)}")
-    return problems
+PAGE_OF = {type(page(_ZERO)): n for n, page in TRACE_PAGES.items()}  # typed page -> its number
 
 
-def data_id(frame_id: int) -> int:
-    """The E2E data ID of a message: the low 8 bits of its CAN ID (docs/bus.md, "E2E protection"). The one place."""
-    return frame_id & 0xFF
+class _Stale(Exception):
+    """A field from another message that has not been received fresh."""
 
 
 class CounterCheck:
@@ -142,15 +94,16 @@ class CounterCheck:
 
     MAX_BAD = 5
 
-    def __init__(self) -> None:
+    def __init__(self, modulus: int = 16) -> None:
+        self.modulus = modulus
         self.last: int | None = None
         self.fails = 0
         self.step: int | None = None  # the step of the latest frame; None for the first one
 
     @property
     def gap(self) -> int:
-        """Frames the latest step skipped: k - 1 for a step of k from 2 to 15, else 0 (a repeat
-        loses nothing; a gap of 16 or more aliases to a shorter one, modulo 16)."""
+        """Frames the latest step skipped: k - 1 for a step of k from 2 to modulus - 1, else 0 (a
+        repeat loses nothing; a gap of a whole modulus or more aliases to a shorter one)."""
         return self.step - 1 if self.step is not None and self.step >= 2 else 0
 
     def accept(self, counter: int) -> bool:
@@ -158,7 +111,7 @@ class CounterCheck:
             self.last = counter
             self.step = None
             return True
-        step = self.step = (counter - self.last) % 16
+        step = self.step = (counter - self.last) % self.modulus
         self.last = counter
         if step == 1:
             self.fails = max(self.fails - 1, 0)
@@ -170,58 +123,225 @@ class CounterCheck:
 @dataclass
 class _Rx:
     msg: Any
-    name: str
-    data_id: int
+    name: str  # the message's DBC name, as rejections and losses are counted
+    protection: Any
     ranges: list[tuple[str, float, float]]
     build: Callable[[float, dict], Any]
     counter: CounterCheck
 
 
+def _defaults(msg, carried) -> dict:
+    """A value for each signal of `msg` that no field, constant or protection carries: its
+    start value (GenSigStartValue) where the DBC gives one, else 0 if its range allows, else its
+    minimum. cantools encodes a message only whole."""
+    out = {}
+    for sig in msg.signals:
+        if sig.name in carried or sig.multiplexer_ids:
+            continue
+        if sig.initial is not None:
+            out[sig.name] = sig.raw_to_scaled(sig.initial, decode_choices=False)
+        else:
+            lo, hi = sig.minimum, sig.maximum
+            out[sig.name] = 0 if (lo is None or lo <= 0) and (hi is None or hi >= 0) else lo
+    return out
+
+
+class _Tx:
+    """One message this side sends: its binding, ranges, pins and counter, and how a role's
+    fields become its signals."""
+
+    def __init__(self, b: Binding, saturate):
+        self.b, self.msg = b, b.message
+        m = self.msg
+        self.ranges = {s.name: (s.minimum, s.maximum) for s in m.signals if s.minimum is not None}
+        self.pins = {s.name: pin_range(s) for s in m.signals if s.minimum is not None}
+        self.signals = {s.name: s for s in m.signals}
+        self.counter = 0
+        self.fields = {k: fm for k, fm in b.fields.items() if fm.value is None and fm.source is None}
+        self.identity = all(fm.identity for fm in self.fields.values())
+        self.rename = {k: fm.signal for k, fm in self.fields.items()}
+        carried = {*self.rename.values(), *b.constants, *b.protection.signals}
+        self.fixed = {**_defaults(m, carried), **b.constants} if not (b.role and b.role.own) else {}
+        if saturate is True or not saturate or b.role is None or b.role.own:
+            self.saturate = saturate
+        else:  # field names -> the signals that carry them
+            self.saturate = tuple(self.rename[f] for f in saturate if f in self.rename)
+
+    def signals_of(self, fields: dict) -> dict:
+        """The message's signals for a role's fields (ptdamp's own frames: they are the signals)."""
+        if not self.rename:
+            return fields
+        if self.identity:
+            return {self.rename[k]: v for k, v in fields.items() if k in self.rename}
+        return {fm.signal: fm.to_signal(fields[k]) for k, fm in self.fields.items() if k in fields}
+
+
 class Codec:
-    def __init__(self, consume=CONTROLLER_RX, produce=CONTROLLER_TX, dbc: str | Path | None = None):
-        """Raises DbcError for a DBC that does not load or lacks what the codec relies on."""
-        self.db = load_dbc(dbc)
-        problems = contract_problems(self.db, dict.fromkeys((*consume, *produce)))
-        if problems:
-            raise DbcError("; ".join(problems))
-        self._rx: dict[int, _Rx] = {}
-        for name in consume:
-            m = self.db.get_message_by_name(name)
-            ranges = [(s.name, s.minimum, s.maximum) for s in m.signals
-                      if s.name not in E2E_SIGNALS and s.minimum is not None]
-            self._rx[m.frame_id] = _Rx(m, name, data_id(m.frame_id), ranges, BUILDERS[name], CounterCheck())
-        self._tx = {name: self.db.get_message_by_name(name) for name in produce}
-        self._tx_ranges = {name: {s.name: (s.minimum, s.maximum) for s in m.signals if s.minimum is not None}
-                           for name, m in self._tx.items()}
-        self._tx_pins = {name: {s.name: pin_range(s) for s in m.signals if s.minimum is not None}
-                         for name, m in self._tx.items()}
-        self._tx_signals = {name: {s.name: s for s in m.signals} for name, m in self._tx.items()}
-        self._tx_counter = {name: 0 for name in produce}
+    def __init__(self, consume=CONTROLLER_RX, produce=CONTROLLER_TX, dbc: str | Path | None = None,
+                 mapping: Mapping | None = None):
+        """`consume`, `produce`: roles (roles.py). `mapping`: the configuration's (mapping.py);
+        without one, the shipped contract on `dbc`. Raises DbcError for a DBC that does not load
+        or lacks what the mapping relies on."""
+        wanted = tuple(dict.fromkeys((*consume, *produce)))
+        if mapping is None:
+            try:
+                mapping = Mapping.contract(dbc, wanted)
+            except MappingError as exc:
+                raise DbcError("; ".join(exc.problems)) from None
+        self.mapping = mapping
+        self._rx: dict[int, _Rx] = {}  # 11-bit IDs
+        self._rx_ext: dict[int, _Rx] = {}  # 29-bit IDs
+        self._rx_pgn: dict[int, _Rx] = {}  # J1939, by PGN whatever the source address
+        self._latest: dict[str, tuple[float, float]] = {}  # a source's signal: (stamp, value)
+        self.consumed = tuple(r for r in consume if mapping.role(r) is not None)
+        for role in self.consumed:
+            self._add_rx(mapping.role(role), self._builder(mapping.role(role)))
+        for name, b in mapping.bindings.items():
+            if b.role is None and name.split(".")[0] in self.consumed:
+                self._add_rx(b, self._source_builder(b))
+        self._tx = {role: _Tx(mapping.role(role), next(sat for r, _, sat in OUTGOING.values() if r == role)
+                              if role != "trace" else True)
+                    for role in produce if mapping.role(role) is not None}
+        # the sources of the fields the rig sends (EEC1 beside the timing module's frame)
+        self._tx_sources = {name: _Tx(b, False) for name, b in mapping.bindings.items()
+                            if b.role is None and name.split(".")[0] in self._tx}
+        self._tx_by_name = {tx.msg.name: tx for tx in self._tx.values()}
+        self._by_id: dict[tuple[int, bool], list[Binding]] = {}  # every role of the mapping, for read()
+        for b in mapping.bindings.values():
+            self._by_id.setdefault((b.frame_id, b.extended), []).append(b)
         self.rejected: Counter[Reason] = Counter()
         # frames lost by consumed message, from the gaps in its alive counter (CounterCheck.gap)
         self.lost: Counter[str] = Counter()
         self._lost_untaken = 0
 
+    # --- building -------------------------------------------------------------------------
+    def _add_rx(self, b: Binding, build) -> None:
+        table = self._rx_pgn if b.pgn is not None else self._rx_ext if b.extended else self._rx
+        key = b.pgn if b.pgn is not None else b.frame_id
+        used = {fm.signal for fm in b.fields.values() if fm.signal and fm.source is None} if b.fields else None
+        ranges = [(s.name, s.minimum, s.maximum) for s in b.message.signals
+                  if s.name not in b.protection.signals and s.minimum is not None and
+                  (used is None or s.name in used or not self.mapping.mapped)]
+        if key in table:  # two roles on one frame (mapping.py refused clashing fields)
+            first = table[key]
+            one, two = first.build, build
+            first.build = lambda t, s: (*each(one(t, s)), *each(two(t, s)))
+            first.ranges += [r for r in ranges if r not in first.ranges]
+            return
+        table[key] = _Rx(b.message, b.message.name, b.protection, ranges, build, CounterCheck(b.protection.modulus or 16))
+
+    def _builder(self, b: Binding) -> Callable[[float, dict], Any]:
+        role = b.role
+        if role.own:
+            return OWN_BUILDERS[role.name]
+        typed, convs = role.typed, []
+        for f in role.fields:
+            fm = b.fields.get(f.name)
+            convs.append(self._converter(fm))
+        if all(fm is not None and fm.identity and fm.value is None and fm.source is None and not fm.integer
+               for fm in b.fields.values()) and len(b.fields) == len(role.fields):
+            names = [b.fields[f.name].signal for f in role.fields]
+            if len(names) == 1:
+                only = names[0]
+                return lambda t, s: typed(t, s[only])
+        return lambda t, s: typed(t, *[c(s) for c in convs])
+
+    def _converter(self, fm) -> Callable[[dict], Any]:
+        if fm is None:
+            return lambda s: None
+        if fm.value is not None:
+            v = fm.value
+            return lambda s: v
+        if fm.source is not None:
+            source, timeout = fm.source, self.mapping.bindings[fm.source].timeout or math.inf
+            latest = self._latest
+
+            def sourced(s):
+                got = latest.get(source)
+                if got is None or self._now - got[0] > timeout:
+                    raise _Stale(source)
+                return fm.to_core(got[1])
+            return sourced
+        sig = fm.signal
+        if fm.identity:
+            return (lambda s: int(s[sig])) if fm.integer else (lambda s: s[sig])
+        return lambda s: fm.to_core(s[sig])
+
+    def _source_builder(self, b: Binding):
+        role, field_name = b.name.split(".")
+        sig = self.mapping.role(role).fields[field_name].signal
+        latest = self._latest
+
+        def keep(t, s):
+            latest[b.name] = (t, s[sig])
+        return keep
+
+    # --- queries ----------------------------------------------------------------------------
     def take_lost(self) -> int:
         """Frames lost, all consumed messages together, since the last call (Codec.lost keeps
         the running counts by message)."""
         n, self._lost_untaken = self._lost_untaken, 0
         return n
 
-    def frame_id(self, name: str) -> int:
-        return self.db.get_message_by_name(name).frame_id
+    def produces(self, role: str) -> bool:
+        return role in self._tx
+
+    def frame_id(self, role: str) -> int:
+        return self.mapping.role(role).frame_id
 
     def tx_ids(self) -> tuple[int, ...]:
         """The IDs of the messages this side sends."""
-        return tuple(m.frame_id for m in self._tx.values())
+        return tuple(tx.b.frame_id for tx in self._tx.values())
+
+    def tx_frames(self) -> tuple[tuple[int, bool], ...]:
+        """(ID, extended) of the messages this side sends."""
+        return tuple((tx.b.frame_id, tx.b.extended) for tx in self._tx.values())
 
     def filters(self) -> list[dict]:
-        """python-can receive filters for exactly the consumed IDs."""
-        return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in self._rx]
+        """python-can receive filters for exactly the consumed messages (J1939: their PGNs)."""
+        out = []
+        for table, ext in ((self._rx, False), (self._rx_ext, True), (self._rx_pgn, True)):
+            for key, rx in table.items():
+                b = next(b for b in self.mapping.bindings.values() if b.message is rx.msg)
+                can_id, mask = b.match
+                out.append({"can_id": can_id, "can_mask": mask, "extended": ext})
+        return out
 
+    def field_range(self, role: str, field: str) -> tuple[float, float]:
+        """The range of a role's field in the core's units, from its signal's DBC range."""
+        b = self.mapping.role(role)
+        fm = b.fields[field]
+        sig = b.message.get_signal_by_name(fm.signal)
+        ends = sorted((fm.to_core(sig.minimum), fm.to_core(sig.maximum)))
+        return ends[0], ends[1]
+
+    def resolution(self, role: str, field: str) -> float:
+        """One bit of a role's field (for ptdamp's own frames: of the signal), in the core's units."""
+        b = self.mapping.role(role)
+        fm = b.fields.get(field)
+        if fm is None:
+            return b.message.get_signal_by_name(field).scale
+        return abs(b.message.get_signal_by_name(fm.signal).scale * fm.scale)
+
+    def field_signal(self, role: str, field: str):
+        """The DBC signal that carries a role's field (a tool that reads bytes itself needs it)."""
+        b = self.mapping.role(role)
+        return b.message.get_signal_by_name(b.fields[field].signal)
+
+    def signal_range(self, role: str, signal: str) -> tuple[float, float]:
+        """The DBC range of a signal of one of ptdamp's own frames (the trace, the status)."""
+        s = self.mapping.role(role).message.get_signal_by_name(signal)
+        return s.minimum, s.maximum
+
+    # --- receiving --------------------------------------------------------------------------
     def decode(self, frame: Frame):
-        """A typed sample, a Rejection (counted), or None for an ID not consumed here."""
-        rx = None if frame.is_extended_id else self._rx.get(frame.arbitration_id)
+        """A typed sample (a tuple of them for a frame two roles share), a Rejection (counted),
+        or None for an ID not consumed here (or a source message, whose value is kept)."""
+        if frame.is_extended_id:
+            fid = frame.arbitration_id
+            rx = self._rx_ext.get(fid) or (self._rx_pgn.get(pgn_of(fid)) if self._rx_pgn else None)
+        else:
+            rx = self._rx.get(frame.arbitration_id)
         if rx is None:
             return None
         data, t = frame.data, frame.timestamp
@@ -230,15 +350,18 @@ class Codec:
             return self._reject(t, rx, Reason.FD, f"CAN FD frame of {len(data)} bytes")
         if len(data) != rx.msg.length:
             return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.msg.length}")
-        if not check_profile2_crc(data, rx.data_id):
+        p = rx.protection
+        if not p.intact(data, frame.arbitration_id):
             return self._reject(t, rx, Reason.CRC)
         # the CRC is good, so the counter is the sender's: check it before the content
-        accepted = rx.counter.accept(data[1] & 0x0F)
-        if gap := rx.counter.gap:  # counted whether or not this frame is accepted
-            self.lost[rx.name] += gap
-            self._lost_untaken += gap
-        if not accepted:
-            return self._reject(t, rx, Reason.COUNTER, f"counter {data[1] & 0x0F}")
+        counter = p.counter(data)
+        if counter is not None:
+            accepted = rx.counter.accept(counter)
+            if gap := rx.counter.gap:  # counted whether or not this frame is accepted
+                self.lost[rx.name] += gap
+                self._lost_untaken += gap
+            if not accepted:
+                return self._reject(t, rx, Reason.COUNTER, f"counter {counter}")
         try:
             signals = rx.msg.decode(data, decode_choices=False)
         except Exception as exc:  # a mux page the DBC does not know, and the like
@@ -251,39 +374,80 @@ class Codec:
                 return self._reject(t, rx, Reason.NON_FINITE, name)
             if not lo <= v <= hi:
                 return self._reject(t, rx, Reason.RANGE, f"{name} = {v:g} outside [{lo:g}, {hi:g}]")
-        return rx.build(t, signals)
+        self._now = t
+        try:
+            return rx.build(t, signals)
+        except _Stale as exc:
+            return self._reject(t, rx, Reason.STALE, f"no fresh {self.mapping.bindings[str(exc)].message.name}")
+        except ValueError as exc:  # a raw value that no core value maps to
+            return self._reject(t, rx, Reason.RANGE, str(exc))
+
+    _now = 0.0
 
     def _reject(self, t: float, rx: _Rx, reason: Reason, detail: str = "") -> Rejection:
         self.rejected[reason] += 1
         return Rejection(t, rx.name, reason, detail)
 
-    def signal_range(self, message: str, signal: str) -> tuple[float, float]:
-        m = self.db.get_message_by_name(message)
-        s = m.get_signal_by_name(signal)
-        return s.minimum, s.maximum
+    def read(self, frame: Frame):
+        """Any frame of the mapping's roles as a typed value, for the analysis of a log: no
+        protection or counter is checked and nothing is counted. None for a frame of no role, a
+        source message, or one that does not decode."""
+        found = self._by_id.get((frame.arbitration_id, frame.is_extended_id))
+        if found is None and frame.is_extended_id:
+            found = [b for b in self.mapping.bindings.values() if b.pgn == pgn_of(frame.arbitration_id)] or None
+        if found is None or frame.is_fd or found[0].role is None:
+            return None
+        try:
+            signals = found[0].message.decode(frame.data, decode_choices=False)
+            got = tuple(x for b in found if b.role for x in each(self._builder(b)(frame.timestamp, signals)))
+        except Exception:  # a truncated frame, a page it does not know, a stale source
+            return None
+        return got[0] if len(got) == 1 else got
 
-    def as_sent(self, message: str, signal: str, value: float) -> float | None:
+    # --- sending ----------------------------------------------------------------------------
+    def as_sent(self, role: str, signal: str, value: float) -> float | None:
         """`value` as a frame of ours carries it, rounded to the signal's step: what its reader
         decodes. None where the frame would carry a bound of the signal's range instead."""
-        sig = self._tx_signals[message][signal]
-        lo, hi = self._tx_pins[message][signal]
+        tx = self._tx[role]
+        sig = tx.signals[signal]
+        lo, hi = tx.pins[signal]
         carried = sig.raw_to_scaled(sig.scaled_to_raw(value), decode_choices=False)
         return carried if lo < carried < hi else None
 
+    def carried(self, role: str, field: str, value):
+        """A core value of a role's field as its frame carries it back (an enumeration that maps
+        two core values onto one raw value reads back as the first); None for a field not mapped."""
+        fm = self.mapping.role(role).fields.get(field)
+        return None if fm is None else fm.to_core(fm.to_signal(value))
+
     def pack(self, message) -> Frame:
-        """The frame for a typed outgoing message (OUTGOING), with its counter and CRC."""
-        name, signals, saturate = OUTGOING[type(message)]
-        return self.encode(name, signals(message), saturate)
+        """The frame for a typed outgoing message (OUTGOING), with its counter and checksum."""
+        role, fields, saturate = OUTGOING[type(message)]
+        tx = self._tx[role]
+        return self._encode(tx, tx.signals_of(fields(message)), tx.saturate)
+
+    def frames(self, message) -> list[Frame]:
+        """The frames that carry a typed message the rig sends: those of its fields' sources
+        (EEC1's engine speed before a timing module's trigger), then its own."""
+        role, fields, _ = OUTGOING[type(message)]
+        tx = self._tx[role]
+        values = fields(message)
+        out = [self._encode(self._tx_sources[fm.source], {fm.signal: fm.to_signal(values[k])}, False)
+               for k, fm in tx.b.fields.items() if fm.source is not None]
+        return [*out, self._encode(tx, tx.signals_of(values), tx.saturate)]
 
     def encode(self, name: str, signals: dict, saturate: bool | tuple[str, ...] = False) -> Frame:
-        """The frame of message `name` with these signals, the next alive counter and the CRC.
+        """The frame of message `name` (its DBC name) with these signals, the next alive counter
+        and the checksum: a frame built signal by signal, for a test or a tool.
 
         `saturate` clips values to the DBC ranges (for diagnostics such as the trace, where a
         pinned value beats a lost frame), every signal with True or the named ones with a
         tuple; any other value out of range raises.
         """
-        msg = self._tx[name]
-        ranges, pins = self._tx_ranges[name], self._tx_pins[name]
+        return self._encode(self._tx_by_name[name], signals, saturate)
+
+    def _encode(self, tx: _Tx, signals: dict, saturate) -> Frame:
+        name, ranges, pins = tx.msg.name, tx.ranges, tx.pins
         for k, v in signals.items():
             if not math.isfinite(v):
                 raise ValueError(f"{name}.{k} = {v}: not finite; refusing to send it")
@@ -300,24 +464,27 @@ class Codec:
                     raise ValueError(f"{name}.{k} = {v:g}: outside the DBC range [{lo:g}, {hi:g}]")
             if pinned:
                 signals = {**signals, **pinned}
-        counter = self._tx_counter[name]
-        self._tx_counter[name] = (counter + 1) % 16
+        counter = tx.counter
+        tx.counter = (counter + 1) % (tx.b.protection.modulus or 16)
+        if tx.fixed:
+            signals = {**tx.fixed, **signals}
         # ranges are checked above against the same DBC numbers; cantools' strict check would
         # only repeat that work, a quarter of the cost of an encode on the answer path
-        payload = msg.encode({**signals, "CRC": 0, "Counter": counter}, strict=False)
-        return Frame(msg.frame_id, bytes(apply_profile2_crc(payload, data_id(msg.frame_id))))
+        payload = tx.msg.encode(tx.b.protection.prepare(signals, counter), strict=False)
+        return Frame(tx.b.frame_id, tx.b.protection.seal(payload, tx.b.frame_id), is_extended_id=tx.b.extended)
 
     def decode_any(self, frame: Frame) -> tuple[str, dict] | None:
-        """Every DBC message, for analysis of a log: (name, signals), or None if unknown. An
-        extended-ID or CAN FD frame is none of the contract's, whatever its ID's low bits
-        (a candump log holds every frame on the bus)."""
-        if frame.is_extended_id or frame.is_fd:
+        """Every message of the mapping's DBC, by name, for a tool that shows all of a log:
+        (name, signals), or None if unknown or undecodable."""
+        found = self._by_id.get((frame.arbitration_id, frame.is_extended_id))
+        if found is None or frame.is_fd:
             return None
         try:
-            m = self.db.get_message_by_frame_id(frame.arbitration_id)
-        except KeyError:
-            return None
-        try:
-            return m.name, m.decode(frame.data, decode_choices=False)
+            return found[0].message.name, found[0].message.decode(frame.data, decode_choices=False)
         except Exception:
             return None
+
+
+def each(item) -> tuple:
+    """A decoded item as a tuple: none, one, or the samples of a frame that roles share."""
+    return item if isinstance(item, tuple) else (item,) if item is not None else ()

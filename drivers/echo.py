@@ -42,8 +42,8 @@ def main() -> None:
     ap.add_argument("--dbc", default=None)
     args = ap.parse_args()
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=args.dbc)
-    trigger, command = codec.frame_id("CrankTrigger"), codec.frame_id("TorqueCommand")
-    event_byte = whole_byte(codec.db.get_message_by_name("CrankTrigger").get_signal_by_name("Event"))
+    trigger, command = codec.frame_id("crank_trigger"), codec.frame_id("torque_command")
+    event_byte = whole_byte(codec.field_signal("crank_trigger", "event"))
     table = replies(args.dbc)
     bus = open_bus(args.interface, args.channel, [{"can_id": trigger, "can_mask": 0x7FF, "extended": False}],
                    args.port)

@@ -16,6 +16,7 @@ class Reason(str, Enum):
     NON_FINITE = "non_finite"
     UNDECODABLE = "undecodable"
     FD = "fd"  # a CAN FD frame on a consumed ID: the contract is classic CAN, whatever its bytes
+    STALE = "stale"  # a field from another message (EEC1's engine speed) that is not fresh
 
 
 @dataclass(frozen=True)
@@ -51,8 +52,8 @@ class DemandSample:
 class CommandSample:
     t: float
     torque: float
-    mode: int
-    event: int
+    mode: int | None  # None where the rig's command carries no mode
+    event: int | None  # None where it echoes no trigger (TSC1): it is for the open update
 
 
 # ActuatorFeedback's Latch: how the update it reports went

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from ptdamp.drivers import open_bus, record
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
-from ptdamp.drivers.dbc import DbcError, default_dbc
+from ptdamp.drivers.roles import ROLES
 
 from .config import Config, ConfigError, load
 from .control.design import ControllerDesign, DesignError
@@ -39,15 +39,19 @@ class Checked:
 def check(path: str) -> Checked:
     cfg = load(path)  # the file's own rules: one line, and nothing else can be checked without it
     problems: list[str] = []
+    notes: list[str] = []
     where = f"{cfg.path}: [bus]"
     codec = None
     try:
-        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
-    except DbcError as exc:
-        problems.append(f"{where} dbc = {cfg.bus.dbc or str(default_dbc())!r}: {exc}")
+        codec = Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=cfg.mapping())
+    except ConfigError as exc:
+        problems += str(exc).splitlines()
     if codec is not None:
         problems += limits_against_dbc(cfg, codec)
-    errors, notes = open_bus.interface_problems(cfg.bus.interface, cfg.bus.channel)
+        problems += transmit_clashes(cfg, codec)
+        notes += mapping_notes(cfg, codec)
+    errors, bus_notes = open_bus.interface_problems(cfg.bus.interface, cfg.bus.channel)
+    notes += [f"[bus] {n}" for n in bus_notes]
     problems += [f"{where} {e}" for e in errors]
     if cfg.bus.record and (why := record.record_problem(cfg.bus.record)):
         problems.append(f"{where} record = {cfg.bus.record!r}: {why}")
@@ -60,13 +64,79 @@ def check(path: str) -> Checked:
         problems.append(f"{cfg.path}: {exc}")
     if problems:
         raise CheckFailed(problems)
-    return Checked(cfg, codec, design, tuple(f"{where} {w}" for w in notes))
+    return Checked(cfg, codec, design, tuple(f"{cfg.path}: {w}" for w in notes))
 
 
 def limits_against_dbc(cfg: Config, codec: Codec) -> list[str]:
     """The command limits must fit the TorqueCommand signal, or a command could not be sent."""
-    lo, hi = codec.signal_range("TorqueCommand", "Torque")
+    lo, hi = codec.field_range("torque_command", "torque")
+    sig = codec.field_signal("torque_command", "torque")
+    b = codec.mapping.role("torque_command")
     lim = cfg.controller.limits
-    return [f"{cfg.path}: [limits] {name} = {value!r}: outside the DBC's TorqueCommand.Torque range "
-            f"[{lo:g}, {hi:g}] N" for name, value in (("u_min", lim.u_min), ("u_max", lim.u_max))
+    through = " through [roles.torque_command]" if codec.mapping.mapped else ""
+    return [f"{cfg.path}: [limits] {name} = {value!r}: outside the DBC's {b.message.name}.{sig.name} range "
+            f"[{lo:g}, {hi:g}] N{through}" for name, value in (("u_min", lim.u_min), ("u_max", lim.u_max))
             if not lo <= value <= hi]
+
+
+def transmit_clashes(cfg: Config, codec: Codec) -> list[str]:
+    """No other message of the DBC may have an ID ptdamp sends: two senders of one ID on a bus
+    corrupt each other's frames, and a receiver cannot tell whose a frame is."""
+    ours = {(b.frame_id, b.extended): name for name, b in codec.mapping.bindings.items()
+            if name in codec.consumed or codec.produces(name)}
+    out = []
+    for m in codec.mapping.dbc_messages():
+        name = ours.get((m.frame_id, m.is_extended_frame))
+        if name and codec.produces(name) and m is not codec.mapping.role(name).message:
+            out.append(f"{cfg.path}: [roles.{name}] frame_id: {m.frame_id:#x} is also the DBC's {m.name}; ptdamp "
+                       f"would send on another node's ID")
+    return out
+
+
+def mapping_notes(cfg: Config, codec: Codec) -> list[str]:
+    """What the service cannot know with this mapping, and the bus load of its own frames."""
+    m = codec.mapping
+    notes = list(m.warnings)
+    for role in m.absent:
+        notes.append(f"[roles.{role}] not mapped: {ABSENT[role]}")
+    if m.mapped:
+        notes.append(f"[bus] {bus_load(cfg, codec)}")
+    return notes
+
+
+FASTEST_EVENTS = 0.028  # s between crank events at the most (the paper's ~28-50 ms)
+
+
+def frame_bits(extended: bool, length: int = 8) -> int:
+    """Bits on the wire of a classic CAN data frame at worst-case bit stuffing (Davis et al.,
+    'Controller Area Network (CAN) schedulability analysis', 2007)."""
+    header = 54 if extended else 34
+    return 8 * length + header + 13 + (header + 8 * length - 1) // 4
+
+
+def bus_load(cfg: Config, codec: Codec) -> str:
+    """The share of the bitrate that ptdamp's own frames take at their rates: a command per
+    crank event, a status per `status_every` periods, four trace pages per tick and per answer,
+    a supervisor status a second."""
+    trigger = codec.mapping.role("crank_trigger")
+    events = 1.0 / (trigger.cycle_time or FASTEST_EVENTS)
+    h = cfg.controller.period
+    rates = {"torque_command": events, "status": 1.0 / (h * cfg.service.status_every),
+             "trace": 4.0 / h + 4.0 * events, "supervisor_status": 1.0}
+    bits = {r: rate * frame_bits(codec.mapping.role(r).extended, codec.mapping.role(r).message.length)
+            for r, rate in rates.items() if codec.produces(r)}
+    total = sum(bits.values())
+    parts = ", ".join(f"{r} {100 * b / cfg.bus.bitrate:.2f} %" for r, b in bits.items())
+    return (f"ptdamp's own frames take {100 * total / cfg.bus.bitrate:.1f} % of {cfg.bus.bitrate / 1000:g} kbit/s "
+            f"at worst-case stuffing ({parts})")
+
+
+# what the service goes without when an optional role is not on the rig's bus (docs/bus.md)
+ABSENT = {
+    "driver_demand": "no demand frame; the demand is [roles.driver_demand] fixed, or 0 N",
+    "actuator_feedback": "no actuator feedback; a missed update is inferred from the service's own late answers only",
+    "status": "no ControllerStatus frames; the rig reads the mode and faults from the journal only",
+    "trace": "no trace frames; `ptdamp replay` and the rig report's answer split need them",
+    "supervisor_status": "no SupervisorStatus frames; the supervisor's rules are in the journal only",
+}
+assert set(ABSENT) == {r for r, d in ROLES.items() if d.optional}, "every optional role says what its absence costs"

@@ -17,6 +17,7 @@ from typing import Any
 
 from ptdamp.drivers import dbc
 from ptdamp.drivers.interfaces import INTERFACES
+from ptdamp.drivers.mapping import Mapping, MappingError
 
 from .control import strategies
 from .control.design import ControllerSettings
@@ -65,7 +66,8 @@ class BusSpec:
     channel: str = "239.74.163.2"
     port: int = 43113  # udp_multicast only: every bus on one port hears every group on it
     record: str = ""  # python-can log file (.blf, .asc, .log); empty: none
-    dbc: str = ""  # empty: the DBC shipped in configs/
+    dbc: str = ""  # empty: the DBC shipped in configs/; a relative path is the config file's folder's
+    bitrate: int = 500000  # bit/s of can0, set by the kernel (README); check-config weighs ptdamp's load on it
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,13 @@ class Config:
     scenario: ScenarioSpec = field(default_factory=ScenarioSpec)
     bus: BusSpec = field(default_factory=BusSpec)
     service: ServiceSpec = field(default_factory=ServiceSpec)
+    # [roles.*]: the rig's DBC mapped onto the service's roles (drivers/mapping.py); empty: the
+    # shipped contract. Kept as the file has it; the mapping is built from it with the DBC
+    roles: dict = field(default_factory=dict, compare=True, hash=False)
+
+    def mapping(self) -> Mapping:
+        """The bus mapping of this configuration (ConfigError naming each problem)."""
+        return mapping_of(self.path, self.roles, self.bus)
 
 
 _NOISE = {"body_force": (0.0, 1e6, "N^2 s"), "engine_force": (1e-9, 1e6, "N^2 s"), "encoder": (1e-16, 1e-2, "m^2")}
@@ -134,7 +143,7 @@ RULES: dict[str, dict[str, tuple]] = {
         "seed": (0, 2**32 - 1, ""), "demand_rate": (1.0, 1000.0, "Hz"),
     },
     "bus": {"interface": INTERFACES, "channel": None, "port": (1024, 65535, ""),
-            "record": None, "dbc": None},
+            "record": None, "dbc": None, "bitrate": (10000, 1000000, "bit/s")},
     "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
                 "realtime_priority": (0, 99, ""), "cpu": (-2, 1023, ""), "lock_memory": None,
                 "freeze_gc": None},
@@ -218,25 +227,55 @@ def _get(cfg: Config, where: tuple[str, ...]):
     return obj
 
 
-# [limits] field -> the message whose silence it times: unless the file sets it, each is
-# derived from the message's cycle time in the DBC (dbc.receive_timeout; docs/bus.md)
-RECEIVE_TIMEOUTS = {"encoder_timeout": "BodyEncoder", "demand_timeout": "DriverDemand"}
+# [limits] field -> the role whose silence it times: unless the file sets it, each is the role's
+# receive timeout, from its message's cycle time in the DBC (dbc.receive_timeout; docs/bus.md)
+RECEIVE_TIMEOUTS = {"encoder_timeout": "body_position", "demand_timeout": "driver_demand"}
 
 
-def _derived_timeouts(path: str, data: dict, bus: BusSpec) -> dict[str, float]:
+def mapping_of(path: str, roles: dict, bus: BusSpec) -> Mapping:
+    where = f"{path}: [bus] dbc = {bus.dbc or str(dbc.default_dbc())!r}"
+    try:
+        return Mapping.load(roles, bus.dbc or None, path)
+    except dbc.DbcError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    except MappingError as exc:  # the roles' lines name the file; the contract's name the DBC
+        raise ConfigError(str(exc) if roles else f"{where}: {'; '.join(exc.problems)}") from None
+
+
+def _derived_timeouts(path: str, data: dict, bus: BusSpec, roles: dict) -> dict[str, float]:
     given = data.get("limits", {})
     missing = [f for f in RECEIVE_TIMEOUTS if f not in given]
+    if roles:  # built here, so a bad mapping is refused with the file
+        mapping = mapping_of(path, roles, bus)
+        return {f: b.timeout for f in missing if (b := mapping.role(RECEIVE_TIMEOUTS[f])) and b.timeout}
     if not missing:
         return {}
+    contract = {"body_position": "BodyEncoder", "driver_demand": "DriverDemand"}
     try:
         cycles = dbc.cycle_times(bus.dbc or None)
     except dbc.DbcError as exc:
         raise ConfigError(f"{path}: [bus] dbc = {bus.dbc or str(dbc.default_dbc())!r}: {exc}") from None
-    return {f: dbc.receive_timeout(cycles[RECEIVE_TIMEOUTS[f]]) for f in missing if RECEIVE_TIMEOUTS[f] in cycles}
+    return {f: dbc.receive_timeout(cycles[m]) for f in missing if (m := contract[RECEIVE_TIMEOUTS[f]]) in cycles}
+
+
+def _roles(path: str, data: dict) -> dict:
+    roles = data.get("roles", {})
+    if not isinstance(roles, dict):
+        raise ConfigError(f"{path}: [roles]: must be a table of roles ([roles.body_position], ...)")
+    return roles
+
+
+def _resolved_dbc(path: str, bus: BusSpec) -> BusSpec:
+    """A relative `[bus] dbc` is the config file's folder's, as a rig engineer keeps a rig's DBC
+    beside its configuration; the Config holds it absolute, so a copy written elsewhere (a
+    service process's) names the same file."""
+    if not bus.dbc or Path(bus.dbc).is_absolute() or path.startswith("<"):
+        return bus
+    return replace(bus, dbc=str((Path(path).resolve().parent / bus.dbc)))
 
 
 def from_dict(data: dict, path: str = "<dict>") -> Config:
-    unknown = sorted(set(data) - set(SECTIONS))
+    unknown = sorted(set(data) - set(SECTIONS) - {"roles"})
     if unknown:
         raise ConfigError(f"{path}: [{unknown[0]}]: unknown section; known: {', '.join(sorted(SECTIONS))}")
     base = Config(path=path)
@@ -244,11 +283,13 @@ def from_dict(data: dict, path: str = "<dict>") -> Config:
             for name, where in SECTIONS.items()}
     inner = {where[1]: read[name] for name, where in SECTIONS.items() if len(where) == 2}
     top = {where[0]: read[name] for name, where in SECTIONS.items() if len(where) == 1}
-    inner["limits"] = replace(inner["limits"], **_derived_timeouts(path, data, top["bus"]))
+    top["bus"] = _resolved_dbc(path, top["bus"])
+    roles = _roles(path, data)
+    inner["limits"] = replace(inner["limits"], **_derived_timeouts(path, data, top["bus"], roles))
     # the supervisor judges answers against the actuator's latch window, [actuator] latch_window
     inner["supervisor"] = replace(inner["supervisor"], latch_window=top["actuator"].latch_window)
     top["controller"] = replace(top["controller"], **inner)
-    cfg = Config(path=path, **top)
+    cfg = Config(path=path, **top, roles=roles)
     _cross_checks(cfg)
     return cfg
 
@@ -263,18 +304,30 @@ def _toml_value(v) -> str:
         return "true" if v else "false"
     if isinstance(v, str):
         return json.dumps(v)
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     return repr(v)
 
 
 def as_dict(cfg: Config) -> dict[str, dict[str, Any]]:
     """Every field of every section; from_dict(as_dict(cfg)) gives `cfg` back."""
-    return {name: {k: getattr(section, k) for k in RULES[name]} for name, section in sections(cfg).items()}
+    out = {name: {k: getattr(section, k) for k in RULES[name]} for name, section in sections(cfg).items()}
+    return {**out, "roles": cfg.roles} if cfg.roles else out
 
 
 def to_toml(cfg: Config, header: str = "") -> str:
     """A complete configuration file for `cfg`; load(to_toml(cfg)) gives `cfg` back."""
     out = [f"# written by ptdamp from {cfg.path}"] + [f"# {line}" for line in header.splitlines()]
     for name, table in as_dict(cfg).items():
+        if name == "roles":  # a table of role tables, and the node's name
+            out.append("\n[roles]")
+            out += [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]
+            for role, spec in ((k, v) for k, v in table.items() if isinstance(v, dict)):
+                out.append(f"\n[roles.{role}]")
+                out += [f"{k} = {_toml_value(v)}" for k, v in spec.items()]
+            continue
         out.append(f"\n[{name}]")
         out += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(out) + "\n"

@@ -64,6 +64,8 @@ class Daemon:
         self.mono, self.wall = mono, wall
         self.inherited = inherited  # the policy it was started under (realtime.leave_inherited)
         self.codec, self.port = checked.codec, port
+        # ptdamp's own frames the rig's bus carries (a production bus may have no room for them)
+        self._sends = {r: self.codec.produces(r) for r in ("status", "trace", "supervisor_status")}
         self.notifier = notifier or Notifier()
         self.counts = Counts()
         self._stop = False
@@ -92,6 +94,14 @@ class Daemon:
         self._configured(checked.cfg)
 
     # --- configuration ------------------------------------------------------------------
+    @property
+    def _unknowable(self) -> str:
+        """What the mapping keeps from the service: frames with no protection, roles not on the bus."""
+        m = self.codec.mapping
+        none = m.unprotected()
+        return ((f"; unprotected {', '.join(none)} (a stale frame cannot be told)" if none else "") +
+                (f"; not on the bus {', '.join(m.absent)}" if m.absent else ""))
+
     def _configured(self, cfg: Config) -> None:
         self.split.late_after, self.split.missed_after = cfg.actuator.latch_delay, cfg.actuator.latch_window
         logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
@@ -100,8 +110,9 @@ class Daemon:
     def _apply(self, checked: Checked) -> None:
         """Switch to a checked configuration (checks.check has built all that can fail), carrying
         the running state over: the estimate, the SDC state, the target, the command history."""
-        if checked.cfg.bus != self.cfg.bus:
-            raise ConfigError(f"{checked.cfg.path}: [bus] differs from the running configuration; a bus change "
+        if checked.cfg.bus != self.cfg.bus or checked.cfg.roles != self.cfg.roles:
+            which = "[bus]" if checked.cfg.bus != self.cfg.bus else "[roles]"
+            raise ConfigError(f"{checked.cfg.path}: {which} differs from the running configuration; a bus change "
                               f"needs a restart (systemctl restart ptdamp), not a reload")
         self.controller = Controller(checked.design, self.controller.state())
         self._configured(checked.cfg)
@@ -189,6 +200,8 @@ class Daemon:
     def _trace(self, tr: Trace, u_cmd: float, pages, answer_delay: float | None = None) -> None:
         """`answer_delay`: from the trigger to the command's send; None for a tick, or an answer
         that was not sent."""
+        if not self._sends["trace"]:
+            return
         page = (TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), TraceTimingOut(tr.t_star, tr.r), TraceWeightsOut(tr.weights),
                 TraceTickOut(tr.t_k, tr.hold), TraceInputOut(self._taken_in, answer_delay))
         self._outbox.extend(self.codec.pack(page[n]) for n in pages)
@@ -242,6 +255,7 @@ class Daemon:
             dropped, gaps = self.port.take_dropped(), self.codec.take_lost()
             self.controller.lost(t_k, max(gaps, dropped) if self.port.drops_are_consumed else gaps)
             self._supervision_changes()
+            inputs.fixed_demand(self.controller, self.codec, t_k)
             res = self.controller.tick(t_k)
             self.counts.ticks += 1
             # traced before the answers that waited for it: the trace keeps the order of computation
@@ -270,7 +284,8 @@ class Daemon:
     def _supervisor_status(self, t: float) -> None:
         """Once a second on the bus: the supervisor's mode, the rules that hold and its counts,
         for a rig that reads the bus rather than the journal (docs/bus.md)."""
-        if self._supervisor_sent is not None and t - self._supervisor_sent < SUPERVISOR_STATUS_EVERY:
+        if not self._sends["supervisor_status"] or (self._supervisor_sent is not None and
+                                                     t - self._supervisor_sent < SUPERVISOR_STATUS_EVERY):
             return
         self._supervisor_sent = t
         sup = self.controller.supervisor
@@ -298,6 +313,8 @@ class Daemon:
             faults |= Fault.OVERRUN
         self._status_seen = seen_now
         other = sum(rej[r] for r in Reason if r not in (Reason.CRC, Reason.COUNTER)) + self.counts.out_of_order
+        if not self._sends["status"]:
+            return
         self.port.send(self.codec.pack(StatusOut(int(self.controller.mode(t)), int(faults), rej[Reason.CRC],
                                                  rej[Reason.COUNTER], other, self.counts.overruns)))
 
@@ -316,7 +333,7 @@ class Daemon:
                 f"{self.controller.supervisor.degrade().name.lower()} ({self._supervisor_counts()}); bus "
                 f"{'up' if self.port.up else 'down'} (send errors {send_errors}, receive errors "
                 f"{s.receive_errors}, kernel drops {s.kernel_dropped if s.kernel_drops_available else 'n/a'}, "
-                f"reopens {s.reopens})")
+                f"reopens {s.reopens}){self._unknowable}")
 
     # --- the loop -------------------------------------------------------------------------
     def run(self) -> int:

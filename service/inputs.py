@@ -32,5 +32,12 @@ def answered(controller: Controller, codec, trig: Trigger, delay: float, sent: f
     """Tell the controller when the command for `trig` went out: `delay` after the trigger as
     page 4 of the trace carries it (`codec.as_sent`), so that a replay of the log tells it the
     same; past the page's range, `sent` itself (the instant the log's stamp of the command gives)."""
-    carried = codec.as_sent("ControllerTrace", "AnswerDelay", delay)
+    carried = codec.as_sent("trace", "AnswerDelay", delay) if codec.produces("trace") else None
     controller.answered(trig.event, trig.t, sent if carried is None else trig.t + carried)
+
+
+def fixed_demand(controller: Controller, codec, t_k: float) -> None:
+    """A rig with no demand frame ([roles.driver_demand] fixed): the demand is told at each tick,
+    before it, so it never times out and a replay tells it at the same instants."""
+    if codec.mapping.fixed_demand is not None:
+        controller.demand(t_k, codec.mapping.fixed_demand)

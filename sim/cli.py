@@ -178,7 +178,7 @@ def cmd_demo(args) -> int:
     text = demo.table(rows, cfg, args.plant)
     (out / "demo.md").write_text(text + "\n")
     (out / "demo.json").write_text(json.dumps(rows, indent=1))
-    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"], cfg.actuator.latch_window)
+    paths = report.draw(rows[0]["log"], out, rows[0]["strategy"], cfg.actuator.latch_window, cfg.mapping())
     print()
     print(text)
     print(f"\nbus logs: {', '.join(r['log'] for r in rows)}")
@@ -189,9 +189,10 @@ def cmd_demo(args) -> int:
 def cmd_report(args) -> int:
     from . import report
 
-    window = load(args.config).actuator.latch_window  # the rig's; a log does not carry it
-    paths = report.draw(args.log, Path(args.out), latch_window=window)
-    log = report.read(args.log, window)
+    cfg = load(args.config)
+    window = cfg.actuator.latch_window  # the rig's; a log does not carry it
+    paths = report.draw(args.log, Path(args.out), latch_window=window, mapping=cfg.mapping())
+    log = report.read(args.log, window, cfg.mapping())
     print(f"{args.log}: {len(log.encoder)} encoder frames, {len(log.triggers)} triggers, "
           f"{len([c for c in log.commands if c[2] != 0])} commands, {len(log.missed)} missed updates")
     print("figures: " + ", ".join(map(str, paths)))

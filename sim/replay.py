@@ -23,8 +23,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
-from ptdamp.drivers.messages import Rejection, Trigger
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, PAGE_OF as PAGES, Codec
+from ptdamp.drivers.messages import CommandSample, Rejection, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service import inputs
 from ptdamp.service.config import Config
@@ -91,29 +91,26 @@ def _steps(frames, codec: Codec) -> tuple[list[_Step], int, int]:
         if frame.arbitration_id not in tx:
             received += 1
             continue
-        named = codec.decode_any(frame)
-        if named is None:
-            continue
-        name, s = named
-        if name == "TorqueCommand" and int(s["Mode"]) != 0:  # not the final off command
-            commands.append((frame.timestamp, s["Torque"], int(s["Mode"]), int(s["Event"])))
-        elif name == "ControllerTrace":
-            page = int(s["Page"])
+        got = codec.read(frame)
+        if isinstance(got, CommandSample) and got.mode != 0:  # not the final off command
+            commands.append((frame.timestamp, got.torque, got.mode, got.event))
+        elif type(got) in PAGES:
+            page = PAGES[type(got)]
             if page == 0:
                 groups.append({"stamp": frame.timestamp, "received": received})
             if groups:
-                groups[-1][page] = s
+                groups[-1][page] = got
     sent = iter(commands)
     steps = []
     for g in groups:
         if 4 not in g:
             continue
-        taken_in = _unwrap(int(g[4]["TakenIn"]), TAKEN_IN_MOD, g["received"])
-        if 3 in g:
-            t_k = _unwrap(int(g[3]["TickTime"]), STAMP_MOD, round(g["stamp"] * 1e6)) / 1e6  # as the daemon rounds
-            steps.append(_Step(taken_in, tick=(t_k, g[0]["UK"], g[0]["UK1"])))
+        taken_in = _unwrap(g[4].taken_in, TAKEN_IN_MOD, g["received"])
+        if 3 in g:  # the microseconds as the daemon rounds them
+            t_k = _unwrap(int(round(g[3].t_k * 1e6)), STAMP_MOD, round(g["stamp"] * 1e6)) / 1e6
+            steps.append(_Step(taken_in, tick=(t_k, g[0].u_k, g[0].u_k1)))
         elif 2 in g:
-            delay = g[4]["AnswerDelay"] if g[4]["Sent"] else None
+            delay = g[4].answer_delay
             steps.append(_Step(taken_in, answer_delay=delay, command=next(sent, None) if delay is not None else None))
     return steps, received, len(commands)
 
@@ -159,27 +156,27 @@ class _Input:
 def replay(log: str, cfg: Config) -> Replay:
     """Feed a fresh controller of `cfg` what the service of the log was fed, in its order, and
     compare what comes out with what it sent."""
-    codec = Codec(CONTROLLER_RX, CONTROLLER_TX, dbc=cfg.bus.dbc or None)
+    codec = Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=cfg.mapping())
     frames = list(read_log(log))
     steps, received, sent = _steps(frames, codec)
     out = Replay(received=received, sent=sent)
     controller = Controller(ControllerDesign.solve(cfg.plant, cfg.controller))
     tx = set(codec.tx_ids())
     fed = _Input([f for f in frames if f.arbitration_id not in tx], codec, controller)
-    trace = {x.name: x for x in codec.db.get_message_by_name("ControllerTrace").signals}
-    signals = {"Torque": codec.db.get_message_by_name("TorqueCommand").get_signal_by_name("Torque"),
-               "UK": trace["UK"], "UK1": trace["UK1"]}
+    carried = {"Torque": (codec.field_range("torque_command", "torque"), codec.resolution("torque_command", "torque")),
+               **{s: (codec.signal_range("trace", s), codec.resolution("trace", s)) for s in ("UK", "UK1")}}
 
     def close(sent: float, computed: float, name: str) -> bool:
         """Within one step of the signal, the computed value pinned to its range as a trace is."""
-        sig = signals[name]
-        return abs(min(max(computed, sig.minimum), sig.maximum) - sent) <= sig.scale * (1 + 1e-9)
+        (lo, hi), step = carried[name]
+        return abs(min(max(computed, lo), hi) - sent) <= step * (1 + 1e-9)
 
     for step in steps:
         fed.take_in(step.taken_in)
         if step.tick is not None:
             t_k, u_k, u_k1 = step.tick
             controller.lost(t_k, codec.take_lost())
+            inputs.fixed_demand(controller, codec, t_k)
             res = controller.tick(t_k)
             out.ticks += 1
             if not (close(u_k, res.u_k, "UK") and close(u_k1, res.u_k1, "UK1")):
@@ -199,6 +196,6 @@ def replay(log: str, cfg: Config) -> Replay:
         # as the daemon told the controller; on SocketCAN the stamp is the echo's, a little after the send
         inputs.answered(controller, codec, trig, step.answer_delay, stamp)
         out.commands += 1
-        if not (close(u, cmd.u, "Torque") and int(cmd.mode) == mode):
+        if not (close(u, cmd.u, "Torque") and codec.carried("torque_command", "mode", int(cmd.mode)) == mode):
             out.mismatches.append(Mismatch(cmd.t, f"command {event}", (u, mode), (cmd.u, int(cmd.mode))))
     return out

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, Codec
-from ptdamp.drivers.messages import LATCH_MISSED
+from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, PAGE_OF, Codec, each
+from ptdamp.drivers.mapping import Mapping
+from ptdamp.drivers.messages import LATCH_MISSED, ActuatorReport, CommandSample, EncoderSample, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import ActuatorSpec
 
@@ -27,34 +28,33 @@ class LogContents:
     feedback: list = field(default_factory=list)  # (t, applied torque, event, latch) of ActuatorFeedback
 
 
-def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogContents:
-    """Decode a log. The service sends a tick's trace as pages 0, 1, 3 and an update's as pages
-    0, 1, 2, in order, and the n-th update trace belongs to the n-th command. A trigger is missed
-    when no command with its Event is stamped within `latch_window` after it: the rule the
-    virtual rig applies to the same stamps, so both count the same misses. A log that holds the
-    actuator's own reports (ActuatorFeedback) says which updates it missed, the ones it was
-    made to miss between the service and the engine too (sim/actuator.py): those count then."""
-    codec = Codec(CONTROLLER_RX, CONTROLLER_TX)
+def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Mapping | None = None) -> LogContents:
+    """Decode a log through `mapping` (the shipped contract by default). The service sends a
+    tick's trace as pages 0, 1, 3 and an update's as pages 0, 1, 2, in order, and the n-th update
+    trace belongs to the n-th command. A trigger is missed when no command with its Event is
+    stamped within `latch_window` after it: the rule the virtual rig applies to the same stamps,
+    so both count the same misses. A log that holds the actuator's own reports
+    (ActuatorFeedback) says which updates it missed, the ones it was made to miss between the
+    service and the engine too (sim/actuator.py): those count then."""
+    codec = Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=mapping)
     out = LogContents()
     groups: list[dict] = []
     for frame in read_log(path):
-        named = codec.decode_any(frame)
-        if named is None:
-            continue
-        t = frame.timestamp
-        name, s = named
-        if name == "BodyEncoder":
-            out.encoder.append((t, s["Position"]))
-        elif name == "CrankTrigger":
-            out.triggers.append((t, int(s["Event"]), s["LatchDelay"]))
-        elif name == "TorqueCommand":
-            out.commands.append((t, s["Torque"], int(s["Mode"]), int(s["Event"])))
-        elif name == "ActuatorFeedback":
-            out.feedback.append((t, s["AppliedTorque"], int(s["Event"]), int(s["Latch"])))
-        elif name == "ControllerTrace":
-            if int(s["Page"]) == 0 or not groups:
-                groups.append({"t": t})
-            groups[-1][int(s["Page"])] = s
+        for got in each(codec.read(frame)):
+            t = frame.timestamp
+            if isinstance(got, EncoderSample):
+                out.encoder.append((t, got.x_b))
+            elif isinstance(got, Trigger):
+                out.triggers.append((t, got.event, got.latch_delay))
+            elif isinstance(got, CommandSample):
+                out.commands.append((t, got.torque, 1 if got.mode is None else got.mode, got.event))
+            elif isinstance(got, ActuatorReport):
+                out.feedback.append((t, got.torque, got.event, got.latch))
+            elif type(got) in PAGE_OF:
+                page = PAGE_OF[type(got)]
+                if page == 0 or not groups:
+                    groups.append({"t": t})
+                groups[-1][page] = got
     active = iter([c for c in out.commands if c[2] != 0])
     for g in groups:
         if 0 not in g or 1 not in g:
@@ -63,10 +63,9 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window) -> LogConte
         if 2 in g:
             cmd = next(active, None)
             t_upd = cmd[0] if cmd else g["t"]
-            out.updates.append((t_upd, p0["UK"], p0["UK1"], p0["UTStar"], p1["TStar"], p1["R"],
-                                *(g[2][f"W{i}"] for i in range(1, 7))))
+            out.updates.append((t_upd, p0.u_k, p0.u_k1, p0.u_cmd, p1.t_star, p1.r, *g[2].weights))
         else:
-            out.ticks.append((g["t"], p0["UK"], p0["UK1"], p1["R"]))
+            out.ticks.append((g["t"], p0.u_k, p0.u_k1, p1.r))
     answered: dict[int, list[float]] = {}
     for t, _, _, ev in out.commands:
         answered.setdefault(ev, []).append(t)
@@ -109,8 +108,8 @@ def _series(log: LogContents, label: str, t, enc, r, u, t0) -> figures.Series:
 
 
 def draw(path: str, out: Path, label: str | None = None,
-         latch_window: float = ActuatorSpec.latch_window) -> list[Path]:
-    log = read(path, latch_window)
+         latch_window: float = ActuatorSpec.latch_window, mapping: Mapping | None = None) -> list[Path]:
+    log = read(path, latch_window, mapping)
     label = label or Path(path).stem
     s = series(log, label)
     title = f"{label} (from the bus log {Path(path).name}; {len(log.missed)} missed updates)"

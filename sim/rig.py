@@ -24,13 +24,15 @@ It measures how late it ran itself, so a result spoiled by an overloaded machine
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.codec import RIG_RX, RIG_TX, Codec
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, CommandSample
+from ptdamp.drivers.messages import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, CommandSample,
+                                     DemandSample, EncoderSample, TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
 from ptdamp.service.config import Config
 from ptdamp.service.control.model import PlantParams
 
@@ -60,7 +62,7 @@ class VirtualRig:
                  noise_seed: int = 0, plant_name: str = "nominal"):
         self.cfg = cfg
         self.port = port
-        self.codec = Codec(RIG_RX, RIG_TX, dbc=cfg.bus.dbc or None)
+        self.codec = Codec(RIG_RX, RIG_TX, mapping=cfg.mapping())
         self.events = events
         self.sched = schedule(cfg, events, ticks=False)
         self.physics = RigPhysics(cfg, plant, noise_seed, int(np.count_nonzero(self.sched[:, 1] == ENCODER)))
@@ -97,8 +99,10 @@ class VirtualRig:
         self._closed: dict[int, float] = {}  # event -> trigger sent, of windows closed unanswered
         self._t_star: float | None = None
         self.rtt: list[float] = []  # trigger sent -> its command received, both stamps on the bus clock
-        self._trace_id = self.codec.frame_id("ControllerTrace")
+        trace = self.codec.mapping.role("trace")
+        self._trace_id = (trace.frame_id, trace.extended) if trace else None
         self.t0_wall = 0.0
+        self._demand = self.codec.produces("driver_demand")
 
     @classmethod
     def for_scenario(cls, cfg: Config, port: BusPort, plant_name: str = "nominal") -> "VirtualRig":
@@ -110,14 +114,13 @@ class VirtualRig:
         return cls(cfg, port, crank_events(sc.case, sc.duration, sc.seed), cfg.plant.scaled(**study.PLANTS[plant_name]),
                    noise_seed=study.noise_seed(sc.case, sc.seed), plant_name=plant_name)
 
-    def _send(self, name: str, signals: dict) -> None:
-        self.port.send(self.codec.encode(name, signals))
+    def _send(self, message) -> None:
+        for frame in self.codec.frames(message):
+            self.port.send(frame)
 
     def _on_frame(self, frame: Frame) -> None:
-        if frame.arbitration_id == self._trace_id:
-            named = self.codec.decode_any(frame)
-            if named:
-                self._on_trace(named[1])
+        if (frame.arbitration_id, frame.is_extended_id) == self._trace_id:
+            self._on_trace(self.codec.read(frame))
             return
         got = self.codec.decode(frame)
         if not isinstance(got, CommandSample):
@@ -125,6 +128,8 @@ class VirtualRig:
         if got.mode == 0:  # the controller signs off: the actuator lets go
             self.physics.u = 0.0
             return
+        if got.event is None:  # a command that echoes no trigger (TSC1) is for the newest open update
+            got = replace(got, event=max(self.waiting, key=self.waiting.get, default=-1))
         sent = self.waiting.pop(got.event, None)
         if sent is None:  # answers no open update: one already answered, or closed as missed
             if got.event in self._closed:
@@ -157,17 +162,16 @@ class VirtualRig:
         if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
             self._latch(got.event, late=late)
 
-    def _on_trace(self, sig: dict) -> None:
+    def _on_trace(self, page) -> None:
         """Page 3 (a tick) gives the service's t_k; page 1 then page 2 follow an answer, and its
         latch instant t* (s into the period of the last t_k) less the latch delay is the
         service's receive stamp of the trigger: the answer's round trip splits into the trigger's
         way to the service and the service's answer."""
-        page = int(sig["Page"])
-        if page == 3:
-            self._tick_times.append(int(sig["TickTime"]))
-        elif page == 1:
-            self._t_star = float(sig["TStar"])
-        elif page == 2 and self._answered and self._tick_times and self._t_star is not None:
+        if isinstance(page, TraceTickOut):
+            self._tick_times.append(int(round(page.t_k * 1e6)))
+        elif isinstance(page, TraceTimingOut):
+            self._t_star = page.t_star
+        elif isinstance(page, TraceWeightsOut) and self._answered and self._tick_times and self._t_star is not None:
             now_us = int(time.time() * 1e6)
             t_k = (now_us - (now_us - self._tick_times[-1]) % 2**32) * 1e-6
             heard = t_k + self._t_star - self.cfg.actuator.latch_delay
@@ -202,7 +206,8 @@ class VirtualRig:
         """The actuator's report of one update: the force it applies from now (the latched one,
         or the held one after a miss) and how long the force before it was held, on the rig's
         0.1 ms grid (the physics' time; HeldFor pins at 0.655 s)."""
-        self.port.send(self.codec.pack(ActuatorFeedbackOut(self.physics.u, event, latch, max(held_for, 0.0))))
+        if self.codec.produces("actuator_feedback"):
+            self.port.send(self.codec.pack(ActuatorFeedbackOut(self.physics.u, event, latch, max(held_for, 0.0))))
 
     def _settle(self, until: float | None = None) -> None:
         """Take in every frame received so far, then close the latch windows that had closed by
@@ -257,14 +262,13 @@ class VirtualRig:
             self._settle()
             self._command_timeout(t)
             if kind == ENCODER:
-                self._send("BodyEncoder", {"Position": self.physics.encoder(t)})
+                self._send(EncoderSample(t, self.physics.encoder(t)))
             elif kind == DEMAND:
-                self._send("DriverDemand", {"Force": self.physics.demand(t)})
+                if self._demand:
+                    self._send(DemandSample(t, self.physics.demand(t)))
             elif kind == TRIGGER:
                 event = n_trig % 256
-                self._send("CrankTrigger", {"CrankAngle": float(self.angles[n_trig]),
-                                            "EngineSpeed": float(self.speeds[n_trig]),
-                                            "LatchDelay": act.latch_delay, "Event": event})
+                self._send(Trigger(t, float(self.angles[n_trig]), float(self.speeds[n_trig]), act.latch_delay, event))
                 self.waiting[event] = self.port.last_send_at
                 self._fate[event] = self.faults.fate(n_trig)
                 n_trig += 1

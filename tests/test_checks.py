@@ -121,7 +121,7 @@ def test_a_good_file_with_a_dbc_of_the_same_contract_at_other_ids_passes(tmp_pat
     (tmp_path / "moved.dbc").write_text(moved)
     path = _write(tmp_path, "moved", f'[bus]\ndbc = "{tmp_path / "moved.dbc"}"\n')
     checked = checks.check(str(path))
-    assert checked.codec.frame_id("BodyEncoder") == 1296
+    assert checked.codec.frame_id("body_position") == 1296
     assert _cli("check-config", str(path)).returncode == 0
 
 

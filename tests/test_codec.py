@@ -65,7 +65,7 @@ def test_typed_messages_carry_their_values_to_the_wire(pair):
     ctrl, rig = pair
     got = rig.decode(at(ctrl.pack(TorqueOut(-12.346, 2, 200)), 2.0))
     assert got == CommandSample(2.0, pytest.approx(-12.346), 2, 200)
-    listener = Codec(consume=("ControllerStatus", "ControllerTrace"), produce=())
+    listener = Codec(consume=("status", "trace"), produce=())
     tick_time = 4295.0 + 1.25e-3  # s; the page carries microseconds modulo 2^32
     cases = [  # (sent, its signals, what comes back)
         (StatusOut(1, 5 | 16, 259, 4, 250, 300),
@@ -174,7 +174,7 @@ def test_an_fd_frame_is_rejected_by_name_even_with_a_valid_e2e_payload(pair):
 def test_a_frame_the_dbc_cannot_decode_is_rejected_as_undecodable(pair):
     """A trace page that the DBC does not define (the mux selector is 4 bits, pages are 0-3)."""
     ctrl, _ = pair
-    listener = Codec(consume=("ControllerTrace",), produce=())
+    listener = Codec(consume=("trace",), produce=())
     page = ctrl.encode("ControllerTrace", {"Page": 0, "UK": 0.0, "UK1": 0.0, "UTStar": 0.0})
     data = bytearray(page.data)
     data[1] = (data[1] & 0x0F) | (9 << 4)  # page 9
@@ -198,7 +198,7 @@ def test_counter_check_tolerates_one_lost_frame_and_invalidates_after_repeated_b
 def test_filters_name_exactly_the_consumed_ids(pair):
     ctrl, rig = pair
     assert sorted(f["can_id"] for f in ctrl.filters()) == sorted(ctrl.frame_id(n) for n in CONTROLLER_RX)
-    assert [f["can_id"] for f in rig.filters()] == [rig.frame_id("TorqueCommand")]
+    assert [f["can_id"] for f in rig.filters()] == [rig.frame_id("torque_command")]
 
 
 @settings(max_examples=3000, deadline=None)
@@ -226,9 +226,9 @@ def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data)
 # --- ActuatorFeedback (0x170): the actuator's report of each update, rig -> controller --------
 def test_actuator_feedback_goes_from_the_rig_to_the_controller_as_a_typed_report(pair):
     ctrl, rig = pair
-    assert "ActuatorFeedback" in CONTROLLER_RX and "ActuatorFeedback" in RIG_TX
+    assert "actuator_feedback" in CONTROLLER_RX and "actuator_feedback" in RIG_TX
     assert (LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED) == (0, 1, 2)
-    assert rig.frame_id("ActuatorFeedback") == 0x170
+    assert rig.frame_id("actuator_feedback") == 0x170
     sent = [ActuatorFeedbackOut(-12.346, 200, LATCH_ON_TIME, 0.03712),
             ActuatorFeedbackOut(64.998, 201, LATCH_LATE, 0.0),
             ActuatorFeedbackOut(-65.0, 255, LATCH_MISSED, 0.65535)]
@@ -269,7 +269,7 @@ def test_actuator_feedback_pins_held_for_and_refuses_anything_else_out_of_range(
 def test_a_pinned_trace_value_is_one_the_receiver_accepts(pair):
     """The same for the trace's pinned Hold and TStar (ControllerTrace) on a listener's codec."""
     ctrl, _ = pair
-    listener = Codec(consume=("ControllerTrace",), produce=())
+    listener = Codec(consume=("trace",), produce=())
     got = listener.decode(ctrl.pack(TraceTickOut(1.0, 5.0)))
     assert isinstance(got, TraceTickOut) and got.hold == pytest.approx(0.65534, abs=1e-9)
     got = listener.decode(ctrl.pack(TraceTimingOut(0.9, 0.0)))
@@ -280,7 +280,7 @@ def test_actuator_feedback_is_checked_like_every_consumed_frame(pair):
     """A Latch of 3 (the 2-bit field holds it, the DBC's range does not) is refused by range,
     a flipped bit by the CRC."""
     ctrl, rig = pair
-    fid = rig.frame_id("ActuatorFeedback")
+    fid = rig.frame_id("actuator_feedback")
     good = rig.pack(ActuatorFeedbackOut(2.5, 9, LATCH_ON_TIME, 0.03))
     bad = bytearray(good.data)
     bad[2] ^= 0x04  # a bit of AppliedTorque flipped in transit
@@ -332,10 +332,10 @@ def test_as_sent_is_what_a_reader_of_the_frame_decodes(pair):
     """The daemon tells the controller an answer's delay as page 4 carries it (sim/replay.py):
     the value rounded to the signal's step, or None where the frame would pin it at a bound."""
     ctrl, _ = pair
-    listener = Codec(consume=("ControllerTrace",), produce=())
+    listener = Codec(consume=("trace",), produce=())
     for delay in (1.234567e-3, 0.1, 0.32765):
         got = listener.decode(ctrl.pack(TraceInputOut(1, delay)))
-        assert ctrl.as_sent("ControllerTrace", "AnswerDelay", delay) == got.answer_delay
+        assert ctrl.as_sent("trace", "AnswerDelay", delay) == got.answer_delay
         assert abs(got.answer_delay - delay) <= 0.5e-5 + 1e-12
-    assert ctrl.as_sent("ControllerTrace", "AnswerDelay", 0.5) is None  # pinned at the top
-    assert ctrl.as_sent("ControllerTrace", "AnswerDelay", 1e-6) is None  # rounds to the bound 0
+    assert ctrl.as_sent("trace", "AnswerDelay", 0.5) is None  # pinned at the top
+    assert ctrl.as_sent("trace", "AnswerDelay", 1e-6) is None  # rounds to the bound 0

@@ -30,7 +30,7 @@ def in_process(tmp_path, text: str = "") -> tuple[Daemon, FakePort]:
 
 
 def _status(daemon: Daemon, port: FakePort, t: float) -> StatusOut:
-    listener = Codec(consume=("ControllerStatus",), produce=())
+    listener = Codec(consume=("status",), produce=())
     port.sent.clear()
     daemon.tick(t)
     return next(s for s in map(listener.decode, port.sent) if isinstance(s, StatusOut))
@@ -58,7 +58,7 @@ def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_th
     from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, SupervisorStatusOut
 
     daemon, port = in_process(tmp_path)
-    listener = Codec(consume=("SupervisorStatus",), produce=())
+    listener = Codec(consume=("supervisor_status",), produce=())
 
     def sent_status():
         out = [s for s in map(listener.decode, port.sent) if isinstance(s, SupervisorStatusOut)]
@@ -100,7 +100,7 @@ def test_a_reload_is_checked_beside_the_loop_which_answers_with_the_running_desi
     daemon, port = in_process(tmp_path)
     path = tmp_path / "rig.toml"
     old = daemon.controller.design
-    listener = Codec(consume=("TorqueCommand",), produce=())
+    listener = Codec(consume=("torque_command",), produce=())
     release, real = threading.Event(), checks.check
     monkeypatch.setattr(checks, "check", lambda p: release.wait(10) and real(p))  # a check that takes its time
     path.write_text("[weights]\nq_xb = 2e7\n")
@@ -154,7 +154,7 @@ def test_after_a_stall_a_trigger_is_answered_on_the_queued_samples_not_in_fallba
     from ptdamp.drivers.messages import CommandSample
 
     daemon, port = in_process(tmp_path)
-    listener = Codec(consume=("TorqueCommand",), produce=())
+    listener = Codec(consume=("torque_command",), produce=())
     t = running(daemon)
     for k in range(60, 90):  # the stall: 30 samples queued, none learnt
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))

@@ -15,6 +15,7 @@ import pytest
 from ptdamp import configs
 from ptdamp.drivers import dbc, echo, open_bus
 from ptdamp.drivers.codec import Codec
+from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.record import record_problem
 
 
@@ -95,7 +96,7 @@ def test_interface_problems_name_an_unknown_interface_and_warn_of_a_missing_chan
 def test_the_echo_answers_each_trigger_with_its_event_and_stops_on_sigterm(monkeypatch):
     channel = f"echo-{uuid.uuid4().hex[:8]}"
     monkeypatch.setattr(sys, "argv", ["echo", "--interface", "virtual", "--channel", channel])
-    codec = Codec(("TorqueCommand",), ("CrankTrigger",))
+    codec = Codec(("torque_command",), ("crank_trigger",))
     heard = []
     before = signal.getsignal(signal.SIGTERM)
 
@@ -109,7 +110,7 @@ def test_the_echo_answers_each_trigger_with_its_event_and_stops_on_sigterm(monke
                 bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=False))
                 msg = bus.recv(2.0)
                 if msg is not None:
-                    heard.append(codec.db.decode_message(msg.arbitration_id, msg.data)["Event"])
+                    heard.append(codec.decode_any(Frame.of(msg))[1]["Event"])
         finally:
             bus.shutdown()
             os.kill(os.getpid(), signal.SIGTERM)

@@ -23,9 +23,9 @@ from ptdamp.sim import replay
 from tests.fake_port import FakePort
 
 RIG = Codec(produce=RIG_TX, consume=())
-LISTENER = Codec(consume=("TorqueCommand",), produce=())
+LISTENER = Codec(consume=("torque_command",), produce=())
 PERIOD, LATCH_DELAY, WINDOW = 0.030, 0.002, 0.005
-TRIGGER_ID = RIG.frame_id("CrankTrigger")
+TRIGGER_ID = RIG.frame_id("crank_trigger")
 
 
 def _frame(name, signals, t):
@@ -145,7 +145,7 @@ def test_a_command_the_log_holds_without_its_trace_is_not_called_replayed(tmp_pa
     """A command whose trace frames the bus refused (ENOBUFS on SocketCAN) cannot be computed
     again: the replay counts it as sent and not compared, and does not call the run equal."""
     _, cfg, daemon = run_in_process(tmp_path, 5)
-    torque, trace = RIG.frame_id("TorqueCommand"), RIG.frame_id("ControllerTrace")
+    torque, trace = RIG.frame_id("torque_command"), RIG.frame_id("trace")
     last = max(i for i, (f, _) in enumerate(daemon.port.log) if f.arbitration_id == torque)
     log = tmp_path / "traceless.blf"
     recorder = Recorder(str(log))

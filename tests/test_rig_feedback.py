@@ -37,7 +37,7 @@ class Answerer(threading.Thread):
 
     def __init__(self, channel: str):
         super().__init__(daemon=True)
-        self.codec = Codec(consume=("CrankTrigger", "ActuatorFeedback"), produce=("TorqueCommand",))
+        self.codec = Codec(consume=("crank_trigger", "actuator_feedback"), produce=("torque_command",))
         self.port = BusPort("virtual", channel)
         assert self.port.open()
         self.triggers: list[int] = []

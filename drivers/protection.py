@@ -1,0 +1,229 @@
+"""The protection of one message, chosen by name in the configuration (docs/bus.md, "Protection").
+
+A frame is protected by a checksum or CRC over its payload and an alive counter, so that a
+receiver can tell a corrupted, repeated or stale frame from a good one. A rig built by someone
+else picks its own: AUTOSAR E2E profile 2 or 5 (computed by cantools), a J1939-71 message
+counter and checksum (as TSC1 carries them in byte 8), an alive counter alone, or nothing.
+Each is a small class with one interface, so the codec never asks which one it has:
+
+- `prepare(signals, counter)` adds the protection's own signals to those being encoded;
+- `seal(payload, frame_id)` writes the checksum into the encoded payload;
+- `intact(data, frame_id)` says whether a received payload's checksum is good;
+- `counter(data)` reads the alive counter back, `modulus` says where it wraps.
+
+Other AUTOSAR profiles (P1, P4, P6, P7, P11) are not offered: the one PyPI package that
+implements them is a C extension with a single maintainer, and no rig this service was asked for
+uses them. A rig that does is one class here away.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cantools.autosar.end_to_end import apply_profile2_crc, apply_profile5_crc, check_profile2_crc, check_profile5_crc
+
+NAMES = ("autosar_p2", "autosar_p5", "j1939", "counter", "none")
+# where each profile puts its signals: signal role -> (start bit, length), little endian (cantools'
+# numbering); the counter of `counter` is wherever the configuration names it
+LAYOUT = {
+    "autosar_p2": {"crc": (0, 8), "counter": (8, 4)},
+    "autosar_p5": {"crc": (0, 16), "counter": (16, 8)},
+    "j1939": {"counter": (56, 4), "checksum": (60, 4)},
+}
+
+
+class ProtectionError(ValueError):
+    """A protection that cannot be built for a message; the text says what is missing."""
+
+
+@dataclass(frozen=True)
+class NoProtection:
+    """No checksum, no counter: the receiver cannot tell a repeated or a stale frame (check-config
+    and the service's STATUS= line say so)."""
+
+    name = "none"
+    modulus = 0
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return ()
+
+    def prepare(self, signals: dict, counter: int) -> dict:
+        return signals
+
+    def seal(self, payload: bytes, frame_id: int) -> bytes:
+        return bytes(payload)
+
+    def intact(self, data: bytes, frame_id: int) -> bool:
+        return True
+
+    def counter(self, data: bytes) -> int | None:
+        return None
+
+
+@dataclass(frozen=True)
+class AliveCounter(NoProtection):
+    """An alive counter alone, in a signal the configuration names: a repeat or a gap shows, a
+    corrupted payload does not."""
+
+    counter_signal: str = "Counter"
+    start: int = 0
+    length: int = 4
+    name = "counter"
+
+    @property
+    def modulus(self) -> int:  # type: ignore[override]: a class constant elsewhere
+        return 2 ** self.length
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.counter_signal,)
+
+    def prepare(self, signals: dict, counter: int) -> dict:
+        return {**signals, self.counter_signal: counter}
+
+    def counter(self, data: bytes) -> int | None:
+        return (int.from_bytes(data, "little") >> self.start) & (self.modulus - 1)
+
+
+@dataclass(frozen=True)
+class AutosarP2(NoProtection):
+    """AUTOSAR E2E profile 2: CRC-8 (0x2F) in byte 0 over the payload and a data ID that the
+    4-bit counter in the low nibble of byte 1 picks from a list of 16 (one ID for all, as the
+    shipped contract uses)."""
+
+    crc_signal: str = "CRC"
+    counter_signal: str = "Counter"
+    data_ids: tuple[int, ...] = (0,)
+    name = "autosar_p2"
+    modulus = 16
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.crc_signal, self.counter_signal)
+
+    def _data_id(self, data: bytes) -> int:
+        return self.data_ids[data[1] & 0x0F] if len(self.data_ids) == 16 else self.data_ids[0]
+
+    def prepare(self, signals: dict, counter: int) -> dict:
+        return {**signals, self.crc_signal: 0, self.counter_signal: counter}
+
+    def seal(self, payload: bytes, frame_id: int) -> bytes:
+        return bytes(apply_profile2_crc(payload, self._data_id(payload)))
+
+    def intact(self, data: bytes, frame_id: int) -> bool:
+        return bool(check_profile2_crc(data, self._data_id(data)))
+
+    def counter(self, data: bytes) -> int | None:
+        return data[1] & 0x0F
+
+
+@dataclass(frozen=True)
+class AutosarP5(NoProtection):
+    """AUTOSAR E2E profile 5: CRC-16 in bytes 0-1 over the payload and a 16-bit data ID, and an
+    8-bit counter in byte 2."""
+
+    crc_signal: str = "CRC"
+    counter_signal: str = "Counter"
+    data_id: int = 0
+    name = "autosar_p5"
+    modulus = 256
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.crc_signal, self.counter_signal)
+
+    def prepare(self, signals: dict, counter: int) -> dict:
+        return {**signals, self.crc_signal: 0, self.counter_signal: counter}
+
+    def seal(self, payload: bytes, frame_id: int) -> bytes:
+        return bytes(apply_profile5_crc(payload, self.data_id))
+
+    def intact(self, data: bytes, frame_id: int) -> bool:
+        return bool(check_profile5_crc(data, self.data_id))
+
+    def counter(self, data: bytes) -> int | None:
+        return data[2]
+
+
+def j1939_checksum(data: bytes, frame_id: int) -> int:
+    """J1939-71's message checksum (SPN 4207, TSC1 byte 8 bits 5-8): the sum of bytes 1-7, the
+    message counter (the low nibble of byte 8) and the four bytes of the 29-bit identifier, folded
+    to a nibble as ((sum >> 4) + sum) & 0x0F."""
+    total = sum(data[:7]) + (data[7] & 0x0F) + sum(frame_id.to_bytes(4, "little"))
+    return ((total >> 4) + total) & 0x0F
+
+
+@dataclass(frozen=True)
+class J1939Counter(NoProtection):
+    """The J1939-71 message counter (low nibble of byte 8) and checksum (high nibble), as TSC1
+    carries them. The checksum covers the identifier, so a frame from another source address
+    fails it even where its payload is the same."""
+
+    counter_signal: str = "MessageCounter"
+    checksum_signal: str = "MessageChecksum"
+    name = "j1939"
+    modulus = 16
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.counter_signal, self.checksum_signal)
+
+    def prepare(self, signals: dict, counter: int) -> dict:
+        return {**signals, self.counter_signal: counter, self.checksum_signal: 0}
+
+    def seal(self, payload: bytes, frame_id: int) -> bytes:
+        out = bytearray(payload)
+        out[7] = (out[7] & 0x0F) | (j1939_checksum(out, frame_id) << 4)
+        return bytes(out)
+
+    def intact(self, data: bytes, frame_id: int) -> bool:
+        return len(data) == 8 and data[7] >> 4 == j1939_checksum(data, frame_id)
+
+    def counter(self, data: bytes) -> int | None:
+        return data[7] & 0x0F
+
+
+def signals_at(message, layout: dict[str, tuple[int, int]]) -> tuple[dict[str, str], list[str]]:
+    """The message's signals where a profile puts them (role -> name), and a line per one absent."""
+    found, missing = {}, []
+    for role, (start, length) in layout.items():
+        hit = [s.name for s in message.signals
+               if s.start == start and s.length == length and s.byte_order == "little_endian"]
+        if hit:
+            found[role] = hit[0]
+        else:
+            missing.append(f"no {role} signal at bit {start}, {length} bits, little endian")
+    return found, missing
+
+
+def build(name: str, message, *, data_id=None, counter: str | None = None):
+    """The protection `name` for `message` (a cantools Message). Raises ProtectionError naming
+    what the profile needs and the message lacks."""
+    if name == "none":
+        return NoProtection()
+    if name == "counter":
+        sig = next((s for s in message.signals if s.name == (counter or "Counter")), None)
+        if sig is None:
+            raise ProtectionError(f"no counter signal {counter or 'Counter'!r} (name it with counter = \"...\")")
+        if sig.byte_order != "little_endian" or sig.is_signed:
+            raise ProtectionError(f"counter signal {sig.name} must be unsigned and little endian")
+        return AliveCounter(sig.name, sig.start, sig.length)
+    if name not in LAYOUT:
+        raise ProtectionError(f"unknown protection {name!r}; known: {', '.join(NAMES)}")
+    found, missing = signals_at(message, LAYOUT[name])
+    if missing:
+        raise ProtectionError(f"{name} needs " + "; ".join(missing))
+    if name == "j1939":
+        if message.length != 8:
+            raise ProtectionError(f"j1939 needs an 8-byte message, not {message.length}")
+        return J1939Counter(found["counter"], found["checksum"])
+    if data_id is None:
+        raise ProtectionError(f"{name} needs a data_id (AUTOSAR data IDs come from the ARXML, never the DBC)")
+    if name == "autosar_p2":
+        ids = tuple(data_id) if isinstance(data_id, (list, tuple)) else (data_id,)
+        if len(ids) not in (1, 16) or not all(isinstance(i, int) and 0 <= i <= 0xFF for i in ids):
+            raise ProtectionError("autosar_p2 data_id must be one integer 0-255, or a list of 16 (one per counter)")
+        return AutosarP2(found["crc"], found["counter"], ids)
+    if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
+        raise ProtectionError("autosar_p5 data_id must be an integer 0-65535")
+    return AutosarP5(found["crc"], found["counter"], data_id)
