@@ -320,7 +320,8 @@ class _Reader:
         if role.own:  # ptdamp's layout, from a DBC that may have been edited
             self.problems += [f"{self.where}: [roles.{name}] message: {p}"
                               for p in contract_problems(m, role, check_frame=False)]
-        self._direction(name, role.sender, m)
+        if m in self.db.messages:  # not ptdamp's own layout, taken from the shipped DBC
+            self._direction(name, role.sender, m)
         if m.is_fd or m.length > 8:
             self._bad(name, "message", f"{m.name} is a CAN FD frame of {m.length} bytes; ptdamp speaks classic CAN")
         if role.sender == CONTROLLER and "source_address" in table and ext:  # ptdamp's own J1939 address
@@ -360,7 +361,6 @@ class _Reader:
                                        f"(ptdamp's node, [roles] node)")
 
     def _protection(self, role: str, table: dict, m, fid: int, default: str | None):
-        contract_data_id = data_id
         name = table.get("protection", default)
         if name is None:
             self._bad(role, "protection", f"not given; one of {', '.join(prot.NAMES)}")
@@ -368,11 +368,11 @@ class _Reader:
         if name not in prot.NAMES:
             self._bad(role, "protection", f"{name!r}: unknown protection; known: {', '.join(prot.NAMES)}")
             return prot.NoProtection()
-        data_id = table.get("data_id")
-        if name == "autosar_p2" and data_id is None and default == "autosar_p2":
-            data_id = contract_data_id(fid)  # ptdamp's own frames: as the shipped contract
+        given = table.get("data_id")
+        if name == "autosar_p2" and given is None and default == "autosar_p2":
+            given = data_id(fid)  # ptdamp's own frames: as the shipped contract
         try:
-            return prot.build(name, m, data_id=data_id, counter=table.get("counter"))
+            return prot.build(name, m, data_id=given, counter=table.get("counter"))
         except prot.ProtectionError as exc:
             self._bad(role, "protection", f"{name} on {m.name}: {exc}")
             return prot.NoProtection()

@@ -151,6 +151,9 @@ def table(rows: list[dict], cfg: Config, plant_name: str) -> str:
     head = [f"tip-in, case {sc.case}, seed {sc.seed}, plant {plant_name}, h = {cfg.controller.period * 1e3:g} ms; "
             "||e||_2 over the bus (service + rig, two processes, udp_multicast) and offline (the same run: "
             "same code, crank timing, noise and the service's tick phase as the rig measured it)",
+            *([] if cfg.mapping().role("trace") else [
+                "", "This bus carries no trace ([roles.trace] is off): the rig cannot measure the service's tick "
+                    "phase, the offline run ticks at phase 0, and the difference is no bus-against-offline result."]),
             "", "| strategy | bus ||e||_2 | offline ||e||_2 | difference | updates | missed | rig lateness p99 |",
             "|---|---|---|---|---|---|---|"]
     body = [f"| {r['strategy']} | {r['bus_e2']:.4f} | {r['offline_e2']:.4f} | {r['difference_percent']:+.1f} % | "

@@ -47,7 +47,10 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
             elif isinstance(got, Trigger):
                 out.triggers.append((t, got.event, got.latch_delay))
             elif isinstance(got, CommandSample):
-                out.commands.append((t, got.torque, 1 if got.mode is None else got.mode, got.event))
+                # a command that echoes no event (TSC1) is for the newest trigger before it, as
+                # the actuator takes it for the update that is open (sim/rig.py)
+                event = got.event if got.event is not None else out.triggers[-1][1] if out.triggers else -1
+                out.commands.append((t, got.torque, 1 if got.mode is None else got.mode, event))
             elif isinstance(got, ActuatorReport):
                 out.feedback.append((t, got.torque, got.event, got.latch))
             elif type(got) in PAGE_OF:
