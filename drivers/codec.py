@@ -11,6 +11,7 @@ the codec is made, so decoding a frame is a dictionary lookup, a checksum and a 
 from __future__ import annotations
 
 import math
+import operator
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -157,9 +158,13 @@ class _Tx:
         self.pins = {s.name: pin_range(s) for s in m.signals if s.minimum is not None}
         self.signals = {s.name: s for s in m.signals}
         self.counter = 0
+        # what each encode reads, held here: attribute chains cost the answer path
+        self.protection, self.modulus = b.protection, b.protection.modulus or 16
+        self.frame_id, self.extended = b.frame_id, b.extended
         self.fields = {k: fm for k, fm in b.fields.items() if fm.value is None and fm.source is None}
         self.identity = all(fm.identity for fm in self.fields.values())
         self.rename = {k: fm.signal for k, fm in self.fields.items()}
+        self._pairs = tuple(self.rename.items())
         carried = {*self.rename.values(), *b.constants, *b.protection.signals}
         self.fixed = {**_defaults(m, carried), **b.constants} if not (b.role and b.role.own) else {}
         if saturate is True or not saturate or b.role is None or b.role.own:
@@ -171,8 +176,8 @@ class _Tx:
         """The message's signals for a role's fields (ptdamp's own frames: they are the signals)."""
         if not self.rename:
             return fields
-        if self.identity:
-            return {self.rename[k]: v for k, v in fields.items() if k in self.rename}
+        if self.identity:  # the answer path's: every outgoing message has all its role's fields
+            return {sig: fields[k] for k, sig in self._pairs}
         return {fm.signal: fm.to_signal(fields[k]) for k, fm in self.fields.items() if k in fields}
 
 
@@ -238,12 +243,16 @@ class Codec:
         for f in role.fields:
             fm = b.fields.get(f.name)
             convs.append(self._converter(fm))
-        if all(fm is not None and fm.identity and fm.value is None and fm.source is None and not fm.integer
-               for fm in b.fields.values()) and len(b.fields) == len(role.fields):
+        if all(fm.identity and fm.value is None and fm.source is None for fm in b.fields.values()) \
+                and len(b.fields) == len(role.fields):  # the shipped contract's: no call per field
             names = [b.fields[f.name].signal for f in role.fields]
-            if len(names) == 1:
+            ints = [b.fields[f.name].integer for f in role.fields]
+            if len(names) == 1 and not ints[0]:
                 only = names[0]
                 return lambda t, s: typed(t, s[only])
+            if len(names) > 2 and ints[-1] and not any(ints[:-1]):  # floats, then the event: the trigger
+                get, last = operator.itemgetter(*names[:-1]), names[-1]
+                return lambda t, s: typed(t, *get(s), int(s[last]))
         return lambda t, s: typed(t, *[c(s) for c in convs])
 
     def _converter(self, fm) -> Callable[[dict], Any]:
@@ -465,13 +474,14 @@ class Codec:
             if pinned:
                 signals = {**signals, **pinned}
         counter = tx.counter
-        tx.counter = (counter + 1) % (tx.b.protection.modulus or 16)
+        tx.counter = (counter + 1) % tx.modulus
         if tx.fixed:
             signals = {**tx.fixed, **signals}
         # ranges are checked above against the same DBC numbers; cantools' strict check would
         # only repeat that work, a quarter of the cost of an encode on the answer path
-        payload = tx.msg.encode(tx.b.protection.prepare(signals, counter), strict=False)
-        return Frame(tx.b.frame_id, tx.b.protection.seal(payload, tx.b.frame_id), is_extended_id=tx.b.extended)
+        p = tx.protection
+        payload = tx.msg.encode(p.prepare(signals, counter), strict=False)
+        return Frame(tx.frame_id, p.seal(payload, tx.frame_id), 0.0, tx.extended)
 
     def decode_any(self, frame: Frame) -> tuple[str, dict] | None:
         """Every message of the mapping's DBC, by name, for a tool that shows all of a log:

@@ -533,7 +533,10 @@ def _round_trips(sig, fm: FieldMap) -> bool:
     step = abs(sig.scale * fm.scale) * (1 + 1e-9)
     for raw in (sig.minimum, (sig.minimum + sig.maximum) / 2, sig.maximum):
         core = fm.to_core(raw)
-        carried = sig.raw_to_scaled(sig.scaled_to_raw(fm.to_signal(core)), decode_choices=False)
-        if abs(fm.to_core(carried) - core) > step + 1e-12:
+        try:
+            carried = sig.raw_to_scaled(sig.scaled_to_raw(fm.to_signal(core)), decode_choices=False)
+        except (OverflowError, ValueError):  # a scale so large the value is no longer a number
+            return False
+        if not abs(fm.to_core(carried) - core) <= step + 1e-12:
             return False
     return True

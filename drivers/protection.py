@@ -2,8 +2,9 @@
 
 A frame is protected by a checksum or CRC over its payload and an alive counter, so that a
 receiver can tell a corrupted, repeated or stale frame from a good one. A rig built by someone
-else picks its own: AUTOSAR E2E profile 2 or 5 (computed by cantools), a J1939-71 message
-counter and checksum (as TSC1 carries them in byte 8), an alive counter alone, or nothing.
+else picks its own: AUTOSAR E2E profile 2 or 5 (computed by cantools), a J1939 message
+counter and checksum in byte 8 (TSC1's of J1939-71, or the Digital Annex's of XBR), an alive
+counter alone, or nothing.
 Each is a small class with one interface, so the codec never asks which one it has:
 
 - `prepare(signals, counter)` adds the protection's own signals to those being encoded;
@@ -21,13 +22,14 @@ from dataclasses import dataclass
 
 from cantools.autosar.end_to_end import apply_profile2_crc, apply_profile5_crc, check_profile2_crc, check_profile5_crc
 
-NAMES = ("autosar_p2", "autosar_p5", "j1939", "counter", "none")
+NAMES = ("autosar_p2", "autosar_p5", "j1939", "j1939_da", "counter", "none")
 # where each profile puts its signals: signal role -> (start bit, length), little endian (cantools'
 # numbering); the counter of `counter` is wherever the configuration names it
 LAYOUT = {
     "autosar_p2": {"crc": (0, 8), "counter": (8, 4)},
     "autosar_p5": {"crc": (0, 16), "counter": (16, 8)},
     "j1939": {"counter": (56, 4), "checksum": (60, 4)},
+    "j1939_da": {"counter": (56, 4), "checksum": (60, 4)},
 }
 
 
@@ -145,24 +147,43 @@ class AutosarP5(NoProtection):
         return data[2]
 
 
+def _j1939_sum(data: bytes, frame_id: int) -> int:
+    """Bytes 1-7, the message counter (the low nibble of byte 8) and the four bytes of the
+    29-bit identifier: what both J1939 checksums fold."""
+    return sum(data[:7]) + (data[7] & 0x0F) + sum(frame_id.to_bytes(4, "little"))
+
+
 def j1939_checksum(data: bytes, frame_id: int) -> int:
-    """J1939-71's message checksum (SPN 4207, TSC1 byte 8 bits 5-8): the sum of bytes 1-7, the
-    message counter (the low nibble of byte 8) and the four bytes of the 29-bit identifier, folded
-    to a nibble as ((sum >> 4) + sum) & 0x0F."""
-    total = sum(data[:7]) + (data[7] & 0x0F) + sum(frame_id.to_bytes(4, "little"))
+    """TSC1's message checksum (J1939-71, SPN 4207), as engine makers publish it: the sum folded
+    to three bits, (((sum >> 6) & 3) + (sum >> 3) + sum) & 7."""
+    total = _j1939_sum(data, frame_id)
+    return (((total >> 6) & 0x03) + (total >> 3) + total) & 0x07
+
+
+def j1939_da_checksum(data: bytes, frame_id: int) -> int:
+    """The J1939 Digital Annex's four-bit checksum (XBR and later messages): the sum folded as
+    ((sum >> 4) + sum) & 0x0F."""
+    total = _j1939_sum(data, frame_id)
     return ((total >> 4) + total) & 0x0F
 
 
 @dataclass(frozen=True)
 class J1939Counter(NoProtection):
-    """The J1939-71 message counter (low nibble of byte 8) and checksum (high nibble), as TSC1
-    carries them. The checksum covers the identifier, so a frame from another source address
-    fails it even where its payload is the same."""
+    """A J1939 message counter (the low nibble of byte 8) and checksum (the high nibble). The
+    checksum covers the identifier, so a frame from another source address fails it even where
+    its payload is the same. `j1939` is TSC1's (J1939-71: a counter 0-7, a three-bit checksum);
+    `j1939_da` the Digital Annex's (XBR: a counter 0-15, a four-bit checksum)."""
 
     counter_signal: str = "MessageCounter"
     checksum_signal: str = "MessageChecksum"
-    name = "j1939"
-    modulus = 16
+    name: str = "j1939"
+
+    @property
+    def modulus(self) -> int:  # type: ignore[override]: a class constant elsewhere
+        return 8 if self.name == "j1939" else 16
+
+    def _checksum(self, data: bytes, frame_id: int) -> int:
+        return (j1939_checksum if self.name == "j1939" else j1939_da_checksum)(data, frame_id)
 
     @property
     def signals(self) -> tuple[str, ...]:
@@ -173,11 +194,11 @@ class J1939Counter(NoProtection):
 
     def seal(self, payload: bytes, frame_id: int) -> bytes:
         out = bytearray(payload)
-        out[7] = (out[7] & 0x0F) | (j1939_checksum(out, frame_id) << 4)
+        out[7] = (out[7] & 0x0F) | (self._checksum(out, frame_id) << 4)
         return bytes(out)
 
     def intact(self, data: bytes, frame_id: int) -> bool:
-        return len(data) == 8 and data[7] >> 4 == j1939_checksum(data, frame_id)
+        return len(data) == 8 and data[7] >> 4 == self._checksum(data, frame_id)
 
     def counter(self, data: bytes) -> int | None:
         return data[7] & 0x0F
@@ -213,10 +234,8 @@ def build(name: str, message, *, data_id=None, counter: str | None = None):
     found, missing = signals_at(message, LAYOUT[name])
     if missing:
         raise ProtectionError(f"{name} needs " + "; ".join(missing))
-    if name == "j1939":
-        if message.length != 8:
-            raise ProtectionError(f"j1939 needs an 8-byte message, not {message.length}")
-        return J1939Counter(found["counter"], found["checksum"])
+    if name in ("j1939", "j1939_da"):  # its signals in byte 8: an 8-byte message
+        return J1939Counter(found["counter"], found["checksum"], name)
     if data_id is None:
         raise ProtectionError(f"{name} needs a data_id (AUTOSAR data IDs come from the ARXML, never the DBC)")
     if name == "autosar_p2":

@@ -4,8 +4,10 @@ below was computed by the codec at 58ac93a from the same seeded sequence, the ri
 signal name as the rig then sent them)."""
 import hashlib
 import random
+import tomllib
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, Codec
+from ptdamp.drivers.mapping import Mapping
 from ptdamp.drivers.messages import (ActuatorFeedbackOut, DemandSample, EncoderSample, StatusOut,
                                      SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut, TraceTickOut,
                                      TraceTimingOut, TraceWeightsOut, Trigger)
@@ -13,8 +15,59 @@ from ptdamp.drivers.messages import (ActuatorFeedbackOut, DemandSample, EncoderS
 DIGEST_58AC93A = "45d3177a6bb7627ae84cfcc6550ca021f6016191432dfdc709a72c32090df076"
 
 
+# the shipped contract written out as a mapping, as docs/bus.md begins it
+CONTRACT_ROLES = """
+node = "Controller"
+[body_position]
+message = "BodyEncoder"
+protection = "autosar_p2"
+data_id = 0x10
+x_b = "Position"
+[crank_trigger]
+message = "CrankTrigger"
+protection = "autosar_p2"
+data_id = 0x20
+crank_angle = "CrankAngle"
+engine_speed = "EngineSpeed"
+latch_delay = "LatchDelay"
+event = "Event"
+[driver_demand]
+message = "DriverDemand"
+protection = "autosar_p2"
+data_id = 0x30
+force = "Force"
+[torque_command]
+message = "TorqueCommand"
+protection = "autosar_p2"
+data_id = 0x40
+torque = "Torque"
+mode = "Mode"
+event = "Event"
+[actuator_feedback]
+message = "ActuatorFeedback"
+protection = "autosar_p2"
+data_id = 0x70
+torque = "AppliedTorque"
+event = "Event"
+latch = "Latch"
+held_for = "HeldFor"
+[status]
+[trace]
+[supervisor_status]
+"""
+
+
 def test_a_seeded_sequence_of_frames_is_byte_identical_to_the_contract_before_mappings():
-    ctrl, rig = Codec(CONTROLLER_RX, CONTROLLER_TX), Codec(RIG_RX, RIG_TX)
+    assert digest(Codec(CONTROLLER_RX, CONTROLLER_TX), Codec(RIG_RX, RIG_TX)) == DIGEST_58AC93A
+
+
+def test_the_contract_written_out_as_a_mapping_sends_the_same_frames():
+    m = Mapping.load(tomllib.loads(CONTRACT_ROLES))
+    assert m.mapped and digest(Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=m),
+                               Codec(RIG_RX, RIG_TX, mapping=m)) == DIGEST_58AC93A
+
+
+def digest(ctrl: Codec, rig: Codec) -> str:
     rng = random.Random(24)
     h = hashlib.sha256()
     for _ in range(400):
@@ -37,4 +90,4 @@ def test_a_seeded_sequence_of_frames_is_byte_identical_to_the_contract_before_ma
         ]
         for f in frames:
             h.update(f.arbitration_id.to_bytes(4, "little") + bytes(f.data))
-    assert h.hexdigest() == DIGEST_58AC93A
+    return h.hexdigest()
