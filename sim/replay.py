@@ -78,7 +78,7 @@ class _Step:
     taken_in: int
     tick: tuple[float, float, float] | None = None  # (t_k, u_k, u_k1) as traced
     answer_delay: float | None = None  # s, None if the command was not sent
-    command: tuple[float, float, int, int] | None = None  # (stamp, u, mode, event) as sent
+    command: tuple[float, float, int, int | None] | None = None  # (stamp, u, mode, event) as sent
 
 
 def _steps(frames, codec: Codec) -> tuple[list[_Step], int, int]:
@@ -189,7 +189,8 @@ def replay(log: str, cfg: Config) -> Replay:
         cmd = inputs.command_for(controller, trig)
         if step.answer_delay is None:  # the bus refused it: the daemon reports nothing of it
             continue
-        if step.command is None or step.command[3] != trig.event:
+        # a command that echoes no event (TSC1) is this trigger's: the order of the steps pairs them
+        if step.command is None or step.command[3] not in (trig.event, None):
             out.unmatched += 1
             continue
         stamp, u, mode, event = step.command

@@ -208,3 +208,59 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
         assert _commands_before_their_trigger(log) == []
     # the service hears every trigger it answers: its log shows one command per trigger
     assert len([c for c in from_service.commands if c[2] != 0]) == len(from_service.triggers)
+
+
+def mapped_example(tmp_path: Path, name: str, edit: tuple[str, str] | None = None) -> Config:
+    """A worked example of configs/examples/, copied so that an edit stays in the test."""
+    import shutil
+
+    from ptdamp import configs
+    from ptdamp.service.config import load
+
+    folder = tmp_path / name
+    shutil.copytree(configs.path("examples") / name, folder)
+    path = folder / "ptdamp.toml"
+    if edit:
+        path.write_text(path.read_text().replace(*edit, 1))
+    return load(str(path))
+
+
+def test_a_mapped_bus_gives_the_result_of_the_shipped_contract(tmp_path):
+    """Both worked examples (configs/examples/: J1939 with TSC1 in % of a reference torque and
+    EEC1's engine speed; classic CAN with AUTOSAR profile 5) over the bus, two runs each, against
+    the shipped contract's offline run at the same case, seed and tick phase: the mapping changes
+    the frames, not the result. The same sum of four and 10 % line as the contract's own test
+    above, for the same reasons. The classic example has no trace, and without it the rig cannot
+    measure the service's tick phase (trace page 3): here its trace goes to a free ID (0x3F2).
+    TSC1 carries the torque in steps of 0.52 N (1 % of the reference): the offline run holds the
+    exact commands, so this step is inside the comparison."""
+    contract = Config()
+    cfgs = [mapped_example(tmp_path, "j1939"),
+            mapped_example(tmp_path, "classic_p5", ("[roles.trace]\nenabled = false", "[roles.trace]\nframe_id = 0x3F2"))]
+    pairs = []
+    for k in range(2):
+        for cfg in cfgs:
+            rep, off = run_pair(tmp_path, "six_rule", "nominal", tag=f"-{Path(cfg.path).parent.name}-{k}", cfg=cfg)
+            assert rep.missed == rep.missed_in_stalls, rep.line()
+            assert rep.updates >= 150 and rep.zero_force_timeouts == 0 and sum(rep.rejected.values()) == 0
+            # the offline run knows no bus: the mapped configuration's is the contract's
+            assert off == demo.offline(contract, "six_rule", "nominal", rep.controller_tick_phase)
+            pairs.append((rep, off))
+    bus, offline = sum(rep.e2 for rep, _ in pairs), sum(off for _, off in pairs)
+    assert abs(bus - offline) <= 0.10 * offline, [(rep.e2, off, rep.line()) for rep, off in pairs]
+
+
+def test_the_commands_sent_through_a_j1939_mapping_are_the_cores(tmp_path):
+    """The service's own log of a run on the J1939 example, replayed through a fresh controller:
+    TSC1 echoes no event, and the replay pairs each command with its trigger as the engine does."""
+    from dataclasses import replace
+
+    from ptdamp.sim import replay
+
+    cfg = mapped_example(tmp_path, "j1939")
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.blf", tmp_path,
+                            service_record=tmp_path / "service.blf")
+    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+                                                                                       strategy="six_rule")))
+    print(rep.line(), got.line(), flush=True)
+    assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
