@@ -43,7 +43,8 @@ class RigPeer:
         elif corrupt == "length":
             data = data[:6]
         elif corrupt == "counter":  # a repeated frame: same counter as the one before
-            self.codec._tx_counter[name] = (self.codec._tx_counter[name] - 2) % 16
+            tx = self.codec._tx_by_name[name]
+            tx.counter = (tx.counter - 2) % tx.modulus
             data = self.codec.encode(name, signals).data
         self.bus.send(Frame(frame.arbitration_id, bytes(data)))
 

@@ -469,3 +469,87 @@ def test_a_full_transmit_queue_is_counted_as_enobufs_and_the_loop_keeps_its_peri
     per_tick = 5  # ControllerStatus and ControllerTrace pages 0, 1, 3, 4
     assert per_tick * (lost - final.overruns) - per_tick <= enobufs <= per_tick * lost + per_tick, \
         (enobufs, lost, final.overruns)
+
+
+def tsc1_checksum(data: bytes, can_id: int) -> int:
+    """TSC1's message checksum written here from the published formula (J1939-71 as engine
+    makers publish it: bytes 1-7, the counter nibble and the four ID bytes summed, folded as
+    (((s >> 6) & 3) + (s >> 3) + s) & 7), not taken from the project's drivers."""
+    s = sum(data[:7]) + (data[7] & 0x0F) + sum(can_id.to_bytes(4, "little"))
+    return (((s >> 6) & 3) + (s >> 3) + s) & 7
+
+
+def example_config(name: str):
+    """A worked example of configs/examples/ on vcan0, the service at the rig's priority."""
+    from ptdamp import configs
+    from ptdamp.service.config import load
+    from ptdamp.sim import demo
+
+    cfg = load(str(configs.path("examples") / name / "ptdamp.toml"))
+    return replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY),
+                   scenario=replace(cfg.scenario, duration=DURATION),
+                   bus=replace(cfg.bus, interface="socketcan", channel=VCAN))
+
+
+def test_candump_sees_the_j1939_example_on_its_own_ids_with_every_checksum_good(tmp_path):
+    """The J1939 example (configs/examples/j1939/) on vcan0, as candump saw it and as its DBC
+    decodes it with cantools directly: the service sends on its 29-bit IDs only (TSC1 from
+    source address 0x2A and its diagnostics on proprietary-B IDs), one active TSC1 per crank
+    frame and an off at stop, every TSC1's counter stepping 0-7 by one and its checksum good by
+    the formula written in this file; the diagnostics' profile 2 CRCs good with their data IDs
+    (cantools)."""
+    from ptdamp.sim import demo
+
+    db = cantools.database.load_file(str(ROOT / "configs" / "examples" / "j1939" / "rig.dbc"))
+    dump = tmp_path / "candump.log"
+    with candump(dump):
+        rep = demo.run_over_bus(example_config("j1939"), "six_rule", "nominal", None, tmp_path,
+                                interface="socketcan", channel=VCAN)
+    seen = parse_candump(dump)
+    ours = {0x0C00002A: "TSC1", 0x18FF302A: 0x30, 0x18FF312A: 0x31, 0x18FF322A: 0x32}
+    rigs = {0x18FF2090, 0x18FF2190, 0x08FF1080, 0x0CF00400}
+    print(f"candump: {len(seen)} frames; rig: {rep.line()}")
+    assert {f.id for f in seen} <= set(ours) | rigs and all(f.extended for f in seen)
+    cranks = [f for f in seen if f.id == 0x08FF1080]
+    tsc1 = [f for f in seen if f.id == 0x0C00002A]
+    modes = [db.decode_message(f.id, f.data, decode_choices=False)["EngOverrideCtrlMode"] for f in tsc1]
+    assert len(cranks) == rep.updates + rep.missed >= 90, (len(cranks), rep.line())
+    assert modes[:-1] == [2] * len(cranks) and modes[-1] == 0, "one torque-control TSC1 per crank frame, then off"
+    bad = [f.data.hex() for f in tsc1 if f.data[7] >> 4 != tsc1_checksum(f.data, f.id)]
+    assert bad == [], f"{len(bad)} of {len(tsc1)} TSC1 frames fail the checksum: {bad[:5]}"
+    counters = [f.data[7] & 0x0F for f in tsc1]
+    assert {(b - a) % 8 for a, b in zip(counters, counters[1:])} == {1} and max(counters) == 7
+    for can_id, data_id in ours.items():
+        if can_id != 0x0C00002A:
+            frames = [f for f in seen if f.id == can_id]
+            assert frames and all(check_profile2_crc(f.data, data_id) for f in frames), hex(can_id)
+
+
+def test_candump_sees_the_classic_example_with_profile_5_on_every_frame(tmp_path):
+    """The classic example (configs/examples/classic_p5/) on vcan0: every frame of both sides
+    on the example's 11-bit IDs, every profile-5 CRC good with the data ID its configuration
+    gives (cantools), one active command per crank frame and an off at stop, no trace."""
+    from cantools.autosar.end_to_end import check_profile5_crc
+
+    from ptdamp.sim import demo
+
+    db = cantools.database.load_file(str(ROOT / "configs" / "examples" / "classic_p5" / "rig.dbc"))
+    dump = tmp_path / "candump.log"
+    with candump(dump):
+        rep = demo.run_over_bus(example_config("classic_p5"), "six_rule", "nominal", None, tmp_path,
+                                interface="socketcan", channel=VCAN)
+    seen = parse_candump(dump)
+    p5 = {0x0A1: 0x00A1, 0x0B0: 0x00B0, 0x0C8: 0x00C8, 0x1F0: 0x01F0}
+    p2 = {0x3F0: 0xF0, 0x3F1: 0xF1}  # ptdamp's status and supervisor status: the low byte of the ID
+    print(f"candump: {len(seen)} frames; rig: {rep.line()}")
+    assert {f.id for f in seen} <= set(p5) | set(p2) and not any(f.extended for f in seen)
+    bad = [(hex(f.id), f.data.hex()) for f in seen
+           if not (check_profile5_crc(f.data, p5[f.id]) if f.id in p5 else check_profile2_crc(f.data, p2[f.id]))]
+    assert bad == [], f"{len(bad)} of {len(seen)} frames fail their CRC: {bad[:5]}"
+    cranks = [f for f in seen if f.id == 0x0B0]
+    cmds = [db.decode_message(f.id, f.data, decode_choices=False) for f in seen if f.id == 0x1F0]
+    assert len(cranks) == rep.updates + rep.missed >= 90, (len(cranks), rep.line())
+    active = [c for c in cmds if c["TrqReqMode"] != 0]
+    assert len(active) == len(cranks) and cmds[-1]["TrqReqMode"] == 0
+    events = {int(db.decode_message(f.id, f.data)["SyncCnt"]) for f in cranks}
+    assert {int(c["TrqReqSync"]) for c in active} == events
