@@ -130,6 +130,9 @@ class _Rx:
     build: Callable[[float, dict], Any]
     counter: CounterCheck
 
+    def __post_init__(self) -> None:  # read on every frame received: bound once here
+        self.length, self.intact, self.counter_of = self.msg.length, self.protection.intact, self.protection.counter
+
 
 def _defaults(msg, carried) -> dict:
     """A value for each signal of `msg` that no field, constant or protection carries: its
@@ -357,13 +360,12 @@ class Codec:
         # before the length and the CRC: an FD frame of 8 bytes can carry a valid E2E payload
         if frame.is_fd:
             return self._reject(t, rx, Reason.FD, f"CAN FD frame of {len(data)} bytes")
-        if len(data) != rx.msg.length:
-            return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.msg.length}")
-        p = rx.protection
-        if not p.intact(data, frame.arbitration_id):
+        if len(data) != rx.length:
+            return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.length}")
+        if not rx.intact(data, frame.arbitration_id):
             return self._reject(t, rx, Reason.CRC)
         # the CRC is good, so the counter is the sender's: check it before the content
-        counter = p.counter(data)
+        counter = rx.counter_of(data)
         if counter is not None:
             accepted = rx.counter.accept(counter)
             if gap := rx.counter.gap:  # counted whether or not this frame is accepted

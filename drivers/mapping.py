@@ -151,7 +151,7 @@ class Mapping:
                 problems += lacking if name in roles else []
                 continue
             bindings[name] = Binding(name, role, m, m.frame_id, False, None,
-                                     prot.AutosarP2("CRC", "Counter", (data_id(m.frame_id),)),
+                                     prot.AutosarP2("CRC", "Counter", (data_id(m.frame_id),) * 16),
                                      {f.name: FieldMap(f.name, s, integer=f.integer)
                                       for f, s in zip(role.fields, role.contract_signals)},
                                      cycle_time=m.cycle_time / 1000.0 if m.cycle_time else None)

@@ -90,12 +90,12 @@ class AliveCounter(NoProtection):
 @dataclass(frozen=True)
 class AutosarP2(NoProtection):
     """AUTOSAR E2E profile 2: CRC-8 (0x2F) in byte 0 over the payload and a data ID that the
-    4-bit counter in the low nibble of byte 1 picks from a list of 16 (one ID for all, as the
-    shipped contract uses)."""
+    4-bit counter in the low nibble of byte 1 picks from a list of 16 (sixteen times the same ID
+    for one ID, as the shipped contract uses)."""
 
     crc_signal: str = "CRC"
     counter_signal: str = "Counter"
-    data_ids: tuple[int, ...] = (0,)
+    data_ids: tuple[int, ...] = (0,) * 16
     name = "autosar_p2"
     modulus = 16
 
@@ -103,17 +103,14 @@ class AutosarP2(NoProtection):
     def signals(self) -> tuple[str, ...]:
         return (self.crc_signal, self.counter_signal)
 
-    def _data_id(self, data: bytes) -> int:
-        return self.data_ids[data[1] & 0x0F] if len(self.data_ids) == 16 else self.data_ids[0]
-
     def prepare(self, signals: dict, counter: int) -> dict:
         return {**signals, self.crc_signal: 0, self.counter_signal: counter}
 
     def seal(self, payload: bytes, frame_id: int) -> bytes:
-        return bytes(apply_profile2_crc(payload, self._data_id(payload)))
+        return bytes(apply_profile2_crc(payload, self.data_ids[payload[1] & 0x0F]))
 
-    def intact(self, data: bytes, frame_id: int) -> bool:
-        return bool(check_profile2_crc(data, self._data_id(data)))
+    def intact(self, data: bytes, frame_id: int) -> bool:  # on every frame received: no call more
+        return check_profile2_crc(data, self.data_ids[data[1] & 0x0F])
 
     def counter(self, data: bytes) -> int | None:
         return data[1] & 0x0F
@@ -141,7 +138,7 @@ class AutosarP5(NoProtection):
         return bytes(apply_profile5_crc(payload, self.data_id))
 
     def intact(self, data: bytes, frame_id: int) -> bool:
-        return bool(check_profile5_crc(data, self.data_id))
+        return check_profile5_crc(data, self.data_id)
 
     def counter(self, data: bytes) -> int | None:
         return data[2]
@@ -242,7 +239,7 @@ def build(name: str, message, *, data_id=None, counter: str | None = None):
         ids = tuple(data_id) if isinstance(data_id, (list, tuple)) else (data_id,)
         if len(ids) not in (1, 16) or not all(isinstance(i, int) and 0 <= i <= 0xFF for i in ids):
             raise ProtectionError("autosar_p2 data_id must be one integer 0-255, or a list of 16 (one per counter)")
-        return AutosarP2(found["crc"], found["counter"], ids)
+        return AutosarP2(found["crc"], found["counter"], ids * 16 if len(ids) == 1 else ids)
     if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
         raise ProtectionError("autosar_p5 data_id must be an integer 0-65535")
     return AutosarP5(found["crc"], found["counter"], data_id)

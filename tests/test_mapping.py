@@ -278,7 +278,7 @@ def test_the_shipped_contract_is_the_mapping_without_roles():
     assert not m.mapped and not m.absent
     for name, b in m.bindings.items():
         assert b.message.name == b.role.contract and not b.extended
-        assert b.protection.name == "autosar_p2" and b.protection.data_ids == (b.frame_id & 0xFF,)
+        assert b.protection.name == "autosar_p2" and b.protection.data_ids == (b.frame_id & 0xFF,) * 16
 
 
 def test_the_daemon_answers_a_mapped_trigger_with_a_tsc1_frame(tmp_path):
