@@ -8,7 +8,7 @@ Each round runs this checkout and the baseline in turn, each in a fresh process,
 are taken round by round (the machine's speed drifts; a pair of neighbours shares it). Per
 frame: the controller's decode of an encoder frame and of a crank trigger (CRC or checksum,
 counter, ranges, the typed sample), and its encode of a torque command. The baseline runs from
-`git archive REV` in a temporary folder, laid out as the installed package.
+`git archive REV` (bench/_baseline.py).
 """
 from __future__ import annotations
 
@@ -22,9 +22,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline import package_of  # noqa: E402
 from _report import write  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 FRAMES = 4096  # a multiple of every alive counter's modulus: the list repeats without a counter error
 REPEATS = 5  # passes over the frames in one process; the fastest counts (the others met a preemption)
 
@@ -70,21 +70,6 @@ def best(work) -> float:
     return min(times)
 
 
-def baseline_tree(rev: str, into: Path) -> Path:
-    """REV's package laid out as installed (ptdamp/, with drivers, service, sim and configs in it)."""
-    src = into / "src"
-    src.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "ptdamp", "drivers", "service", "sim", "configs"],
-                             check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
-    pkg = into / "pkg" / "ptdamp"
-    pkg.parent.mkdir()
-    (src / "ptdamp").rename(pkg)
-    for part in ("drivers", "service", "sim", "configs"):
-        (src / part).rename(pkg / part)
-    return pkg.parent
-
-
 def run(path: Path | None) -> dict:
     """One process's figures: this checkout's (None) or the tree at `path`."""
     env_path = [str(path)] if path else []
@@ -103,7 +88,7 @@ def main() -> None:
     args = ap.parse_args()
     rounds = []
     with tempfile.TemporaryDirectory() as tmp:
-        base = baseline_tree(args.baseline, Path(tmp))
+        base = package_of(args.baseline, Path(tmp))
         for _ in range(args.rounds):
             rounds.append((run(None), run(base)))
     figures: dict = {"baseline": args.baseline, "rounds": args.rounds, "frames": FRAMES}

@@ -1,6 +1,8 @@
 """Every supervisor rule as plain calls, in the manner of panda's safety tests: the thresholds
 are class constants, so a change to a threshold or a rule fails a test that names it."""
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ptdamp import configs
 from ptdamp.service.config import load
@@ -337,3 +339,65 @@ class TestSupervisor:
         twin = Supervisor(SupervisorSettings(miss_trip=0.6, window=10))
         twin.carry(s)
         assert twin.active() == ("timing",) and len(twin.outcomes) == 10 and twin.counts["missed"] == 10
+
+
+# --- judging when the evidence changes ---------------------------------------------------------
+class EagerSupervisor(Supervisor):
+    """The reference: every rule judged at every call, on every input."""
+
+    def _judge(self, t, changed):
+        s = self.s
+        bad = {"timing": supervisor.timing_bad(self.outcomes, s), "latency": supervisor.latency_bad(self.latencies, s),
+               "loss": supervisor.loss_bad(self.losses, t, s), "envelope": supervisor.envelope_bad(self.body_error, s),
+               "limited": supervisor.limited_bad(self.limits, t, s), "starved": supervisor.starved_bad(self.latencies, s),
+               "held": self.held_miss}
+        good = {"timing": supervisor.timing_good(self.outcomes, s), "starved": supervisor.starved_good(self.latencies, s),
+                "held": supervisor.held_good(self.latched_in_a_row, s)}
+        for name, rule in self.rules.items():
+            after = 0.0 if name in supervisor.CLEAR_AT_ONCE else s.recover_after
+            if rule.update(t, bad[name], good.get(name, not bad[name]), after):
+                self.trips[name] += 1
+
+
+# thresholds a few calls can cross both ways, and a second set for a reload to carry over to
+QUICK = SupervisorSettings(window=4, miss_trip=0.5, miss_clear=0.25, loss_trip=2, loss_span=0.05, envelope=0.02,
+                           limited_for=0.05, recover_after=0.03, held_trip=0.02, held_clear=2)
+QUICK_RELOADED = SupervisorSettings(window=3, miss_trip=0.3, miss_clear=0.0, loss_trip=1, loss_span=0.08,
+                                    envelope=0.03, limited_for=0.04, recover_after=0.0, held_trip=0.03, held_clear=1)
+# (input, step to its instant, value): the instants mostly go forward, and sometimes back a
+# little, as the controller's do (an update is judged at its latch instant, ahead of the samples)
+EVIDENCE = st.lists(st.tuples(
+    st.sampled_from(["outcome", "late", "answered", "lost", "sample", "limited", "reload"]),
+    st.floats(-0.004, 0.012), st.floats(0.0, 1.0)), max_size=150)
+
+
+@settings(max_examples=300, deadline=None)
+@given(EVIDENCE)
+def test_judging_a_rule_when_its_evidence_changes_decides_as_judging_all_at_every_call(calls):
+    lazy, eager = Supervisor(QUICK), EagerSupervisor(QUICK)
+    t = 0.0
+    for kind, step, value in calls:
+        t += step
+        for s in (lazy, eager):
+            if kind == "outcome":
+                s.outcome(t, missed=value < 0.5)
+            elif kind == "late":
+                s.outcome(t, missed=False, late=True)
+            elif kind == "answered":
+                s.answered(t, 2 * value * s.s.latch_window)
+            elif kind == "lost":
+                s.lost(t, int(3 * value))
+            elif kind == "sample":
+                s.sample(t, 0.06 * (value - 0.5))
+            elif kind == "limited":
+                s.limited(t, value < 0.6)
+        if kind == "reload":
+            thresholds = QUICK_RELOADED if lazy.s == QUICK else QUICK
+            lazy_next, eager_next = Supervisor(thresholds), EagerSupervisor(thresholds)
+            lazy_next.carry(lazy)
+            eager_next.carry(eager)
+            lazy, eager = lazy_next, eager_next
+        assert [(r.active, r.good_since) for r in lazy.rules.values()] == \
+               [(r.active, r.good_since) for r in eager.rules.values()]
+        assert lazy.trips == eager.trips and lazy.degrade() is eager.degrade()
+        assert lazy.plans_for_misses() == eager.plans_for_misses()

@@ -189,6 +189,7 @@ RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss"
               "held": Degrade.FEED_FORWARD}
 # the rules that clear as soon as their good evidence holds, not after recover_after of it
 CLEAR_AT_ONCE = frozenset({"held"})
+ENVELOPE = ("envelope",)  # the rules an encoder sample's evidence is for
 
 
 class Hysteresis:
@@ -247,6 +248,10 @@ class Supervisor:
         self.held_miss = False  # the last update was missed held_trip or more after that latch
         self.latched_in_a_row = 0
         self.rules = {name: Hysteresis() for name in RULE_MODES}
+        # the verdict (bad, good) each rule was last handed; None: not judged yet
+        self._judged: dict[str, tuple[bool, bool] | None] = dict.fromkeys(RULE_MODES)
+        # some rule must be judged at the next call whatever the evidence (_judge)
+        self._watch = True
         self.trips: Counter[str] = Counter()  # rule -> times it tripped
         self.counts: Counter[str] = Counter()  # missed, late, lost frames, answers judged late
 
@@ -267,6 +272,7 @@ class Supervisor:
         for name, rule in old.rules.items():
             self.rules[name].active, self.rules[name].good_since = rule.active, rule.good_since
         self.trips, self.counts = Counter(old.trips), Counter(old.counts)
+        self._judged, self._watch = dict.fromkeys(RULE_MODES), True  # under these thresholds
 
     # --- evidence -----------------------------------------------------------------------
     def outcome(self, t: float, missed: bool, late: bool = False) -> None:
@@ -281,11 +287,11 @@ class Supervisor:
         self.latched_in_a_row = 0 if missed else self.latched_in_a_row + 1
         if not missed:
             self.last_latch = t
-        self._judge(t)
+        self._judge(t, ("timing", "held"))
 
     def answered(self, t: float, latency: float) -> None:
         self.latencies.append(latency)
-        self._judge(t)
+        self._judge(t, ("latency", "starved"))
 
     def lost(self, t: float, frames: int) -> None:
         if frames > 0:
@@ -293,31 +299,72 @@ class Supervisor:
             self.losses.append((t, frames))
         while self.losses and t - self.losses[0][0] > self.s.loss_span:
             self.losses.popleft()
-        self._judge(t)
+        self._judge(t, ("loss",))
 
     def sample(self, t: float, body_error: float) -> None:
         self.body_error = body_error
-        self._judge(t)
+        self._judge(t, ENVELOPE)
 
     def limited(self, t: float, limited: bool) -> None:
         self.limits.append((t, limited))
         while t - self.limits[0][0] > self.s.limited_for:
             self.limits.popleft()
-        self._judge(t)
+        self._judge(t, ("limited",))
 
     # --- decisions ----------------------------------------------------------------------
-    def _judge(self, t: float) -> None:
-        s = self.s
-        bad = {"timing": timing_bad(self.outcomes, s), "latency": latency_bad(self.latencies, s),
-               "loss": loss_bad(self.losses, t, s), "envelope": envelope_bad(self.body_error, s),
-               "limited": limited_bad(self.limits, t, s), "starved": starved_bad(self.latencies, s),
-               "held": self.held_miss}
-        good = {"timing": timing_good(self.outcomes, s), "starved": starved_good(self.latencies, s),
-                "held": held_good(self.latched_in_a_row, s)}
+    def _judge(self, t: float, changed: tuple[str, ...]) -> None:
+        """Hand each rule its verdict at t, as if every rule were judged at every call.
+
+        A rule's verdict changes only with its own evidence (`changed` names the rules whose
+        evidence this call changed) or, for loss and limited, with the instant, while they have
+        evidence that can age out. Handing a rule the verdict it had last time changes nothing,
+        unless it is active and waiting out recover_after, so those calls are left out: judging
+        every rule at every encoder sample cost 28 % of a closed-loop run, for an envelope
+        verdict that changes a few times a run (tests/test_supervisor.py holds the two ways to
+        the same decisions)."""
+        if not self._watch and changed is ENVELOPE and self._judged["envelope"] == self._verdict("envelope", t):
+            return
+        timed = self._timed()
+        watch = bool(timed)
         for name, rule in self.rules.items():
-            after = 0.0 if name in CLEAR_AT_ONCE else s.recover_after
-            if rule.update(t, bad[name], good.get(name, not bad[name]), after):
-                self.trips[name] += 1
+            last = self._judged[name]
+            verdict = self._verdict(name, t) if last is None or name in changed or name in timed else last
+            if verdict != last or (rule.active and rule.good_since is not None):
+                self._judged[name] = verdict
+                bad, good = verdict
+                after = 0.0 if name in CLEAR_AT_ONCE else self.s.recover_after
+                if rule.update(t, bad, good, after):
+                    self.trips[name] += 1
+            watch = watch or (rule.active and rule.good_since is not None)
+        self._watch = watch
+
+    def _verdict(self, name: str, t: float) -> tuple[bool, bool]:
+        """(bad, good) of one rule on the evidence at t; good is not bad, but for the rules that
+        clear on evidence of their own."""
+        s = self.s
+        if name == "envelope":  # first: the one asked at every encoder sample
+            bad = envelope_bad(self.body_error, s)
+        elif name == "timing":
+            return timing_bad(self.outcomes, s), timing_good(self.outcomes, s)
+        elif name == "latency":
+            bad = latency_bad(self.latencies, s)
+        elif name == "starved":
+            return starved_bad(self.latencies, s), starved_good(self.latencies, s)
+        elif name == "loss":
+            bad = loss_bad(self.losses, t, s)
+        elif name == "limited":
+            bad = limited_bad(self.limits, t, s)
+        else:  # held
+            return self.held_miss, held_good(self.latched_in_a_row, s)
+        return bad, not bad
+
+    def _timed(self) -> tuple[str, ...]:
+        """The rules whose verdict the instant alone can change: loss while frames lost are
+        kept, limited while enough limited commands are kept to trip it."""
+        timed = ("loss",) if self.losses else ()
+        if sum(limited for _, limited in self.limits) >= LIMITED_AT_LEAST:
+            timed += ("limited",)
+        return timed
 
     def allow(self, degrade: Degrade, u_law: float, u_ff: float) -> float:
         """The command the degraded mode allows (blend, then capped); commands the cap changed

@@ -1,0 +1,118 @@
+"""CPU cost of one 6 s closed-loop run, this tree against an older commit, side by side.
+
+    taskset -c 1 python bench/sim_speed.py [--base 58ac93a] [--runs 15] [--strategies six_rule,timing_aware]
+
+Costs measured in different sessions of a shared machine differ by more than the changes they
+are to judge, so both trees run in one bench, each in a worker process of its own (both are
+the package `ptdamp`), and the bench alternates between them run by run (ABBA, so a drift of
+the machine falls on both alike). The older commit runs from `git archive` (bench/_baseline.py).
+Each worker reports the process CPU time of `simulate` (case 3, the given seed, no faults) and
+the run's e2, so the table also says whether the two trees computed the same run to the bit.
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline import ROOT, package_of, short  # noqa: E402
+from _report import write  # noqa: E402
+
+WORKER = r"""
+import json, sys, time
+import ptdamp
+from ptdamp.service.config import Config
+from ptdamp.sim import closed_loop
+from ptdamp.sim.timing import crank_events
+root = sys.argv[1]
+if not closed_loop.__file__.startswith(root):
+    raise SystemExit(f"imported {closed_loop.__file__}, not the tree under {root}")
+cfg = Config()
+case, seed = int(sys.argv[2]), int(sys.argv[3])
+events = crank_events(case, cfg.scenario.duration, seed)
+for line in sys.stdin:
+    strategy = line.strip()
+    t = time.process_time()
+    res = closed_loop.simulate(cfg, strategy, events, noise_seed=seed)
+    cpu = time.process_time() - t
+    print(json.dumps({"cpu_s": cpu, "e2": repr(res.e2), "e2_late": repr(res.e2_late)}), flush=True)
+"""
+
+
+class Worker:
+    """One tree's simulate() in a process of its own: REV's from `path_dir` (bench/_baseline.py),
+    this tree's from its editable install where `path_dir` is None."""
+
+    def __init__(self, path_dir: Path | None, case: int, seed: int):
+        env = dict(os.environ, PYTHONPATH=str(path_dir)) if path_dir else dict(os.environ)
+        root = str(path_dir or ROOT)
+        self.proc = subprocess.Popen([sys.executable, "-c", WORKER, root, str(case), str(seed)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env, cwd="/")
+
+    def run(self, strategy: str) -> dict:
+        self.proc.stdin.write(strategy + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"worker ended (exit {self.proc.wait()})")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--base", default="58ac93a", help="the older commit")
+    ap.add_argument("--runs", type=int, default=15, help="timed runs per strategy and tree")
+    ap.add_argument("--strategies", default="six_rule,timing_aware")
+    ap.add_argument("--case", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    strategies = args.strategies.split(",")
+    base = short(args.base)
+    head = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], check=True,
+                          capture_output=True, text=True).stdout.strip()
+    with tempfile.TemporaryDirectory(prefix="sim_speed_") as tmp:
+        workers = {}
+        try:
+            workers = {"base": Worker(package_of(base, Path(tmp)), args.case, args.seed),
+                       "this": Worker(None, args.case, args.seed)}
+            for w in workers.values():  # the designs and gain tables are solved once per process
+                for strategy in strategies:
+                    w.run(strategy)
+            cpu = {(side, s): [] for side in workers for s in strategies}
+            e2 = {}
+            for i in range(args.runs):
+                for strategy in strategies:
+                    order = ("base", "this") if i % 2 == 0 else ("this", "base")
+                    for side in order:
+                        out = workers[side].run(strategy)
+                        cpu[side, strategy].append(out["cpu_s"])
+                        e2[side, strategy] = (out["e2"], out["e2_late"])
+        finally:
+            for w in workers.values():
+                w.close()
+
+    figures = {"base": base, "this": head, "case": args.case, "seed": args.seed, "runs": args.runs,
+               "cpu": "process CPU time of one simulate() call, s"}
+    print(f"{'strategy':<14}{base + ' median':>16}{'this median':>14}{'ratio':>8}   min {base} / this   same e2")
+    for strategy in strategies:
+        b, t = cpu["base", strategy], cpu["this", strategy]
+        ratio = statistics.median(b) / statistics.median(t)
+        same = e2["base", strategy] == e2["this", strategy]
+        print(f"{strategy:<14}{statistics.median(b):>16.3f}{statistics.median(t):>14.3f}{ratio:>7.2f}x"
+              f"   {min(b):.3f} / {min(t):.3f}   {same}")
+        figures[strategy] = {"base_median_s": statistics.median(b), "this_median_s": statistics.median(t),
+                             "base_min_s": min(b), "this_min_s": min(t), "ratio_of_medians": ratio,
+                             "same_e2": same, "e2": e2["this", strategy][0]}
+    write("sim_speed", figures)
+
+
+if __name__ == "__main__":
+    main()
