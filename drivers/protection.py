@@ -88,16 +88,11 @@ class AliveCounter(NoProtection):
 
 
 @dataclass(frozen=True)
-class AutosarP2(NoProtection):
-    """AUTOSAR E2E profile 2: CRC-8 (0x2F) in byte 0 over the payload and a data ID that the
-    4-bit counter in the low nibble of byte 1 picks from a list of 16 (sixteen times the same ID
-    for one ID, as the shipped contract uses)."""
+class _CrcAndCounter(NoProtection):
+    """An AUTOSAR profile: a CRC signal and a counter signal that the encode fills in."""
 
     crc_signal: str = "CRC"
     counter_signal: str = "Counter"
-    data_ids: tuple[int, ...] = (0,) * 16
-    name = "autosar_p2"
-    modulus = 16
 
     @property
     def signals(self) -> tuple[str, ...]:
@@ -105,6 +100,17 @@ class AutosarP2(NoProtection):
 
     def prepare(self, signals: dict, counter: int) -> dict:
         return {**signals, self.crc_signal: 0, self.counter_signal: counter}
+
+
+@dataclass(frozen=True)
+class AutosarP2(_CrcAndCounter):
+    """AUTOSAR E2E profile 2: CRC-8 (0x2F) in byte 0 over the payload and a data ID that the
+    4-bit counter in the low nibble of byte 1 picks from a list of 16 (sixteen times the same ID
+    for one ID, as the shipped contract uses)."""
+
+    data_ids: tuple[int, ...] = (0,) * 16
+    name = "autosar_p2"
+    modulus = 16
 
     def seal(self, payload: bytes, frame_id: int) -> bytes:
         return bytes(apply_profile2_crc(payload, self.data_ids[payload[1] & 0x0F]))
@@ -117,22 +123,13 @@ class AutosarP2(NoProtection):
 
 
 @dataclass(frozen=True)
-class AutosarP5(NoProtection):
+class AutosarP5(_CrcAndCounter):
     """AUTOSAR E2E profile 5: CRC-16 in bytes 0-1 over the payload and a 16-bit data ID, and an
     8-bit counter in byte 2."""
 
-    crc_signal: str = "CRC"
-    counter_signal: str = "Counter"
     data_id: int = 0
     name = "autosar_p5"
     modulus = 256
-
-    @property
-    def signals(self) -> tuple[str, ...]:
-        return (self.crc_signal, self.counter_signal)
-
-    def prepare(self, signals: dict, counter: int) -> dict:
-        return {**signals, self.crc_signal: 0, self.counter_signal: counter}
 
     def seal(self, payload: bytes, frame_id: int) -> bytes:
         return bytes(apply_profile5_crc(payload, self.data_id))

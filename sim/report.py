@@ -30,8 +30,8 @@ class LogContents:
 
 def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Mapping | None = None) -> LogContents:
     """Decode a log through `mapping` (the shipped contract by default). The service sends a
-    tick's trace as pages 0, 1, 3 and an update's as pages 0, 1, 2, in order, and the n-th update
-    trace belongs to the n-th command. A trigger is missed when no command with its Event is
+    tick's trace as pages 0, 1, 3, 4 and an update's as pages 0, 1, 2, 4, in order, and the n-th
+    update trace belongs to the n-th command. A trigger is missed when no command with its Event is
     stamped within `latch_window` after it: the rule the virtual rig applies to the same stamps,
     so both count the same misses. A log that holds the actuator's own reports
     (ActuatorFeedback) says which updates it missed, the ones it was made to miss between the

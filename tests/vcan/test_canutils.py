@@ -491,6 +491,21 @@ def example_config(name: str):
                    bus=replace(cfg.bus, interface="socketcan", channel=VCAN))
 
 
+def example_run(tmp_path: Path, name: str):
+    """A closed-loop run of a worked example on vcan0 under candump: its DBC (cantools), the
+    rig's report and what candump saw."""
+    from ptdamp.sim import demo
+
+    db = cantools.database.load_file(str(ROOT / "configs" / "examples" / name / "rig.dbc"))
+    dump = tmp_path / "candump.log"
+    with candump(dump):
+        rep = demo.run_over_bus(example_config(name), "six_rule", "nominal", None, tmp_path,
+                                interface="socketcan", channel=VCAN)
+    seen = parse_candump(dump)
+    print(f"candump: {len(seen)} frames; rig: {rep.line()}")
+    return db, rep, seen
+
+
 def test_candump_sees_the_j1939_example_on_its_own_ids_with_every_checksum_good(tmp_path):
     """The J1939 example (configs/examples/j1939/) on vcan0, as candump saw it and as its DBC
     decodes it with cantools directly: the service sends on its 29-bit IDs only (TSC1 from
@@ -498,17 +513,9 @@ def test_candump_sees_the_j1939_example_on_its_own_ids_with_every_checksum_good(
     frame and an off at stop, every TSC1's counter stepping 0-7 by one and its checksum good by
     the formula written in this file; the diagnostics' profile 2 CRCs good with their data IDs
     (cantools)."""
-    from ptdamp.sim import demo
-
-    db = cantools.database.load_file(str(ROOT / "configs" / "examples" / "j1939" / "rig.dbc"))
-    dump = tmp_path / "candump.log"
-    with candump(dump):
-        rep = demo.run_over_bus(example_config("j1939"), "six_rule", "nominal", None, tmp_path,
-                                interface="socketcan", channel=VCAN)
-    seen = parse_candump(dump)
+    db, rep, seen = example_run(tmp_path, "j1939")
     ours = {0x0C00002A: "TSC1", 0x18FF302A: 0x30, 0x18FF312A: 0x31, 0x18FF322A: 0x32}
     rigs = {0x18FF2090, 0x18FF2190, 0x08FF1080, 0x0CF00400}
-    print(f"candump: {len(seen)} frames; rig: {rep.line()}")
     assert {f.id for f in seen} <= set(ours) | rigs and all(f.extended for f in seen)
     cranks = [f for f in seen if f.id == 0x08FF1080]
     tsc1 = [f for f in seen if f.id == 0x0C00002A]
@@ -531,17 +538,9 @@ def test_candump_sees_the_classic_example_with_profile_5_on_every_frame(tmp_path
     gives (cantools), one active command per crank frame and an off at stop, no trace."""
     from cantools.autosar.end_to_end import check_profile5_crc
 
-    from ptdamp.sim import demo
-
-    db = cantools.database.load_file(str(ROOT / "configs" / "examples" / "classic_p5" / "rig.dbc"))
-    dump = tmp_path / "candump.log"
-    with candump(dump):
-        rep = demo.run_over_bus(example_config("classic_p5"), "six_rule", "nominal", None, tmp_path,
-                                interface="socketcan", channel=VCAN)
-    seen = parse_candump(dump)
+    db, rep, seen = example_run(tmp_path, "classic_p5")
     p5 = {0x0A1: 0x00A1, 0x0B0: 0x00B0, 0x0C8: 0x00C8, 0x1F0: 0x01F0}
     p2 = {0x3F0: 0xF0, 0x3F1: 0xF1}  # ptdamp's status and supervisor status: the low byte of the ID
-    print(f"candump: {len(seen)} frames; rig: {rep.line()}")
     assert {f.id for f in seen} <= set(p5) | set(p2) and not any(f.extended for f in seen)
     bad = [(hex(f.id), f.data.hex()) for f in seen
            if not (check_profile5_crc(f.data, p5[f.id]) if f.id in p5 else check_profile2_crc(f.data, p2[f.id]))]
