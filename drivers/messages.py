@@ -122,14 +122,10 @@ class TraceInputOut:  # page 4, with every tick and every answer: where it stood
 @dataclass(frozen=True)
 class SupervisorStatusOut:
     mode: int  # 0 none, 1 expected hold, 2 gentle, 3 feed-forward (service/control/supervisor.py)
-    rules: int  # a bit per rule that holds, in RULE_BITS order
+    rules: int  # a bit per rule that holds, bit i for the i-th of the supervisor's RULES
     missed: int  # running counts; the frame carries them modulo its ranges
     late: int
     lost: int
-
-
-# the supervisor's rules as bits of SupervisorStatus.Rules (docs/bus.md)
-RULE_BITS = ("timing", "latency", "loss", "envelope", "limited", "starved", "held")
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,7 @@ import time
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import (RULE_BITS, ActuatorReport, DemandSample, EncoderSample, Reason, Rejection,
+from ptdamp.drivers.messages import (ActuatorReport, DemandSample, EncoderSample, Reason, Rejection,
                                      StatusOut, SupervisorStatusOut, TorqueOut, TraceCommandsOut, TraceInputOut,
                                      TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
 
@@ -44,6 +44,7 @@ from .config import Config, ConfigError
 from .control.controller import Controller
 from .control.design import Command, TickResult, Trace
 from .control.safety import Fault, Mode
+from .control.supervisor import rule_bits
 from .counts import AnswerSplit, Counts, LatencyRing
 from .notify import Notifier
 from .reload import BackgroundCheck
@@ -232,15 +233,9 @@ class Daemon:
 
     def tick(self, t_k: float) -> TickResult:
         t_k = round(t_k * 1e6) / 1e6  # on the microsecond grid of the trace's TickTime: a replay ticks the same
-        # the frames that came in while the loop was late for this deadline (the host froze it, a
-        # collection ran) are taken first, in the order of their stamps against t_k: the tick's
-        # mode and u(k) are decided on the sample at t_k (not on the last one learnt before the
-        # stall, which may be older than the encoder timeout), a trigger before t_k is answered on
-        # the tick before, and one after t_k on this tick, as offline. Answered before it, on a
-        # tick a period old, the commands of a late loop were a period stale, and the SDC's
-        # strategies ran away: at the default priority beside 2 busy loops, six_rule at twice its
-        # offline twin's error with no update missed (2026-12-18, a scratch loop of
-        # demo.run_over_bus; bench/busy_load.py measures the cell)
+        # the frames that came in while the loop was late for this deadline are taken first, in
+        # the order of their stamps against t_k, as offline: a late loop's commands would
+        # otherwise be a period stale (docs/operation.md, "A late loop")
         self._due = t_k
         try:
             self.drain()
@@ -289,8 +284,7 @@ class Daemon:
             return
         self._supervisor_sent = t
         sup = self.controller.supervisor
-        rules = sum(1 << i for i, name in enumerate(RULE_BITS) if name in sup.active())
-        self.port.send(self.codec.pack(SupervisorStatusOut(int(sup.degrade()), rules, sup.counts["missed"],
+        self.port.send(self.codec.pack(SupervisorStatusOut(int(sup.degrade()), rule_bits(sup.active()), sup.counts["missed"],
                                                            sup.counts["late"], sup.counts["lost frames"])))
 
     def _supervisor_counts(self) -> str:

@@ -15,6 +15,7 @@ not a bound on every controller: the per-hold gain is optimal for the H2 cost, n
 from __future__ import annotations
 
 import functools
+from dataclasses import replace
 
 import numpy as np
 
@@ -53,8 +54,8 @@ class TrueHoldLaw(strategies.HeldStateFeedback):
         self.law.table = ExactGains(plant, settings.weights)
         self.holds = holds  # planned latch instant (physics.DT steps) -> its true hold (s)
 
-    def command(self, ctrl, t, tick, s, v, hold) -> float:
-        return super().command(ctrl, t, tick, s, v, self.holds.get(int(round(t / DT)), hold))
+    def command(self, at: strategies.AtUpdate) -> float:
+        return super().command(replace(at, hold=self.holds.get(int(round(at.t / DT)), at.hold)))
 
 
 def true_holds(latches: list[tuple[int, int | None]], command_timeout: float) -> dict[int, float]:

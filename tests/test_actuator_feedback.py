@@ -4,6 +4,7 @@ predictor and timing_aware integrate (service/control/latches.py)."""
 import numpy as np
 import pytest
 
+from ptdamp.service.control import strategies
 from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller
 from ptdamp.service.control.design import ControllerSettings
 from ptdamp.service.control.latches import Latches
@@ -236,7 +237,10 @@ def test_a_starved_service_backs_off_the_held_input_law_not_its_own(plant, strat
     r, dr = c.reference.state(t + LATCH_DELAY)
     x, force = c.predicted_state(t + LATCH_DELAY), c.demand_at(t + LATCH_DELAY)
     held = c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, 1.0)
-    own = c._law.command(c, t + LATCH_DELAY, c._s.tick, cmd.trace.s, cmd.trace.v, cmd.trace.hold)
+    tick = c._s.tick
+    own = c._law.command(strategies.AtUpdate(t + LATCH_DELAY, tick.u_k, tick.u_k1, cmd.trace.s, cmd.trace.v,
+                                             cmd.trace.hold, force, (r, dr), c.holds.spread,
+                                             c.supervisor.miss_share(), lambda: x))
     gentle = c.settings.supervisor.gentle_gain
     assert cmd.trace.degrade == 2 and cmd.u == pytest.approx(force + gentle * (held - force))
     assert abs(own - held) > 0.02  # the strategy's own law asks for another force: the check tells them apart

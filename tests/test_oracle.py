@@ -23,7 +23,7 @@ def test_the_oracle_plans_each_command_for_the_hold_the_fault_plan_gives_it(cfg,
     law on the crank prediction, silently."""
     asked = []  # (latch instant, hold) of each gain the law asked for
     command, gain = oracle.TrueHoldLaw.command, oracle.ExactGains.gain
-    monkeypatch.setattr(oracle.TrueHoldLaw, "command", lambda self, ctrl, t, *a: (asked.append([t]), command(self, ctrl, t, *a))[1])
+    monkeypatch.setattr(oracle.TrueHoldLaw, "command", lambda self, at: (asked.append([at.t]), command(self, at))[1])
     monkeypatch.setattr(oracle.ExactGains, "gain", lambda self, hold, *a: (asked[-1].append(hold), gain(self, hold, *a))[1])
     ev = crank_events(3, cfg.scenario.duration, 1)
     act = cfg.actuator

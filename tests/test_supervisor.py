@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from ptdamp import configs
 from ptdamp.service.config import load
-from ptdamp.service.control import safety, supervisor
+from ptdamp.service.control import supervisor
 from ptdamp.service.control.safety import Fault
 from ptdamp.service.control.supervisor import Degrade, Supervisor, SupervisorSettings
 
@@ -23,9 +23,11 @@ class TestSupervisor:
     GENTLE_GAIN = 0.5
     HELD_TRIP, HELD_CLEAR = 0.19, 2  # s since the last latch, updates latched in a row
     AUTHORITY = 6.0  # N from the demand, in the modes that keep some feedback
-    SETTINGS = SupervisorSettings(True, WINDOW, MISS_TRIP, MISS_CLEAR, LATENCY_TRIP, LOSS_TRIP, LOSS_SPAN, ENVELOPE,
-                                  LIMITED_FOR, RECOVER_AFTER, GENTLE_GAIN, HELD_TRIP, HELD_CLEAR, AUTHORITY,
-                                  LATCH_WINDOW)
+    SETTINGS = SupervisorSettings(enabled=True, window=WINDOW, miss_trip=MISS_TRIP, miss_clear=MISS_CLEAR,
+                                  latency_trip=LATENCY_TRIP, loss_trip=LOSS_TRIP, loss_span=LOSS_SPAN,
+                                  envelope=ENVELOPE, limited_for=LIMITED_FOR, recover_after=RECOVER_AFTER,
+                                  gentle_gain=GENTLE_GAIN, held_trip=HELD_TRIP, held_clear=HELD_CLEAR,
+                                  authority=AUTHORITY, latch_window=LATCH_WINDOW)
     DT = 0.04  # s between updates
 
     def sup(self) -> Supervisor:
@@ -43,16 +45,28 @@ class TestSupervisor:
         assert SupervisorSettings() == self.SETTINGS
         assert load(configs.path("rig.toml")).controller.supervisor == self.SETTINGS
 
-    def test_the_rules_are_the_bits_of_supervisor_status_in_order(self):
-        from ptdamp.drivers.messages import RULE_BITS
-        assert tuple(supervisor.RULE_MODES) == RULE_BITS
-
     def test_fault_bits_of_the_rules(self):
-        assert safety.supervisor_faults(("timing",)) == Fault.TIMING
-        assert safety.supervisor_faults(("latency", "loss")) == Fault.TIMING
-        assert safety.supervisor_faults(("envelope", "limited")) == Fault.DIVERGED
-        assert safety.supervisor_faults(("held",)) == Fault.TIMING
-        assert safety.supervisor_faults(()) == Fault.NONE
+        assert supervisor.faults(("timing",)) == Fault.TIMING
+        assert supervisor.faults(("latency", "loss")) == Fault.TIMING
+        assert supervisor.faults(("envelope", "limited")) == Fault.DIVERGED
+        assert supervisor.faults(("held",)) == Fault.TIMING
+        assert supervisor.faults(()) == Fault.NONE
+        assert supervisor.rule_bits(("timing", "held")) == 1 | 64 and supervisor.rule_bits(()) == 0
+
+    def test_the_docs_tables_of_the_rules_are_the_rule_table(self):
+        """docs/control.md's table (rule, mode, fault bit) and docs/bus.md's SupervisorStatus.Rules
+        bits, read from the files: a rule changed in RULES and not in the docs fails here."""
+        import re
+        from pathlib import Path
+
+        docs = Path(__file__).resolve().parents[1] / "docs"
+        rows = re.findall(r"^\| (\w+) \| .* \| ([\w -]+) \| (\d+) \|$", (docs / "control.md").read_text(), re.M)
+        table = {name: (mode.replace("-", " "), int(bit)) for name, mode, bit in rows if name in supervisor.RULE}
+        assert table == {r.name: (r.degrade.name.lower().replace("_", " "), int(r.fault))
+                         for r in supervisor.RULES}
+        bits = re.search(r"a bit per rule that holds: ([^(]+)\(", (docs / "bus.md").read_text())[1]
+        assert [(int(b), n) for b, n in re.findall(r"(\d+) (\w+)", bits)] == \
+               [(1 << i, r.name) for i, r in enumerate(supervisor.RULES)]
 
     # --- timing: the share of missed updates -------------------------------------------------
     def test_a_fifth_of_the_window_missed_trips_the_expected_hold_law(self):
@@ -121,7 +135,7 @@ class TestSupervisor:
         assert s.active() == ()  # held 0.12 s so far
         s.outcome(self.HELD_TRIP + 0.01, missed=True)
         assert s.active() == ("held",) and s.degrade() is Degrade.FEED_FORWARD
-        assert s.trips["held"] == 1 and safety.supervisor_faults(s.active()) == Fault.TIMING
+        assert s.trips["held"] == 1 and supervisor.faults(s.active()) == Fault.TIMING
 
     def test_the_hold_is_timed_from_the_last_latch_not_from_the_misses(self):
         s = self.sup()
@@ -201,7 +215,7 @@ class TestSupervisor:
         self.answers(s, self.WINDOW, past_every=5)  # 4 of 20
         assert s.active() == ("starved",) and s.degrade() is Degrade.FEED_FORWARD
         assert s.trips["starved"] == 1 and not s.plans_for_misses()
-        assert safety.supervisor_faults(s.active()) == Fault.TIMING
+        assert supervisor.faults(s.active()) == Fault.TIMING
 
     def test_fewer_answers_past_the_window_or_a_short_history_do_not_starve(self):
         s = self.sup()
@@ -354,7 +368,7 @@ class EagerSupervisor(Supervisor):
         good = {"timing": supervisor.timing_good(self.outcomes, s), "starved": supervisor.starved_good(self.latencies, s),
                 "held": supervisor.held_good(self.latched_in_a_row, s)}
         for name, rule in self.rules.items():
-            after = 0.0 if name in supervisor.CLEAR_AT_ONCE else s.recover_after
+            after = 0.0 if supervisor.RULE[name].clears_at_once else s.recover_after
             if rule.update(t, bad[name], good.get(name, not bad[name]), after):
                 self.trips[name] += 1
 

@@ -20,7 +20,7 @@ from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Mode
 from .sdc import SDCState
-from .supervisor import Supervisor
+from .supervisor import Supervisor, faults as rule_faults
 
 FALLBACK = strategies.FeedForward()  # the law while feedback is not allowed (safety.feedback_allowed)
 from .timing_aware import HoldPredictor
@@ -84,7 +84,7 @@ class Controller:
         self.reference = ReferenceModel(self.plant.K_B, self.settings.reference_frequency)
         self.holds = HoldPredictor(self.settings.timing)
         self.supervisor = Supervisor(self.settings.supervisor)
-        self._law = design.law
+        self._law, self._spec = design.law, strategies.spec(design.settings.strategy)
         self._s = ControllerState()
         if state is not None:
             self._restore(state)
@@ -179,7 +179,7 @@ class Controller:
 
     def faults(self, t: float) -> Fault:
         return (safety.input_faults(self._s.encoder_t, self._s.demand_t, t, self.settings.limits)
-                | safety.supervisor_faults(self.supervisor.active()))
+                | rule_faults(self.supervisor.active()))
 
     # --- what became of the commands (supervisor.py) ----------------------------------------
     def answered(self, event: int, t_trigger: float, t_sent: float) -> None:
@@ -279,9 +279,12 @@ class Controller:
         # estimate, which integrates the forces really held, takes over (supervisor.py)
         # (and stays the law that a gentler mode on top of it backs off)
         law = self._law
-        if self.supervisor.plans_for_misses() and not isinstance(law, strategies.FeedForward):  # open loop stays open
+        if self.supervisor.plans_for_misses() and self._spec.feedback:  # open loop stays open
             law = self.design.held
-        u_comp = (law if feedback else FALLBACK).command(self, t, tick, s, v, hold)
+        at = strategies.AtUpdate(t, tick.u_k if tick else 0.0, tick.u_k1 if tick else 0.0, s, v, hold,
+                                 self.demand_at(t), self.reference.state(t), self.holds.spread,
+                                 self.supervisor.miss_share(), lambda: self.predicted_state(t))
+        u_comp = (law if feedback else FALLBACK).command(at)
         if feedback:
             u_comp = self.supervisor.allow(degrade, u_comp, self.demand_at(t))
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)

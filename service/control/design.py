@@ -101,7 +101,7 @@ class ControllerDesign:
                               f"the SDC's control and estimator Riccati equations have no solution: {exc}") from exc
         try:
             law = spec.build(plant, settings)
-            held = law if isinstance(law, strategies.HeldStateFeedback) else strategies.HeldStateFeedback(plant, settings)
+            held = law if spec.held else strategies.HeldStateFeedback(plant, settings)
         except (ValueError, ArithmeticError) as exc:
             raise DesignError(f"[{spec.section or 'controller'}]",
                               f"the {spec.name} law does not solve: {exc}") from exc

@@ -29,14 +29,8 @@ class Fault(IntFlag):
     SLEW_LIMITED = 8
     BUS = 16  # a send failed, or the interface was down, since the last status
     OVERRUN = 32  # a deadline was missed by a whole period since the last status
-    TIMING = 64  # the supervisor's timing, latency, receive-loss, starved or held rule holds
-    DIVERGED = 128  # the supervisor's envelope or limit rule holds: feed-forward only
-
-
-# which supervisor rule (supervisor.RULE_MODES) sets which bit
-SUPERVISOR_BITS = {"timing": Fault.TIMING, "latency": Fault.TIMING, "loss": Fault.TIMING,
-                   "envelope": Fault.DIVERGED, "limited": Fault.DIVERGED, "starved": Fault.TIMING,
-                   "held": Fault.TIMING}
+    TIMING = 64  # a supervisor rule of the timing contract holds (supervisor.RULES)
+    DIVERGED = 128  # a supervisor rule of the loop's own health holds (supervisor.RULES)
 
 
 @dataclass(frozen=True)
@@ -65,13 +59,6 @@ def input_faults(encoder_t: float | None, demand_t: float | None, t: float, limi
         f |= Fault.ENCODER_TIMEOUT
     if not fresh(demand_t, t, limits.demand_timeout):
         f |= Fault.DEMAND_TIMEOUT
-    return f
-
-
-def supervisor_faults(active_rules) -> Fault:
-    f = Fault.NONE
-    for rule in active_rules:
-        f |= SUPERVISOR_BITS[rule]
     return f
 
 

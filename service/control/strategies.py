@@ -10,27 +10,41 @@ state feedback for the hold the crank trigger announces (timing_aware.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import Any, Callable, Protocol
+
+import numpy as np
 
 from . import compensation
 from .model import PlantParams
 from .timing_aware import TimingAwareLaw
 
-if TYPE_CHECKING:
-    from .controller import Controller
-    from .design import ControllerSettings, TickResult
+
+@dataclass(frozen=True)
+class AtUpdate:
+    """What a law may use at an update, and nothing more: the controller hands this, not itself."""
+    t: float  # the latch instant
+    u_k: float  # the SDC's u(k) and u(k+1) of the last tick
+    u_k1: float
+    s: float  # t*/h, the position of the latch in the period
+    v: float  # |body speed| / v_max
+    hold: float  # the hold the crank trigger announces for this command (s)
+    demand: float  # the feed-forward F at t
+    reference: tuple[float, float]  # r and dr/dt at t
+    hold_spread: float  # how far off the hold predictions have been (HoldPredictor.spread)
+    miss_share: float  # the share of the recent updates missed (Supervisor.miss_share)
+    predicted_state: Callable[[], np.ndarray]  # the filter's state predicted to t, for a law that asks
 
 
 class Law(Protocol):
-    def command(self, ctrl: "Controller", t: float, tick: "TickResult", s: float, v: float, hold: float) -> float:
-        """The command for a latch at t, before the safety limits."""
+    def command(self, at: AtUpdate) -> float:
+        """The command for a latch at `at.t`, before the safety limits."""
 
 
 class FeedForward:
     """The demand alone: what every strategy falls back to, and all that `open_loop` does."""
 
-    def command(self, ctrl, t, tick, s, v, hold) -> float:
-        return ctrl.demand_at(t)
+    def command(self, at: AtUpdate) -> float:
+        return at.demand
 
 
 class Blend:
@@ -39,8 +53,8 @@ class Blend:
     def __init__(self, blend: compensation.Strategy):
         self.blend = blend
 
-    def command(self, ctrl, t, tick, s, v, hold) -> float:
-        return self.blend(tick.u_k, tick.u_k1, s, v)
+    def command(self, at: AtUpdate) -> float:
+        return self.blend(at.u_k, at.u_k1, at.s, at.v)
 
 
 class HeldStateFeedback:
@@ -48,23 +62,27 @@ class HeldStateFeedback:
     instant and the gain planned for how far off the hold predictions have been and for the
     share of the recent updates that were missed."""
 
-    def __init__(self, plant: PlantParams, settings: "ControllerSettings"):
+    def __init__(self, plant: PlantParams, settings: Any):  # design.ControllerSettings
         self.law = TimingAwareLaw(plant, settings.weights, settings.timing)
 
-    def command(self, ctrl, t, tick, s, v, hold) -> float:
-        r, dr = ctrl.reference.state(t)
-        return self.law.command(ctrl.predicted_state(t), ctrl.demand_at(t), r, dr, hold, ctrl.holds.spread,
-                                ctrl.supervisor.miss_share())
+    def command(self, at: AtUpdate) -> float:
+        r, dr = at.reference
+        return self.law.command(at.predicted_state(), at.demand, r, dr, at.hold, at.hold_spread, at.miss_share)
 
 
 @dataclass(frozen=True)
 class StrategySpec:
     name: str
-    build: Callable[[PlantParams, "ControllerSettings"], Law]
+    build: Callable[[PlantParams, Any], Law]  # (plant, design.ControllerSettings) -> its law
     knobs: tuple[str, ...]  # what `ptdamp tune` fits by default (sim/tune.py KNOBS)
     # its own parameters, if it has any: the config section and the ControllerSettings field
     section: str | None = None
     settings_field: str | None = None
+    # a feedback law: the held-input law takes its place while the supervisor's timing rule
+    # holds (open loop stays open)
+    feedback: bool = True
+    # its own law is the held-input law (the design then builds no second one)
+    held: bool = False
 
 
 def _blend(f: compensation.Strategy):
@@ -73,10 +91,11 @@ def _blend(f: compensation.Strategy):
 
 H2 = ("q_xb", "q_vb")  # the H2 weights every feedback strategy shares (r_u stays: only ratios matter)
 STRATEGIES: dict[str, StrategySpec] = {
-    "open_loop": StrategySpec("open_loop", lambda plant, settings: FeedForward(), ()),
+    "open_loop": StrategySpec("open_loop", lambda plant, settings: FeedForward(), (), feedback=False),
     **{name: StrategySpec(name, _blend(f), ("v_max", *H2) if name == "six_rule" else H2)
        for name, f in compensation.BLENDS.items()},
-    "timing_aware": StrategySpec("timing_aware", HeldStateFeedback, (*H2, "trust"), "timing_aware", "timing"),
+    "timing_aware": StrategySpec("timing_aware", HeldStateFeedback, (*H2, "trust"), "timing_aware", "timing",
+                                 held=True),
 }
 NAMES = tuple(STRATEGIES)
 TUNABLE = tuple(name for name, spec in STRATEGIES.items() if spec.knobs)

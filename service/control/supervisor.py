@@ -1,82 +1,21 @@
 """The supervisor: it watches whether the timing contract and the loop hold, and backs the
-law off when they do not (docs/control.md, "Supervisor").
+law off when they do not.
 
 Every result of the scheme assumes that each command reaches the actuator inside its latch
-window. When that stops being true (a busy machine answers late, a bus drops frames) a loop
-that keeps its full gain on a wrong picture of the applied force can do far worse than open
-loop. So each rule below is one plain function of the evidence handed in; each leads to a
-defined degraded mode, sets its own fault bit, and clears with hysteresis once the evidence
-has been healthy for `recover_after`:
-
-- timing: the share of missed updates over the last `window` updates -> expected hold (a late
-  latch inside the window is within the contract: it is counted, and the latency rule watches
-  the service's own share of the lateness);
-- latency: the median answer latency over the last `window` answers against the latch window -> gentle;
-- starved: the share of the last `window` answers that the service itself sent past the latch
-  window -> feed-forward;
-- receive loss: frames lost (alive-counter gaps, kernel drops) within `loss_span` -> gentle;
-- envelope: the body error |X_B - r| outside `envelope` -> feed-forward;
-- limited: at least half the commands of the last `limited_for` changed by the clamp or the
-  slew limit (and at least LIMITED_AT_LEAST of them) -> gentle;
-- held: an update missed `held_trip` after the last latch (the force has been held that long)
-  -> feed-forward, until `held_clear` updates in a row have latched again.
-
-Missed updates that the controller knows of (reported by the actuator, or inferred from its
-own late answers) do not falsify the switched Kalman filter: the applied forces it integrates
-are corrected (latches.py). They do falsify the SDC's own observer, which assumes that each of
-its commands was applied; after a burst of misses at a tip-in it has wound up, and the next
-latched command overshoots. So the timing rule's mode is the held-input state feedback on the
-filter's estimate (timing_aware's law, the same H2 derivation), whose gain plans for the holds a
-command can expect when the recent share of the updates is missed (timing_aware.HoldGainTable).
-A gentler gain was tried for this rule during development and did worse (docs/control.md,
-"Supervisor").
-Gentle, for the rules whose evidence says the picture itself may be wrong (the service's own
-lateness, lost frames) or that the gain is too much for the actuator (commands limited),
-blends the law's command towards the feed-forward, u = F + gentle_gain (u_law - F): less
-gain, so a wrong estimate is amplified less and a loop oscillating against the slew limit
-gets out of it. Feed-forward is the demand alone, what open loop does, for a loop whose error
-has left the envelope.
-A service starved of its CPU (it shares it with other work at the default priority) misses its
-own updates, and the commands that do land are held for several intervals while the body
-swings on: a feedback command held through half a shuffle period pumps it, where a held demand
-is harmless. In rounds of 4 busy loops beside it, six_rule scored up to 10x open loop's run of
-the same round with 57 of 151 updates missed (bench/busy_load.py), after the timing and
-latency rules had backed it off to the gentle held-input law. So a service that misses its
-own window gives the feedback up until it keeps time again.
-The modes are a scale, the strongest active one applies, with one exception: while the timing
-rule holds, the law that a gentle blend backs off is still the held-input law. A starved
-service misses its own updates and answers late, so the timing and latency rules trip
-together; the gentle blend of the strategy's own law then brought back the wound-up SDC
-observer in the middle of the misses (4 busy loops, six_rule 0.79 against open loop's 0.51
-in the same round, in a scratch loop over demo.run_over_bus as bench/busy_load.py calls it).
-The held rule is there for the tail that the means hide. Under bursts of misses, one run in a
-few hundred had two bursts straddle the tip-in with a single latch between them: the feedback
-command of that latch was held until the actuator let go, 200 ms later, and the run ended at
-4-8x open loop's run of the same seed (ptdamp study --first-seed 100 --seeds 20, case 3 seed 100
-and case 4 seed 109). A held demand is harmless where a held feedback command is not, and an
-actuator that has just held one force for several intervals is likely to do so again; so once
-it has, the commands are the demand alone until it latches on consecutive updates again. It
-trips just before the actuator lets go (command_timeout, 0.2 s): at 0.15 s it tripped on four
-misses in a row, which 30 % random misses give about once a run, and cost 5-8 % of the mean on
-the runs of bench/hold_rules.py for the same cut of the tail under bursts. It clears on
-latches, not after recover_after: a time-based clearing kept the feedback off for a second
-after every run of misses and cost 13-19 % of the mean.
-Both modes that keep some feedback (expected hold, gentle) bound it: the force is at most
-`authority` from the demand. Fault-free, none and six_rule never ask for more than 4.2 N beyond
-the demand, timing_aware for up to 7.6 N (bench/authority.py: seeds 100-119, every case, nominal
-plant), and a fault-free run never enters these modes; under dense misses the held-input law asked
-for 12-14 N, and such a command held two to four intervals pumped the shuffle (case 7 seed 108
-under `miss30`: 16 of 26 updates missed, never more than three in a row and so never tripping
-the held rule, ended at 1.8-2.2x open loop's run of the same seed). At 6 N it took that run to
-0.84x and cost nothing of the mean (bench/hold_rules.py, 4 and 8 N beside it); feed-forward once
-half the window was missed made it worse (2.9-3.2x): by then the shuffle is excited.
-Nothing here reads a clock: every call carries its instant.
+window; a loop that keeps its full gain on a wrong picture of the applied force can do far
+worse than open loop. So each rule (RULES, the one table of them) is a plain function of the
+evidence handed in, leads to a defined degraded mode, sets its fault bit, and clears with
+hysteresis. Why each rule and mode is what it is, with the runs that decided it: docs/control.md,
+§10.1 "Supervisor". Nothing here reads a clock: every call carries its instant.
 """
 from __future__ import annotations
 
 from collections import Counter, deque
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Callable
+
+from .safety import Fault
 
 
 class Degrade(IntEnum):
@@ -184,12 +123,67 @@ def held_good(latched_in_a_row: int, s: SupervisorSettings) -> bool:
 # two bursts of misses (sim/actuator.py: a burst starts at 5 % of the updates)
 MISS_RATE_GAIN = 0.02
 
-RULE_MODES = {"timing": Degrade.EXPECTED_HOLD, "latency": Degrade.GENTLE, "loss": Degrade.GENTLE,
-              "envelope": Degrade.FEED_FORWARD, "limited": Degrade.GENTLE, "starved": Degrade.FEED_FORWARD,
-              "held": Degrade.FEED_FORWARD}
-# the rules that clear as soon as their good evidence holds, not after recover_after of it
-CLEAR_AT_ONCE = frozenset({"held"})
-ENVELOPE = ("envelope",)  # the rules an encoder sample's evidence is for
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One rule, whole: the one place a rule is named, with its degraded mode, its fault bit in
+    ControllerStatus, its evidence and its verdict. Its bit in SupervisorStatus.Rules is its
+    place in RULES (`rule_bits`); docs/control.md's table of the rules and docs/bus.md's Rules
+    bits are checked against RULES (tests/test_supervisor.py)."""
+
+    name: str
+    degrade: Degrade  # the mode the law degrades to while the rule holds
+    fault: Fault  # its bit in ControllerStatus.Faults
+    evidence: str  # the Supervisor call whose evidence it is judged on
+    verdict: Callable[["Supervisor", float], tuple[bool, bool]]  # (bad, good) on the evidence at t
+    clears_at_once: bool = False  # as soon as its good evidence holds, not after recover_after
+    # its evidence can age out, so the instant alone can change its verdict while this holds
+    ageing: Callable[["Supervisor"], bool] | None = None
+
+
+def _bad_or_good(bad: Callable[["Supervisor", float], bool]) -> Callable[["Supervisor", float], tuple[bool, bool]]:
+    """The verdict of a rule whose good evidence is the absence of its bad."""
+    def verdict(sup: "Supervisor", t: float) -> tuple[bool, bool]:
+        b = bad(sup, t)
+        return b, not b
+    return verdict
+
+
+RULES: tuple[Rule, ...] = (
+    Rule("timing", Degrade.EXPECTED_HOLD, Fault.TIMING, "outcome",
+         lambda sup, t: (timing_bad(sup.outcomes, sup.s), timing_good(sup.outcomes, sup.s))),
+    Rule("latency", Degrade.GENTLE, Fault.TIMING, "answered",
+         _bad_or_good(lambda sup, t: latency_bad(sup.latencies, sup.s))),
+    Rule("loss", Degrade.GENTLE, Fault.TIMING, "lost", _bad_or_good(lambda sup, t: loss_bad(sup.losses, t, sup.s)),
+         ageing=lambda sup: bool(sup.losses)),
+    Rule("envelope", Degrade.FEED_FORWARD, Fault.DIVERGED, "sample",
+         _bad_or_good(lambda sup, t: envelope_bad(sup.body_error, sup.s))),
+    Rule("limited", Degrade.GENTLE, Fault.DIVERGED, "limited",
+         _bad_or_good(lambda sup, t: limited_bad(sup.limits, t, sup.s)),
+         ageing=lambda sup: sum(limited for _, limited in sup.limits) >= LIMITED_AT_LEAST),
+    Rule("starved", Degrade.FEED_FORWARD, Fault.TIMING, "answered",
+         lambda sup, t: (starved_bad(sup.latencies, sup.s), starved_good(sup.latencies, sup.s))),
+    Rule("held", Degrade.FEED_FORWARD, Fault.TIMING, "outcome",
+         lambda sup, t: (sup.held_miss, held_good(sup.latched_in_a_row, sup.s)), clears_at_once=True),
+)
+RULE = {r.name: r for r in RULES}
+# the rules each call's evidence is for
+JUDGED_ON = {ev: tuple(r.name for r in RULES if r.evidence == ev) for ev in dict.fromkeys(r.evidence for r in RULES)}
+AGEING = tuple(r for r in RULES if r.ageing is not None)
+
+
+def rule_bits(active: tuple[str, ...]) -> int:
+    """SupervisorStatus.Rules: bit i for the i-th rule of RULES that holds."""
+    return sum(1 << i for i, r in enumerate(RULES) if r.name in active)
+
+
+def faults(active: tuple[str, ...]) -> Fault:
+    """The ControllerStatus fault bits of the rules that hold."""
+    f = Fault.NONE
+    for name in active:
+        f |= RULE[name].fault
+    return f
 
 
 class Hysteresis:
@@ -247,9 +241,9 @@ class Supervisor:
         self.last_latch: float | None = None  # instant of the last update the actuator latched
         self.held_miss = False  # the last update was missed held_trip or more after that latch
         self.latched_in_a_row = 0
-        self.rules = {name: Hysteresis() for name in RULE_MODES}
+        self.rules = {r.name: Hysteresis() for r in RULES}
         # the verdict (bad, good) each rule was last handed; None: not judged yet
-        self._judged: dict[str, tuple[bool, bool] | None] = dict.fromkeys(RULE_MODES)
+        self._judged: dict[str, tuple[bool, bool] | None] = dict.fromkeys(RULE)
         # some rule must be judged at the next call whatever the evidence (_judge)
         self._watch = True
         self.trips: Counter[str] = Counter()  # rule -> times it tripped
@@ -272,7 +266,7 @@ class Supervisor:
         for name, rule in old.rules.items():
             self.rules[name].active, self.rules[name].good_since = rule.active, rule.good_since
         self.trips, self.counts = Counter(old.trips), Counter(old.counts)
-        self._judged, self._watch = dict.fromkeys(RULE_MODES), True  # under these thresholds
+        self._judged, self._watch = dict.fromkeys(RULE), True  # under these thresholds
 
     # --- evidence -----------------------------------------------------------------------
     def outcome(self, t: float, missed: bool, late: bool = False) -> None:
@@ -287,11 +281,11 @@ class Supervisor:
         self.latched_in_a_row = 0 if missed else self.latched_in_a_row + 1
         if not missed:
             self.last_latch = t
-        self._judge(t, ("timing", "held"))
+        self._judge(t, JUDGED_ON["outcome"])
 
     def answered(self, t: float, latency: float) -> None:
         self.latencies.append(latency)
-        self._judge(t, ("latency", "starved"))
+        self._judge(t, JUDGED_ON["answered"])
 
     def lost(self, t: float, frames: int) -> None:
         if frames > 0:
@@ -299,17 +293,17 @@ class Supervisor:
             self.losses.append((t, frames))
         while self.losses and t - self.losses[0][0] > self.s.loss_span:
             self.losses.popleft()
-        self._judge(t, ("loss",))
+        self._judge(t, JUDGED_ON["lost"])
 
     def sample(self, t: float, body_error: float) -> None:
         self.body_error = body_error
-        self._judge(t, ENVELOPE)
+        self._judge(t, JUDGED_ON["sample"])
 
     def limited(self, t: float, limited: bool) -> None:
         self.limits.append((t, limited))
         while t - self.limits[0][0] > self.s.limited_for:
             self.limits.popleft()
-        self._judge(t, ("limited",))
+        self._judge(t, JUDGED_ON["limited"])
 
     # --- decisions ----------------------------------------------------------------------
     def _judge(self, t: float, changed: tuple[str, ...]) -> None:
@@ -322,49 +316,22 @@ class Supervisor:
         every rule at every encoder sample cost 28 % of a closed-loop run, for an envelope
         verdict that changes a few times a run (tests/test_supervisor.py holds the two ways to
         the same decisions)."""
-        if not self._watch and changed is ENVELOPE and self._judged["envelope"] == self._verdict("envelope", t):
+        # a sample's evidence ages nothing: unless a rule is watched, its verdicts decide alone
+        if not self._watch and changed is JUDGED_ON["sample"] and \
+                all(self._judged[n] == RULE[n].verdict(self, t) for n in changed):
             return
-        timed = self._timed()
+        timed = tuple(r.name for r in AGEING if r.ageing(self))
         watch = bool(timed)
-        for name, rule in self.rules.items():
-            last = self._judged[name]
-            verdict = self._verdict(name, t) if last is None or name in changed or name in timed else last
-            if verdict != last or (rule.active and rule.good_since is not None):
+        for name, state in self.rules.items():
+            rule, last = RULE[name], self._judged[name]
+            verdict = rule.verdict(self, t) if last is None or name in changed or name in timed else last
+            if verdict != last or (state.active and state.good_since is not None):
                 self._judged[name] = verdict
                 bad, good = verdict
-                after = 0.0 if name in CLEAR_AT_ONCE else self.s.recover_after
-                if rule.update(t, bad, good, after):
+                if state.update(t, bad, good, 0.0 if rule.clears_at_once else self.s.recover_after):
                     self.trips[name] += 1
-            watch = watch or (rule.active and rule.good_since is not None)
+            watch = watch or (state.active and state.good_since is not None)
         self._watch = watch
-
-    def _verdict(self, name: str, t: float) -> tuple[bool, bool]:
-        """(bad, good) of one rule on the evidence at t; good is not bad, but for the rules that
-        clear on evidence of their own."""
-        s = self.s
-        if name == "envelope":  # first: the one asked at every encoder sample
-            bad = envelope_bad(self.body_error, s)
-        elif name == "timing":
-            return timing_bad(self.outcomes, s), timing_good(self.outcomes, s)
-        elif name == "latency":
-            bad = latency_bad(self.latencies, s)
-        elif name == "starved":
-            return starved_bad(self.latencies, s), starved_good(self.latencies, s)
-        elif name == "loss":
-            bad = loss_bad(self.losses, t, s)
-        elif name == "limited":
-            bad = limited_bad(self.limits, t, s)
-        else:  # held
-            return self.held_miss, held_good(self.latched_in_a_row, s)
-        return bad, not bad
-
-    def _timed(self) -> tuple[str, ...]:
-        """The rules whose verdict the instant alone can change: loss while frames lost are
-        kept, limited while enough limited commands are kept to trip it."""
-        timed = ("loss",) if self.losses else ()
-        if sum(limited for _, limited in self.limits) >= LIMITED_AT_LEAST:
-            timed += ("limited",)
-        return timed
 
     def allow(self, degrade: Degrade, u_law: float, u_ff: float) -> float:
         """The command the degraded mode allows (blend, then capped); commands the cap changed
@@ -394,4 +361,4 @@ class Supervisor:
     def degrade(self) -> Degrade:
         if not self.s.enabled:
             return Degrade.NONE
-        return max((RULE_MODES[name] for name in self.active()), default=Degrade.NONE)
+        return max((RULE[name].degrade for name in self.active()), default=Degrade.NONE)
