@@ -11,12 +11,17 @@ it over every SWITCH_INTERVAL (by default 5 ms, the whole latch window).
 """
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import threading
+import time
 
 from . import checks
 from .checks import Checked
+from .config import ConfigError
+
+log = logging.getLogger("ptdamp.daemon")
 
 SWITCH_INTERVAL = 0.0002  # s
 
@@ -53,3 +58,50 @@ class BackgroundCheck:
         if isinstance(self._outcome, BaseException):
             raise self._outcome
         return self._outcome
+
+
+class Reloads:
+    """SIGHUP's course: asked for by the signal, checked beside the loop, applied at a period
+    boundary (`step`). A file that fails keeps everything as it runs, with its lines in the
+    journal; any other error is a bug, shown in full, and the service goes on."""
+
+    def __init__(self, counts, notifier):
+        self.counts, self.notifier = counts, notifier
+        self.requested = False
+        self.pending: BackgroundCheck | None = None  # a reload being checked beside the loop
+
+    def request(self, *_) -> None:
+        self.requested = True
+
+    def step(self, path: str, apply, ready: bool, status_line) -> None:
+        """At a period boundary: apply a check that is done, or start the one asked for."""
+        if self.pending is not None and self.pending.done():
+            self.finish(apply, ready, status_line)
+        elif self.requested and self.pending is None:
+            self.start(path)
+
+    def start(self, path: str) -> None:
+        self.requested = False
+        self.notifier.send("RELOADING=1", f"MONOTONIC_USEC={int(time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6)}")
+        self.pending = BackgroundCheck(path)
+
+    def finish(self, apply, ready: bool, status_line) -> None:
+        """`apply(checked)` switches to the checked file and returns the line that says so; it
+        raises ConfigError for a file the running service cannot take."""
+        pending, self.pending = self.pending, None
+        try:
+            said = apply(pending.result())
+        except ConfigError as exc:
+            self.counts.reloads_refused += 1
+            for line in str(exc).splitlines():
+                log.error("reload refused, running configuration kept: %s", line)
+        except Exception:
+            self.counts.reloads_refused += 1
+            self.counts.internal_errors += 1
+            log.exception("reload refused, running configuration kept: internal error")
+        else:
+            self.counts.reloads += 1
+            log.info("%s", said)
+        # the manager waits for READY=1 after RELOADING=1, but a service that was not ready before
+        # the reload (no encoder yet) must not claim it now
+        self.notifier.send(*(("READY=1",) if ready else ()), status_line())

@@ -78,8 +78,14 @@ def _write(tmp: Path, name: str, text: str) -> Path:
 def _reload(daemon: Daemon) -> None:
     """A SIGHUP's reload, waited for: the loop starts it at one period boundary and finishes it
     at the first after its check is done."""
-    daemon._start_reload()
-    daemon._finish_reload()
+    daemon.reloads.start(daemon.cfg.path)
+    finish_reload(daemon)
+
+
+def finish_reload(daemon: Daemon) -> None:
+    """The reload's end, its check waited for (the loop does it at the first period boundary
+    after the check is done)."""
+    daemon.reloads.finish(daemon._apply, daemon._ready, daemon._status_line)
 
 
 def _cli(*args) -> subprocess.CompletedProcess:

@@ -11,6 +11,7 @@ from ptdamp.service import checks
 from ptdamp.service.control.safety import Fault
 from ptdamp.service.daemon import Daemon
 from tests.fake_port import FakePort
+from tests.test_checks import finish_reload
 
 
 RIG = Codec(produce=RIG_TX, consume=())
@@ -104,16 +105,16 @@ def test_a_reload_is_checked_beside_the_loop_which_answers_with_the_running_desi
     release, real = threading.Event(), checks.check
     monkeypatch.setattr(checks, "check", lambda p: release.wait(10) and real(p))  # a check that takes its time
     path.write_text("[weights]\nq_xb = 2e7\n")
-    daemon._start_reload()
+    daemon.reloads.start(daemon.cfg.path)
     t = 100.0
     for n in range(5):  # five triggers while the new file is being checked: each answered at once
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + 0.03 * n))
         daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
                                               "Event": n}, t + 0.03 * n))
     answers = [s for s in map(listener.decode, port.sent) if isinstance(s, CommandSample)]
-    assert len(answers) == 5 and not daemon._pending.done() and daemon.controller.design is old
+    assert len(answers) == 5 and not daemon.reloads.pending.done() and daemon.controller.design is old
     release.set()
-    daemon._finish_reload()
+    finish_reload(daemon)
     assert daemon.counts.reloads == 1 and daemon.controller.design.settings.weights.q_xb == 2e7
 
 

@@ -23,7 +23,7 @@ from ptdamp.service import checks
 from ptdamp.service.config import ConfigError, load
 from ptdamp.service.daemon import Daemon
 from tests.fake_port import FakePort
-from tests.test_checks import _cli
+from tests.test_checks import _cli, _reload
 
 EXAMPLES = configs.path("examples")
 J1939, CLASSIC = EXAMPLES / "j1939" / "ptdamp.toml", EXAMPLES / "classic_p5" / "ptdamp.toml"
@@ -230,8 +230,7 @@ def test_each_bad_mapping_is_refused_by_a_reload_which_keeps_the_running_one(tmp
     good = path.read_text()
     path.write_text(good.replace(*edit, 1))
     with caplog.at_level(logging.ERROR, logger="ptdamp.daemon"):
-        daemon._start_reload()
-        daemon._finish_reload()
+        _reload(daemon)
     assert daemon.counts.reloads_refused == 1 and daemon.counts.internal_errors == 0
     assert any(f"reload refused, running configuration kept: {path}: {line}" in r.getMessage()
                for r in caplog.records), [r.getMessage() for r in caplog.records]
