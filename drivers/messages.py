@@ -56,17 +56,13 @@ class CommandSample:
     event: int | None  # None where it echoes no trigger (TSC1): it is for the open update
 
 
-# ActuatorFeedback's Latch: how the update it reports went
-LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED = 0, 1, 2
-
-
 @dataclass(frozen=True)
 class ActuatorReport:
     """The actuator's report of one update (ActuatorFeedback), as the controller receives it."""
     t: float
     torque: float  # N: the force applied from the report's instant (the latched or the held one)
     event: int  # the Event of the trigger whose update this reports
-    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    latch: int  # how the update went: 0 on time, 1 late, 2 missed (the core's Latch)
     held_for: float  # s the previous force was held before this instant (pinned at 0.65534)
 
 
@@ -132,5 +128,5 @@ class SupervisorStatusOut:
 class ActuatorFeedbackOut:
     torque: float  # N: the latched force, or the held one after a miss
     event: int  # the Event of the trigger whose update this reports
-    latch: int  # LATCH_ON_TIME, LATCH_LATE or LATCH_MISSED
+    latch: int  # 0 on time, 1 late, 2 missed (the core's Latch)
     held_for: float  # s since the previous latch; the frame pins it to [0, 0.65534] (pin_range)

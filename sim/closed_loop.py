@@ -17,6 +17,7 @@ from ptdamp.service.config import Config
 from ptdamp.service.control import strategies
 from ptdamp.service.control.controller import Controller
 from ptdamp.service.control.design import Command, ControllerDesign
+from ptdamp.service.control.latches import Latch
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 
@@ -96,19 +97,19 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
     # fault plan's run of misses is that long
     timeout_ticks, last_latch = int(round(act.command_timeout / DT)), 0
 
-    def latch(index: int, event: int, u: float, kind: int) -> None:
+    def latch(index: int, event: int, u: float, kind: Latch) -> None:
         nonlocal updates, n_late, last_latch
         rig.advance_to(index)
         rig.u = u
         last_latch = index
         updates += 1
-        n_late += kind == 1
+        n_late += kind == Latch.LATE
         reports.append((index, event, kind, u))
         reports.sort()
 
     for index, kind in sched:
         while late and late[0][0] <= index:  # a late latch falls between two events
-            latch(*late.pop(0), 1)
+            latch(*late.pop(0), Latch.LATE)
         if index > last_latch + timeout_ticks and rig.u != 0.0:
             rig.advance_to(last_latch + timeout_ticks)
             rig.u = 0.0
@@ -140,13 +141,13 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
             trig = index - int(round(latch_delay / DT))
             if fate.missed:  # reported when its window closes, with the force held
                 missed_at.append(index * DT)
-                reports.append((trig + int(round(act.latch_window / DT)), n % 256, 2, rig.u))
+                reports.append((trig + int(round(act.latch_window / DT)), n % 256, Latch.MISSED, rig.u))
                 reports.sort()
             elif fate.late(latch_delay):
                 late.append((trig + int(round(fate.delay / DT)), n % 256, cmd.u))
                 late.sort()
             else:
-                latch(index, n % 256, cmd.u, 0)
+                latch(index, n % 256, cmd.u, Latch.ON_TIME)
     e2, e2_late = rig.norms()
     # a trigger whose command never reached the actuator, the ones still waiting for a latch
     # instant past the end of the run aside

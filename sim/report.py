@@ -10,9 +10,10 @@ import numpy as np
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, PAGE_OF, Codec, each
 from ptdamp.drivers.mapping import Mapping
-from ptdamp.drivers.messages import LATCH_MISSED, ActuatorReport, CommandSample, EncoderSample, Trigger
+from ptdamp.drivers.messages import ActuatorReport, CommandSample, EncoderSample, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import ActuatorSpec
+from ptdamp.service.control.latches import Latch
 
 from . import figures
 
@@ -74,7 +75,7 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
         answered.setdefault(ev, []).append(t)
     if out.feedback:  # each report belongs to the latest trigger with its Event before it
         missed = {max((tt for tt, e, _ in out.triggers if e == ev and tt < tf), default=None)
-                  for tf, _, ev, latch in out.feedback if latch == LATCH_MISSED}
+                  for tf, _, ev, latch in out.feedback if latch == Latch.MISSED}
         out.missed = sorted(missed - {None})
     else:
         out.missed = [t for t, ev, _ in out.triggers

@@ -31,9 +31,10 @@ import numpy as np
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.codec import RIG_RX, RIG_TX, Codec
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, CommandSample,
-                                     DemandSample, EncoderSample, TraceTickOut, TraceTimingOut, TraceWeightsOut, Trigger)
+from ptdamp.drivers.messages import (ActuatorFeedbackOut, CommandSample, DemandSample, EncoderSample, TraceTickOut,
+                                     TraceTimingOut, TraceWeightsOut, Trigger)
 from ptdamp.service.config import Config
+from ptdamp.service.control.latches import Latch
 from ptdamp.service.control.model import PlantParams
 
 from .actuator import Fate, FaultPlan
@@ -190,7 +191,7 @@ class VirtualRig:
         fate = self._fate.get(event)
         if late and fate is not None and fate.late(self.cfg.actuator.latch_delay):
             self.injected_late += 1  # late by the plan's delay, whenever the answer came
-        self._feedback(event, LATCH_LATE if late else LATCH_ON_TIME, held)
+        self._feedback(event, Latch.LATE if late else Latch.ON_TIME, held)
 
     def _miss(self, event: int, sent: float, injected: bool = False) -> None:
         """The update of `event` is missed, its force held: the plan's miss if `injected`, else
@@ -200,7 +201,7 @@ class VirtualRig:
             self.injected_missed += 1
         else:
             self._missed_windows.append((sent, sent + self.cfg.actuator.latch_window))
-        self._feedback(event, LATCH_MISSED, self.physics.index * DT - self.last_latch)
+        self._feedback(event, Latch.MISSED, self.physics.index * DT - self.last_latch)
 
     def _feedback(self, event: int, latch: int, held_for: float) -> None:
         """The actuator's report of one update: the force it applies from now (the latched one,

@@ -9,7 +9,8 @@ from dataclasses import replace
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, RIG_RX, RIG_TX, Codec, CounterCheck, data_id
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import (LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorFeedbackOut, ActuatorReport,
+from ptdamp.service.control.latches import Latch
+from ptdamp.drivers.messages import (ActuatorFeedbackOut, ActuatorReport,
                                      CommandSample, DemandSample, EncoderSample, Reason, Rejection, StatusOut,
                                      TorqueOut, TraceCommandsOut, TraceInputOut, TraceTickOut, TraceTimingOut,
                                      TraceWeightsOut, Trigger)
@@ -227,11 +228,13 @@ def test_random_payloads_with_a_valid_crc_are_decoded_or_rejected_by_range(data)
 def test_actuator_feedback_goes_from_the_rig_to_the_controller_as_a_typed_report(pair):
     ctrl, rig = pair
     assert "actuator_feedback" in CONTROLLER_RX and "actuator_feedback" in RIG_TX
-    assert (LATCH_ON_TIME, LATCH_LATE, LATCH_MISSED) == (0, 1, 2)
+    # the DBC's Latch values (VAL_) are the core's Latch
+    choices = ctrl.mapping.role("actuator_feedback").message.get_signal_by_name("Latch").choices
+    assert {int(k): str(v) for k, v in choices.items()} == {int(v): v.name.lower() for v in Latch}
     assert rig.frame_id("actuator_feedback") == 0x170
-    sent = [ActuatorFeedbackOut(-12.346, 200, LATCH_ON_TIME, 0.03712),
-            ActuatorFeedbackOut(64.998, 201, LATCH_LATE, 0.0),
-            ActuatorFeedbackOut(-65.0, 255, LATCH_MISSED, 0.65535)]
+    sent = [ActuatorFeedbackOut(-12.346, 200, Latch.ON_TIME, 0.03712),
+            ActuatorFeedbackOut(64.998, 201, Latch.LATE, 0.0),
+            ActuatorFeedbackOut(-65.0, 255, Latch.MISSED, 0.65535)]
     for i, message in enumerate(sent):
         frame = rig.pack(message)
         assert frame.arbitration_id == 0x170 and len(frame.data) == 8
@@ -244,7 +247,7 @@ def test_actuator_feedback_goes_from_the_rig_to_the_controller_as_a_typed_report
     assert not ctrl.rejected and ctrl.take_lost() == 0
     assert rig.decode(at(rig.pack(sent[0]), 0.0)) is None  # the rig itself does not consume it
     name, signals = ctrl.decode_any(rig.pack(sent[1]))  # a log reader sees it by name
-    assert name == "ActuatorFeedback" and signals["Latch"] == LATCH_LATE and signals["Event"] == 201
+    assert name == "ActuatorFeedback" and signals["Latch"] == Latch.LATE and signals["Event"] == 201
 
 
 def test_actuator_feedback_pins_held_for_and_refuses_anything_else_out_of_range(pair):
@@ -253,16 +256,16 @@ def test_actuator_feedback_pins_held_for_and_refuses_anything_else_out_of_range(
     range; it goes out as 0.65534 s. Anything else out of range is not sent at all."""
     ctrl, rig = pair
     for held, pinned in ((3.5, 0.65534), (0.655349, 0.65534), (0.65535, 0.65534), (-1.0, 0.0)):
-        got = ctrl.decode(rig.pack(ActuatorFeedbackOut(1.0, 7, LATCH_MISSED, held)))
+        got = ctrl.decode(rig.pack(ActuatorFeedbackOut(1.0, 7, Latch.MISSED, held)))
         assert isinstance(got, ActuatorReport), (held, got)
-        assert got.held_for == pytest.approx(pinned, abs=1e-9) and got.latch == LATCH_MISSED
+        assert got.held_for == pytest.approx(pinned, abs=1e-9) and got.latch == Latch.MISSED
         assert got.torque == pytest.approx(1.0)
-    for bad in (ActuatorFeedbackOut(65.5, 7, LATCH_ON_TIME, 0.01), ActuatorFeedbackOut(0.0, 256, LATCH_ON_TIME, 0.01),
-                ActuatorFeedbackOut(0.0, 7, 3, 0.01), ActuatorFeedbackOut(0.0, -1, LATCH_ON_TIME, 0.01)):
+    for bad in (ActuatorFeedbackOut(65.5, 7, Latch.ON_TIME, 0.01), ActuatorFeedbackOut(0.0, 256, Latch.ON_TIME, 0.01),
+                ActuatorFeedbackOut(0.0, 7, 3, 0.01), ActuatorFeedbackOut(0.0, -1, Latch.ON_TIME, 0.01)):
         with pytest.raises(ValueError, match="outside the DBC range"):
             rig.pack(bad)
     with pytest.raises(ValueError, match="not finite"):
-        rig.pack(ActuatorFeedbackOut(0.0, 7, LATCH_ON_TIME, math.inf))  # not even a pinned signal
+        rig.pack(ActuatorFeedbackOut(0.0, 7, Latch.ON_TIME, math.inf))  # not even a pinned signal
     assert not ctrl.rejected
 
 
@@ -281,11 +284,11 @@ def test_actuator_feedback_is_checked_like_every_consumed_frame(pair):
     a flipped bit by the CRC."""
     ctrl, rig = pair
     fid = rig.frame_id("actuator_feedback")
-    good = rig.pack(ActuatorFeedbackOut(2.5, 9, LATCH_ON_TIME, 0.03))
+    good = rig.pack(ActuatorFeedbackOut(2.5, 9, Latch.ON_TIME, 0.03))
     bad = bytearray(good.data)
     bad[2] ^= 0x04  # a bit of AppliedTorque flipped in transit
     assert ctrl.decode(Frame(fid, bytes(bad))).reason is Reason.CRC
-    latch3 = bytearray(rig.pack(ActuatorFeedbackOut(2.5, 10, LATCH_ON_TIME, 0.03)).data)
+    latch3 = bytearray(rig.pack(ActuatorFeedbackOut(2.5, 10, Latch.ON_TIME, 0.03)).data)
     latch3[5] |= 0x03
     got = ctrl.decode(Frame(fid, bytes(apply_profile2_crc(bytes(latch3), data_id(fid)))))
     assert got.reason is Reason.RANGE and "Latch = 3" in got.detail

@@ -56,7 +56,8 @@ def test_status_carries_the_clamp_and_slew_bits_of_the_commands_since_the_last_s
 
 
 def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_the_actuators_reports(tmp_path):
-    from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, SupervisorStatusOut
+    from ptdamp.drivers.messages import SupervisorStatusOut
+    from ptdamp.service.control.latches import Latch
 
     daemon, port = in_process(tmp_path)
     listener = Codec(consume=("supervisor_status",), produce=())
@@ -80,7 +81,7 @@ def test_supervisor_status_once_a_second_carries_the_mode_rules_and_counts_of_th
         daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, tn))
         daemon.on_frame(frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002,
                                               "Event": n}, tn))
-        latch = LATCH_MISSED if n < 12 else (LATCH_LATE if n < 14 else 0)
+        latch = Latch.MISSED if n < 12 else (Latch.LATE if n < 14 else Latch.ON_TIME)
         daemon.on_frame(frame("ActuatorFeedback", {"AppliedTorque": -3.0, "Event": n, "Latch": latch,
                                                    "HeldFor": 0.04}, tn + 0.005))
         daemon.learn()

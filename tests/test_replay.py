@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ptdamp.drivers.codec import RIG_TX, Codec
-from ptdamp.drivers.messages import LATCH_MISSED, LATCH_ON_TIME, ActuatorReport, CommandSample
+from ptdamp.drivers.messages import ActuatorReport, CommandSample
+from ptdamp.service.control.latches import Latch
 from ptdamp.drivers.record import Recorder
 from ptdamp.service import checks
 from ptdamp.service.config import load
@@ -92,7 +93,7 @@ def run_in_process(tmp_path, seed: int, daemon_class=Daemon, strategy: str = "si
                 at = triggered[cmd.event] + (WINDOW if missed else LATCH_DELAY)
                 applied = applied if missed else cmd.torque
                 report = _frame("ActuatorFeedback", {"AppliedTorque": applied, "Event": cmd.event,
-                                                     "Latch": LATCH_MISSED if missed else LATCH_ON_TIME,
+                                                     "Latch": Latch.MISSED if missed else Latch.ON_TIME,
                                                      "HeldFor": 0.03}, max(at, now + 1e-6))
                 timeline.append((report.timestamp, report))
         answered = len(port.sent)

@@ -16,8 +16,9 @@ import pytest
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.codec import Codec
-from ptdamp.drivers.messages import LATCH_LATE, LATCH_MISSED, LATCH_ON_TIME, ActuatorReport, TorqueOut, Trigger
+from ptdamp.drivers.messages import ActuatorReport, TorqueOut, Trigger
 from ptdamp.service.config import Config
+from ptdamp.service.control.latches import Latch
 from ptdamp.sim.rig import VirtualRig
 from ptdamp.sim.timing import crank_events
 
@@ -97,12 +98,12 @@ def check_one_report_per_update_and_the_forces(rig, rep, peer, u0) -> list[Actua
     reports = peer.reports
     assert sorted(r.event for r in reports) == list(range(n)), [r.event for r in reports]  # exactly one each
     latches = [r.latch for r in reports]
-    assert latches.count(LATCH_MISSED) == rep.missed
-    assert latches.count(LATCH_LATE) == rep.late_latches
-    assert latches.count(LATCH_ON_TIME) == rep.updates - rep.late_latches
+    assert latches.count(Latch.MISSED) == rep.missed
+    assert latches.count(Latch.LATE) == rep.late_latches
+    assert latches.count(Latch.ON_TIME) == rep.updates - rep.late_latches
     held = u0
     for r in reports:  # in the order the actuator sent them
-        if r.latch == LATCH_MISSED:
+        if r.latch == Latch.MISSED:
             assert r.torque == pytest.approx(held, abs=1e-3), r  # the force before it, held
         else:
             assert r.torque == pytest.approx(torque_of(r.event), abs=1e-6), r  # the answer, latched
@@ -122,7 +123,7 @@ def test_miss30_misses_the_plans_updates_whatever_the_answer_and_reports_each_up
     assert rep.missed_by_cause["injected by the fault plan"] == len(planned)
     by_event = {r.event: r for r in reports}
     for k in planned:  # answered at once, and still missed
-        assert by_event[k].latch == LATCH_MISSED, by_event[k]
+        assert by_event[k].latch == Latch.MISSED, by_event[k]
     assert rep.faults == "miss30" and rep.injected_late == 0
     assert f"faults miss30: {len(planned)} missed" in rep.line()
     # a miss of the plan's is no stall of the machine's: only the service's own misses can be
@@ -138,8 +139,8 @@ def test_late30_latches_the_plans_updates_late_at_the_answers_force():
     assert len(planned) >= 3, planned
     by_event = {r.event: r for r in reports}
     for k in planned:  # late by the plan, unless the answer missed its window anyway
-        assert by_event[k].latch in (LATCH_LATE, LATCH_MISSED), by_event[k]
-    assert rep.injected_late == sum(by_event[k].latch == LATCH_LATE for k in planned)
+        assert by_event[k].latch in (Latch.LATE, Latch.MISSED), by_event[k]
+    assert rep.injected_late == sum(by_event[k].latch == Latch.LATE for k in planned)
     assert rep.injected_late >= 1 and rep.late_latches >= rep.injected_late
     assert rep.injected_missed == 0
     # a late latch of the plan's is no stall of the machine's: only the service's own can be

@@ -14,7 +14,7 @@ import numpy as np
 from . import compensation, safety, strategies
 from .design import Command, ControllerDesign, ControllerSettings, TickResult, Trace
 from .estimator import SwitchedKalman
-from .latches import Latches
+from .latches import Latch, Latches
 from .model import PlantParams
 from .predictor import Predictor
 from .reference import ReferenceModel
@@ -213,15 +213,15 @@ class Controller:
 
     def actuator(self, t: float, event: int, u: float, latch: int) -> None:
         """The actuator's report at t of the update of trigger `event`: the force it applies and
-        whether it latched that update on time (0), late (1, at t) or missed it (2, holding u)."""
+        whether it latched that update on time, late (at t) or missed it (holding u): a Latch."""
         self._s.feedback_t = t
         planned = self._s.events.get(event)
         if planned is not None:
-            if latch == 2:
+            if latch == Latch.MISSED:
                 self._missed(planned, u)
             else:
-                self._s.latches.latched(planned, t if latch == 1 else planned, u)
-        self.supervisor.outcome(t, missed=latch == 2, late=latch == 1)
+                self._s.latches.latched(planned, t if latch == Latch.LATE else planned, u)
+        self.supervisor.outcome(t, missed=latch == Latch.MISSED, late=latch == Latch.LATE)
 
     def lost(self, t: float, frames: int) -> None:
         """Frames lost on the way in (alive-counter gaps, the kernel's drops) since the last call."""

@@ -10,6 +10,14 @@ time when there is no report.
 from __future__ import annotations
 
 from bisect import bisect_left, bisect_right
+from enum import IntEnum
+
+
+class Latch(IntEnum):
+    """How the actuator took one update (ActuatorFeedback's Latch, docs/bus.md)."""
+    ON_TIME = 0
+    LATE = 1  # latched after the latch delay, inside the window
+    MISSED = 2  # not latched: the force before it held on
 
 
 class Latches:
