@@ -53,6 +53,18 @@ log = logging.getLogger("ptdamp.daemon")
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
 
 
+def guarded(counts: Counts, fn, *args) -> None:
+    """A bug met by one frame or one tick is logged and counted; the loop, its fallback and its
+    record go on (the first ten in full, then every hundredth)."""
+    try:
+        fn(*args)
+    except Exception:
+        counts.internal_errors += 1
+        n = counts.internal_errors
+        if n <= 10 or n % 100 == 0:
+            log.exception("internal error #%d in %s", n, fn.__name__)
+
+
 class Daemon:
     """The codec and the port are handed in (a BusPort on the configured bus, or a fake port in
     a test); the daemon opens, uses and closes the port but never builds one, so a reload
@@ -147,11 +159,7 @@ class Daemon:
             inputs.answered(self.controller, self.codec, trig, sent - trig.t, sent)
             missed = self.split.add(trig.t, self.port.recv_began + self.offset, held, sent)
             if missed:
-                n = sum(self.split.missed.values())
-                if n <= 10 or n % 100 == 0:
-                    log.warning("answer to event %d past the latch window (%.1f ms after its trigger): %s",
-                                trig.event, 1e3 * (sent - trig.t),
-                                ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in missed.items()))
+                self.telemetry.answer_missed(trig.event, sent - trig.t, missed, sum(self.split.missed.values()))
         self._last_hold = cmd.trace.hold
         self.tracer.page(cmd.trace, cmd.u, ANSWER_PAGES, self._taken_in, None if sent is None else sent - trig.t)
         return cmd
@@ -175,7 +183,7 @@ class Daemon:
         """Every frame already queued, handed on as it comes: triggers answered, samples queued."""
         frame = self.port.recv(0.0)
         while frame is not None:
-            self._guarded(self.on_frame, frame)
+            guarded(self.counts, self.on_frame, frame)
             frame = self.port.recv(0.0)
 
     def tick(self, t_k: float) -> TickResult:
@@ -207,7 +215,7 @@ class Daemon:
         finally:  # exactly one answer per trigger, even past a bug in the tick
             after, self._after_due = self._after_due, []
             for trig, held in after:
-                self._guarded(self.answer, trig, held)
+                guarded(self.counts, self.answer, trig, held)
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self.telemetry.status(t_k, self.controller)
         self.telemetry.supervisor_status(t_k, self.controller)
@@ -242,7 +250,7 @@ class Daemon:
                     self.counts.overruns += skipped
                     next_deadline += skipped * h
                     log.warning("deadline overrun: %d period(s) skipped", skipped)
-                self._guarded(self.tick, next_deadline + offset)
+                guarded(self.counts, self.tick, next_deadline + offset)
                 next_deadline += h
                 self.reload_step()
                 if watchdog and now - last_watchdog >= watchdog:
@@ -257,25 +265,14 @@ class Daemon:
                 continue
             frame = self.port.recv(next_deadline - now)
             if frame is not None:  # and what else is queued: answers first
-                self._guarded(self.on_frame, frame)
+                guarded(self.counts, self.on_frame, frame)
                 self.drain()
-            self._guarded(self.learn)
+            guarded(self.counts, self.learn)
             if not self._ready and self.controller.mode(self.wall()) is Mode.ACTIVE:
                 self._ready = True
                 log.info("ready: bus open and encoder frames valid")
                 self.notifier.send("READY=1", self._status_line())
         return self.shutdown()
-
-    def _guarded(self, fn, *args) -> None:
-        """A bug met by one frame or one tick is logged and counted; the loop, its fallback and
-        its record go on (the first ten in full, then every hundredth)."""
-        try:
-            fn(*args)
-        except Exception:
-            self.counts.internal_errors += 1
-            n = self.counts.internal_errors
-            if n <= 10 or n % 100 == 0:
-                log.exception("internal error #%d in %s", n, fn.__name__)
 
     def shutdown(self) -> int:
         self.notifier.send("STOPPING=1")

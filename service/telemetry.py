@@ -41,6 +41,14 @@ class Telemetry:
     def commanded(self, cmd: Command) -> None:
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
 
+    @staticmethod
+    def answer_missed(event: int, latency: float, parts: dict[str, float], n: int) -> None:
+        """An answer past the latch window, with where its time went (counts.AnswerSplit): the
+        first ten of a run in the journal, then every hundredth (`n`: the misses so far)."""
+        if n <= 10 or n % 100 == 0:
+            log.warning("answer to event %d past the latch window (%.1f ms after its trigger): %s", event,
+                        1e3 * latency, ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in parts.items()))
+
     def supervision_changes(self, controller: Controller) -> None:
         """Each rule the supervisor trips or clears goes to the journal, once."""
         sup = controller.supervisor
