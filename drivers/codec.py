@@ -100,24 +100,23 @@ class CounterCheck:
         self.last: int | None = None
         self.fails = 0
         self.step: int | None = None  # the step of the latest frame; None for the first one
-
-    @property
-    def gap(self) -> int:
-        """Frames the latest step skipped: k - 1 for a step of k from 2 to modulus - 1, else 0 (a
-        repeat loses nothing; a gap of a whole modulus or more aliases to a shorter one)."""
-        return self.step - 1 if self.step is not None and self.step >= 2 else 0
+        # frames the latest step skipped: k - 1 for a step of k from 2 to modulus - 1, else 0 (a
+        # repeat loses nothing; a gap of a whole modulus or more aliases to a shorter one)
+        self.gap = 0
 
     def accept(self, counter: int) -> bool:
+        """On every frame received: no call inside."""
         if self.last is None:
-            self.last = counter
-            self.step = None
+            self.last, self.step, self.gap = counter, None, 0
             return True
         step = self.step = (counter - self.last) % self.modulus
         self.last = counter
+        self.gap = step - 1 if step >= 2 else 0
         if step == 1:
-            self.fails = max(self.fails - 1, 0)
-        elif step != 2:
-            self.fails = min(self.fails + 1, self.MAX_BAD)
+            if self.fails:
+                self.fails -= 1
+        elif step != 2 and self.fails < self.MAX_BAD:
+            self.fails += 1
         return step != 0 and self.fails < self.MAX_BAD
 
 

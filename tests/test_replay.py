@@ -113,7 +113,9 @@ def test_the_log_is_enough_to_compute_every_command_whatever_the_loops_wake_ups(
     log, cfg, daemon = run_in_process(tmp_path_factory.mktemp("replay"), seed)
     got = replay.replay(str(log), cfg)
     assert got.commands == daemon.counts.commands > 30
-    assert got.ticks >= 45
+    # every tick the daemon computed, but the last, whose trace waits for a quiet moment the run
+    # ends before (a fixed floor of 45 ticks failed for seed 45: its stalls skipped 6 periods)
+    assert daemon.counts.ticks - 1 <= got.ticks <= daemon.counts.ticks and daemon.counts.ticks > 30
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
 
 
