@@ -214,8 +214,12 @@ class Codec:
                             if b.role is None and name.split(".")[0] in self._tx}
         self._tx_by_name = {tx.msg.name: tx for tx in self._tx.values()}
         self._by_id: dict[tuple[int, bool], list[Binding]] = {}  # every role of the mapping, for read()
+        self._by_pgn: dict[int, list[Binding]] = {}  # ... and those received by PGN
         for b in mapping.bindings.values():
             self._by_id.setdefault((b.frame_id, b.extended), []).append(b)
+            if b.pgn is not None:
+                self._by_pgn.setdefault(b.pgn, []).append(b)
+        self._read_build = {name: self._builder(b) for name, b in mapping.bindings.items() if b.role}
         self.rejected: Counter[Reason] = Counter()
         # frames lost by consumed message, from the gaps in its alive counter (CounterCheck.gap)
         self.lost: Counter[str] = Counter()
@@ -303,10 +307,6 @@ class Codec:
     def tx_ids(self) -> tuple[int, ...]:
         """The IDs of the messages this side sends."""
         return tuple(tx.b.frame_id for tx in self._tx.values())
-
-    def tx_frames(self) -> tuple[tuple[int, bool], ...]:
-        """(ID, extended) of the messages this side sends."""
-        return tuple((tx.b.frame_id, tx.b.extended) for tx in self._tx.values())
 
     def filters(self) -> list[dict]:
         """python-can receive filters for exactly the consumed messages (J1939: their PGNs)."""
@@ -404,12 +404,12 @@ class Codec:
         source message, or one that does not decode."""
         found = self._by_id.get((frame.arbitration_id, frame.is_extended_id))
         if found is None and frame.is_extended_id:
-            found = [b for b in self.mapping.bindings.values() if b.pgn == pgn_of(frame.arbitration_id)] or None
+            found = self._by_pgn.get(pgn_of(frame.arbitration_id))
         if found is None or frame.is_fd or found[0].role is None:
             return None
         try:
             signals = found[0].message.decode(frame.data, decode_choices=False)
-            got = tuple(x for b in found if b.role for x in each(self._builder(b)(frame.timestamp, signals)))
+            got = tuple(x for b in found if b.role for x in each(self._read_build[b.name](frame.timestamp, signals)))
         except Exception:  # a truncated frame, a page it does not know, a stale source
             return None
         return got[0] if len(got) == 1 else got
