@@ -220,6 +220,7 @@ class Codec:
             if b.pgn is not None:
                 self._by_pgn.setdefault(b.pgn, []).append(b)
         self._read_build = {name: self._builder(b) for name, b in mapping.bindings.items() if b.role}
+        self._read_keep = {name: self._source_builder(b) for name, b in mapping.bindings.items() if b.role is None}
         self.rejected: Counter[Reason] = Counter()
         # frames lost by consumed message, from the gaps in its alive counter (CounterCheck.gap)
         self.lost: Counter[str] = Counter()
@@ -400,15 +401,20 @@ class Codec:
 
     def read(self, frame: Frame):
         """Any frame of the mapping's roles as a typed value, for the analysis of a log: no
-        protection or counter is checked and nothing is counted. None for a frame of no role, a
-        source message, or one that does not decode."""
+        protection or counter is checked and nothing is counted. A source message's value is
+        kept, as decode keeps it, for the frames after it (EEC1's engine speed for the crank
+        frames). None for a frame of no role, a source message, or one that does not decode."""
         found = self._by_id.get((frame.arbitration_id, frame.is_extended_id))
         if found is None and frame.is_extended_id:
             found = self._by_pgn.get(pgn_of(frame.arbitration_id))
-        if found is None or frame.is_fd or found[0].role is None:
+        if found is None or frame.is_fd:
             return None
         try:
             signals = found[0].message.decode(frame.data, decode_choices=False)
+            self._now = frame.timestamp
+            if found[0].role is None:
+                self._read_keep[found[0].name](frame.timestamp, signals)
+                return None
             got = tuple(x for b in found if b.role for x in each(self._read_build[b.name](frame.timestamp, signals)))
         except Exception:  # a truncated frame, a page it does not know, a stale source
             return None

@@ -95,6 +95,11 @@ def test_the_crank_frame_is_found_by_its_pgn_from_any_source_address_with_eec1s_
     # the receive filter lets the frame through from any source address, and nothing of another PGN
     assert any(f["extended"] and moved.arbitration_id & f["can_mask"] == f["can_id"] for f in ctrl.filters())
     assert not any(f["extended"] and (0x18FF1180 & f["can_mask"]) == f["can_id"] for f in ctrl.filters())
+    # a log reader (the report) keeps EEC1's value as the receiver does
+    reader = Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=load(str(J1939)).mapping())
+    assert reader.read(stamped(crank, 1.0)) is None  # no EEC1 yet: no engine speed to give
+    assert reader.read(stamped(eec1, 1.0)) is None
+    assert reader.read(stamped(crank, 1.001)).engine_speed == 812.5
     _, crank = rig.frames(Trigger(0.0, 540.0, 812.5, 0.0021, 78))
     stale = ctrl.decode(stamped(crank, 1.0 + 10.0))  # EEC1 silent for 10 s: its speed is no longer known
     assert isinstance(stale, Rejection) and stale.reason is Reason.STALE and "EEC1" in stale.detail
