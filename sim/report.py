@@ -88,7 +88,8 @@ def series(log: LogContents, label: str) -> figures.Series:
     t0 = enc[0, 0]
     t = enc[:, 0] - t0
     ticks = np.array(log.ticks)
-    r = np.interp(enc[:, 0], ticks[:, 0], ticks[:, 3]) if len(ticks) else np.zeros(len(t))
+    # the target comes with the trace: a bus without it has none to draw
+    r = np.interp(enc[:, 0], ticks[:, 0], ticks[:, 3]) if len(ticks) else np.full(len(t), np.nan)
     cmds = np.array([c for c in log.commands if c[2] != 0])
     trig = {ev: (tt, d) for tt, ev, d in log.triggers}
     if log.feedback:  # the actuator's word: the force it applied, from each report on
@@ -116,7 +117,8 @@ def draw(path: str, out: Path, label: str | None = None,
     log = read(path, latch_window, mapping)
     label = label or Path(path).stem
     s = series(log, label)
-    title = f"{label} (from the bus log {Path(path).name}; {len(log.missed)} missed updates)"
+    untraced = "" if log.ticks or log.updates else "; no trace on this bus: no target, u(k), u(k+1) or weights"
+    title = f"{label} (from the bus log {Path(path).name}; {len(log.missed)} missed updates{untraced})"
     return [figures.response([s], out / f"{label}_response.png", title),
             figures.rule_weights(s, out / f"{label}_rule_weights.png", title),
             figures.commands(s, out / f"{label}_commands.png", title)]
