@@ -120,6 +120,11 @@ RULES: dict[str, dict[str, tuple]] = {
     "weights": {"q_xb": (0.0, 1e14, ""), "q_vb": (0.0, 1e14, ""), "r_u": (1e-9, 1e9, "")},
     "timing_aware": {"hold_min": (0.002, 0.5, "s"), "hold_max": (0.002, 0.5, "s"), "grid": (2, 1000, "hold lengths"),
                      "event_angle": (1.0, 720.0, "deg"), "trust": (0.0, 1.0, "")},
+    "excite": {"duration": (1.0, 3600.0, "s"), "settle": (0.0, 60.0, "s"), "level_min": (0.0, 1e4, "N"),
+               "level_max": (1e-3, 1e4, "N"), "plateau_min": (0.05, 60.0, "s"), "plateau_max": (0.05, 60.0, "s"),
+               "ramp_min": (0.005, 10.0, "s"), "ramp_max": (0.005, 10.0, "s"), "share": (0.0, 0.9, ""),
+               "f_low": (0.1, 500.0, "Hz"), "f_high": (0.1, 500.0, "Hz"), "fade": (0.01, 60.0, "s"),
+               "envelope": (1e-4, 10.0, "m"), "seed": (0, 2**32 - 1, "")},
     "noise": _NOISE,  # the H2 design's
     "estimator": _NOISE,  # the predictor's Kalman filter's
     "limits": {
@@ -197,6 +202,7 @@ def _cross_checks(cfg: Config) -> None:
     if act.latch_delay >= act.latch_window:
         raise ConfigError(f"{p}: [actuator] latch_delay = {act.latch_delay!r}: must be below latch_window = "
                           f"{act.latch_window!r}, or no command could ever be latched")
+    _excite_checks(p, c.excite, lim)
     sup = c.supervisor
     if sup.miss_clear > sup.miss_trip:
         raise ConfigError(f"{p}: [supervisor] miss_clear = {sup.miss_clear!r}: must not exceed miss_trip = "
@@ -204,6 +210,25 @@ def _cross_checks(cfg: Config) -> None:
     if lim.encoder_timeout * cfg.encoder.rate < 2:
         raise ConfigError(f"{p}: [limits] encoder_timeout = {lim.encoder_timeout!r}: must span at least two "
                           f"encoder samples at [encoder] rate = {cfg.encoder.rate!r}")
+
+
+def _excite_checks(p: str, x, lim) -> None:
+    """The excitation is safe by construction: its peak fits inside [limits] around a zero demand,
+    each range is a range, and a plateau outlasts its ramps."""
+    for lo, hi in (("level_min", "level_max"), ("plateau_min", "plateau_max"), ("ramp_min", "ramp_max"),
+                   ("f_low", "f_high")):
+        if getattr(x, lo) > getattr(x, hi):
+            raise ConfigError(f"{p}: [excite] {lo} = {getattr(x, lo)!r}: must not exceed {hi} = {getattr(x, hi)!r}")
+    room = min(-lim.u_min, lim.u_max)
+    if x.peak() > room:
+        raise ConfigError(f"{p}: [excite] level_max = {x.level_max!r}: with share = {x.share!r} its peak "
+                          f"{x.peak():g} N exceeds the [limits] ({lim.u_min:g} .. {lim.u_max:g} N); at most "
+                          f"{room / (1 + x.share):g} N")
+    if x.ramp_max >= x.plateau_min:
+        raise ConfigError(f"{p}: [excite] ramp_max = {x.ramp_max!r}: must be below plateau_min = {x.plateau_min!r}")
+    if 2 * x.fade + x.plateau_min > x.duration:
+        raise ConfigError(f"{p}: [excite] duration = {x.duration!r}: must hold the fades in and out "
+                          f"(2 x {x.fade!r} s) and one plateau ({x.plateau_min!r} s)")
 
 
 # section -> where its settings sit in a Config: an attribute, or one inside `controller`. The

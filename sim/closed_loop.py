@@ -30,7 +30,7 @@ from .timing import crank_angles, engine_speeds
 # updated at every t_k, a timing rather than a law (the paper's reference); and `oracle_hold`,
 # timing_aware told each command's true hold (sim/oracle.py)
 REFERENCES = ("ideal_timing", ORACLE)
-METHODS = (*strategies.NAMES, *REFERENCES)
+METHODS = (*strategies.DAMPING, *REFERENCES)
 
 
 @functools.lru_cache(maxsize=64)

@@ -285,7 +285,7 @@ class Controller:
                                  self.demand_at(t), self.reference.state(t), self.holds.spread,
                                  self.supervisor.miss_share(), lambda: self.predicted_state(t))
         u_comp = (law if feedback else FALLBACK).command(at)
-        if feedback:
+        if feedback and self._spec.feedback:  # a law without feedback (the excitation keeps its own envelope)
             u_comp = self.supervisor.allow(degrade, u_comp, self.demand_at(t))
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
         self.supervisor.limited(t, bool(limited))

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from . import strategies
+from .excitation import ExcitationSettings
 from .model import PlantParams
 from .safety import Fault, Limits, Mode
 from .sdc import H2Weights, NoiseModel, SampledH2, design
@@ -32,6 +33,7 @@ class ControllerSettings:
     limits: Limits = field(default_factory=Limits)
     timing: TimingAwareSettings = field(default_factory=TimingAwareSettings)
     supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
+    excite: ExcitationSettings = field(default_factory=ExcitationSettings)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from . import compensation
+from .excitation import ExciteLaw
 from .model import PlantParams
 from .timing_aware import TimingAwareLaw
 
@@ -83,6 +84,8 @@ class StrategySpec:
     feedback: bool = True
     # its own law is the held-input law (the design then builds no second one)
     held: bool = False
+    # a damping controller the study compares; `excite` is an experiment for `ptdamp identify`
+    damps: bool = True
 
 
 def _blend(f: compensation.Strategy):
@@ -96,8 +99,11 @@ STRATEGIES: dict[str, StrategySpec] = {
        for name, f in compensation.BLENDS.items()},
     "timing_aware": StrategySpec("timing_aware", HeldStateFeedback, (*H2, "trust"), "timing_aware", "timing",
                                  held=True),
+    "excite": StrategySpec("excite", lambda plant, settings: ExciteLaw(settings.excite), (), "excite", "excite",
+                           feedback=False, damps=False),
 }
 NAMES = tuple(STRATEGIES)
+DAMPING = tuple(name for name, spec in STRATEGIES.items() if spec.damps)
 TUNABLE = tuple(name for name, spec in STRATEGIES.items() if spec.knobs)
 
 
