@@ -1,4 +1,4 @@
-"""The lab commands of `ptdamp`: `sim`, `demo`, `study`, `tune`, `report` and `replay`.
+"""The lab commands of `ptdamp`: `sim`, `demo`, `study`, `tune`, `report`, `replay` and `identify`.
 
 They play the rig, run the offline studies and draw the figures; none of them is needed on a
 rig PC. The rig-PC commands live in service/cli.py; ptdamp/cli.py composes both into one
@@ -211,6 +211,31 @@ def cmd_replay(args) -> int:
     return 0 if got.equal else 1
 
 
+def cmd_identify(args) -> int:
+    from dataclasses import fields
+
+    from ptdamp.service.control.model import PlantParams
+
+    from .identify import from_log, report
+    from .identify.fit import FitSettings, IdentifyError
+
+    check_choices("identify", ("--fit", [f.name for f in fields(PlantParams)], args.fit))
+    cfg = load(args.config)
+    out = Path(args.out)
+    figure = Path(args.figure) if args.figure else out.with_suffix(".png")
+    try:
+        logs = [from_log.experiment(p, cfg) for p in args.logs]
+        held_out = [from_log.experiment(p, cfg) for p in args.validate]
+        result = report.run(logs, cfg, FitSettings(names=tuple(args.fit), starts=args.starts), held_out)
+    except IdentifyError as exc:
+        print(f"ptdamp identify: {exc}", file=sys.stderr)
+        return 1
+    report.write(result, cfg, out, figure)
+    print("\n".join(result.lines()))
+    print(f"configuration with the identified [plant]: {out}\nfigure: {figure}")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("sim", help="the virtual rig (plant, encoder, engine, actuator, sequencer) on the bus")
     add_config(p)
@@ -245,6 +270,20 @@ def register(sub) -> None:
     add_config(p, help="the service's configuration for that run")
     p.add_argument("--show", type=int, default=10, help="differences to print")
     p.set_defaults(func=cmd_replay)
+
+    from .identify import DEFAULT_FIT
+
+    p = sub.add_parser("identify", help="fit the [plant] to bus logs of an excitation run (strategy = \"excite\")")
+    p.add_argument("logs", nargs="+", help="bus logs of the rig (the service's [bus] record or the rig's)")
+    add_config(p, help="the model the fit starts from: the service's configuration of the run")
+    p.add_argument("--validate", action="append", default=[], metavar="LOG",
+                   help="a held-out log, judged by the identified model and not fitted (repeatable)")
+    p.add_argument("--fit", type=csv(str), default=list(DEFAULT_FIT),
+                   help=f"the [plant] parameters to fit, the rest held (default: {','.join(DEFAULT_FIT)})")
+    p.add_argument("--starts", type=int, default=3, help="starts of the first stage: the model and random points")
+    p.add_argument("--out", required=True, help="the configuration to write, with the identified [plant]")
+    p.add_argument("--figure", default="", help="the figure (default: --out with .png)")
+    p.set_defaults(func=cmd_identify)
 
     p = sub.add_parser("study", help="offline closed-loop study of the compensation methods")
     add_config(p)

@@ -16,6 +16,7 @@ from pathlib import Path
 from ptdamp.drivers.bus import BusPort
 from ptdamp.service import realtime
 from ptdamp.service.config import Config
+from ptdamp.service.control.model import PlantParams
 
 from . import canary, study
 from .rig import VirtualRig
@@ -50,12 +51,14 @@ def free_udp_port() -> int:
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
                  interface: str = "udp_multicast", channel: str | None = None,
-                 service_record: Path | None = None, peer: str = "service") -> RigReport:
+                 service_record: Path | None = None, peer: str = "service",
+                 true_plant: PlantParams | None = None) -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
     udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel. `record`
     is the rig's log of the bus, `service_record` the service's own. With `peer="echo"` the
     bare echo (drivers/echo.py) answers in the service's place, at its priority and on its CPU:
-    the floor under the service's round trip."""
+    the floor under the service's round trip. `true_plant` is the rig's plant where it is none
+    of the study's."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=free_udp_port())
     plan = cpu_plan(cfg.service.cpu)
@@ -66,7 +69,7 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
-        rig = VirtualRig.for_scenario(cfg, bus, plant_name)
+        rig = VirtualRig.for_scenario(cfg, bus, plant_name, true_plant)
         with (canary.watching(plan[0], WATCH_PRIORITY) if plan else nullcontext()) as watch, \
                 (canary.pinned(plan[1]) if plan else nullcontext()), realtime.fifo(RIG_PRIORITY) as priority:
             rig.run()

@@ -26,7 +26,7 @@ class LogContents:
     ticks: list = field(default_factory=list)  # (t, u_k, u_k1, r)
     updates: list = field(default_factory=list)  # (t, u_k, u_k1, u_cmd, t_star, r, w1..w6)
     missed: list = field(default_factory=list)  # trigger times of the updates the actuator missed
-    feedback: list = field(default_factory=list)  # (t, applied torque, event, latch) of ActuatorFeedback
+    feedback: list = field(default_factory=list)  # (t, applied torque, event, latch, held for) of ActuatorFeedback
 
 
 def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Mapping | None = None) -> LogContents:
@@ -53,7 +53,7 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
                 event = got.event if got.event is not None else out.triggers[-1][1] if out.triggers else -1
                 out.commands.append((t, got.torque, 1 if got.mode is None else got.mode, event))
             elif isinstance(got, ActuatorReport):
-                out.feedback.append((t, got.torque, got.event, got.latch))
+                out.feedback.append((t, got.torque, got.event, got.latch, got.held_for))
             elif type(got) in PAGE_OF:
                 page = PAGE_OF[type(got)]
                 if page == 0 or not groups:
@@ -75,7 +75,7 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
         answered.setdefault(ev, []).append(t)
     if out.feedback:  # each report belongs to the latest trigger with its Event before it
         missed = {max((tt for tt, e, _ in out.triggers if e == ev and tt < tf), default=None)
-                  for tf, _, ev, latch in out.feedback if latch == Latch.MISSED}
+                  for tf, _, ev, latch, _ in out.feedback if latch == Latch.MISSED}
         out.missed = sorted(missed - {None})
     else:
         out.missed = [t for t, ev, _ in out.triggers

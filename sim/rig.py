@@ -106,13 +106,16 @@ class VirtualRig:
         self._demand = self.codec.produces("driver_demand")
 
     @classmethod
-    def for_scenario(cls, cfg: Config, port: BusPort, plant_name: str = "nominal") -> "VirtualRig":
+    def for_scenario(cls, cfg: Config, port: BusPort, plant_name: str = "nominal",
+                     plant: PlantParams | None = None) -> "VirtualRig":
         """The rig of the config's scenario: its case and seed give the crank timing and the
-        encoder noise exactly as the study draws them; `plant_name` picks the true plant."""
+        encoder noise exactly as the study draws them; `plant_name` picks the true plant, or
+        `plant` is it."""
         from . import study
 
         sc = cfg.scenario
-        return cls(cfg, port, crank_events(sc.case, sc.duration, sc.seed), cfg.plant.scaled(**study.PLANTS[plant_name]),
+        true = plant or cfg.plant.scaled(**study.PLANTS[plant_name])
+        return cls(cfg, port, crank_events(sc.case, sc.duration, sc.seed), true,
                    noise_seed=study.noise_seed(sc.case, sc.seed), plant_name=plant_name)
 
     def _send(self, message) -> None:

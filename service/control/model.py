@@ -131,6 +131,9 @@ def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
     return e[:n, :n], e[:n, n:]
 
 
+HOLD_POWERS = 100  # whole jumps batched at once by ExactStepper.hold
+
+
 class ExactStepper:
     """Advances the true plant on a fine grid `dt` with the mode chosen at each fine step.
 
@@ -146,6 +149,7 @@ class ExactStepper:
         b = input_matrix(p)
         self._offset = {reg: backlash_offset(p, reg) for reg in REGIONS}
         self._tables: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._hold_tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for sw in (0, 1):
             a = system_matrix(p, sw)
             self._tables[sw] = [(np.eye(N_STATES), np.zeros((N_STATES, 2)))] + [
@@ -155,6 +159,44 @@ class ExactStepper:
     def _jump(self, x: np.ndarray, u: float, reg: int, n: int) -> np.ndarray:
         phi, gam = self._tables[int(reg != 0)][n]
         return phi @ x + gam[:, 0] * u + gam[:, 1] * self._offset[reg]
+
+    def hold(self, x: np.ndarray, u: float, jumps: int) -> np.ndarray:
+        """The states after each of `jumps` whole jumps (max_jump fine steps each) under the force
+        u, shape (jumps, 6): what `advance` gives jump by jump, a hold at a time in one batched
+        product with the powers of the jump (an identification evaluates a model thousands of
+        times). A jump that ends in another backlash region is redone fine step by fine step."""
+        out = np.empty((jumps, N_STATES))
+        done, delta = 0, self.p.delta
+        while done < jumps:
+            reg = region(x[XE] - x[XG], delta)
+            n = min(jumps - done, HOLD_POWERS)
+            pw, gs = self._powers(int(reg != 0))
+            xs = pw[1:n + 1] @ x + gs[1:n + 1] @ np.array([u, self._offset[reg]])
+            d = xs[:, XE] - xs[:, XG]
+            left = np.flatnonzero(np.where(d > delta, 1, np.where(d < -delta, -1, 0)) != reg)
+            k = int(left[0]) if left.size else n  # the first jump that left the region
+            out[done:done + k] = xs[:k]
+            x = xs[k - 1] if k else x
+            if k < n:
+                for _ in range(self.max_jump):
+                    x = self._jump(x, u, region(x[XE] - x[XG], delta), 1)
+                out[done + k] = x
+                k += 1
+            done += k
+        return out
+
+    def _powers(self, sw: int) -> tuple[np.ndarray, np.ndarray]:
+        """phi^j and sum_{i<j} phi^i gam of the whole jump, j = 0 .. HOLD_POWERS, made once."""
+        if sw not in self._hold_tables:
+            phi, gam = self._tables[sw][self.max_jump]
+            pw = np.empty((HOLD_POWERS + 1, N_STATES, N_STATES))
+            gs = np.empty((HOLD_POWERS + 1, N_STATES, 2))
+            pw[0], gs[0] = np.eye(N_STATES), 0.0
+            for j in range(1, HOLD_POWERS + 1):
+                pw[j] = phi @ pw[j - 1]
+                gs[j] = gs[j - 1] + pw[j - 1] @ gam
+            self._hold_tables[sw] = (pw, gs)
+        return self._hold_tables[sw]
 
     def advance(self, x: np.ndarray, u: float, n_steps: int) -> np.ndarray:
         delta = self.p.delta
