@@ -59,10 +59,10 @@ def run(cfg, strategy: str, workdir: Path) -> dict:
     the rig's. The service's log is replayed (sim/replay.py): however starved, every command it
     sent must be its core's for what it received; `replay_differ` counts those that are not."""
     workdir.mkdir(parents=True)
-    rep = demo.run_over_bus(cfg, strategy, "nominal", workdir / "rig.blf", workdir,
-                            service_record=workdir / "service.blf")
+    rep = demo.run_over_bus(cfg, strategy, "nominal", workdir / "rig.log", workdir,
+                            service_record=workdir / "service.log")
     off = demo.offline(cfg, strategy, "nominal", rep.controller_tick_phase)
-    again = replay.replay(str(workdir / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+    again = replay.replay(str(workdir / "service.log"), replace(cfg, controller=replace(cfg.controller,
                                                                                         strategy=strategy)))
     return {"e2": round(rep.e2, 5), "offline_e2": round(off, 5), "vs_offline_percent": round(100 * (rep.e2 - off) / off, 1),
             "updates": rep.updates, "missed": rep.missed, "missed_in_stalls": rep.missed_in_stalls,

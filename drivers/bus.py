@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from .frame import Frame
+from .frame import Frame, on_grid
 from .open_bus import matches, open_bus
 from .record import Recorder
 
@@ -116,7 +116,7 @@ class BusPort:
         self.clock = clock
         self.recv_began = 0.0  # on `clock`: when the last recv() call began
         self.stats = PortStats()
-        self.recorder = Recorder(record) if record else None
+        self.recorder = Recorder(record, clock) if record else None
         self._bus: can.BusABC | None = None
         # On a CAN bus every ID has one sender, so a frame with an ID this port sends is its own:
         # udp_multicast loops every datagram back to its sender's socket too.
@@ -128,7 +128,7 @@ class BusPort:
         self._drops_sock_owned = False  # a duplicate descriptor of python-can's, closed with the bus
         self._drops_read = 0  # that socket's count when last read
         self._drops_taken = 0  # stats.kernel_dropped at the last poll
-        # time.time() just before the last send attempt: the stamp of a sent frame in the record,
+        # time.time() just before the last send attempt, on the microsecond grid: the stamp of a sent frame in the record,
         # and the instant the daemon's latency and the rig's latch windows are measured from
         self.last_send_at = 0.0
 
@@ -221,7 +221,13 @@ class BusPort:
         """The next data frame from another sender within `timeout`, or None; never raises for a
         bus fault. Our own frames looped back (udp_multicast), echoes (SocketCAN) and error or
         remote frames are passed over without ending the wait: recv(0.0) returns None only when
-        nothing more is queued, so a caller draining the socket drains all of it."""
+        nothing more is queued, so a caller draining the socket drains all of it.
+
+        A wait (`timeout` > 0) is where the caller has nothing else to do, so the record is handed
+        to the kernel here when it is due (record.py), not in a drain, where a trigger may wait
+        behind it."""
+        if self.recorder and timeout > 0:
+            self.recorder.flush_due()
         if not self._ensure():
             time.sleep(max(0.0, min(timeout, self._next_try - self.clock())))
             return None
@@ -244,12 +250,12 @@ class BusPort:
             if own and self.echo:  # the kernel's echo of a frame we sent: its record
                 # (python-can's is_rx cannot tell: every frame made on this host, a peer's too,
                 # comes with MSG_DONTROUTE; on a CAN bus each ID has one sender, so the ID does)
-                self.recorder.write(Frame.of(msg), rx=False)
+                self.recorder.write(Frame.of(msg, on_grid(msg.timestamp)), rx=False)
                 self._echoes_due -= 1
             elif not (own or msg.is_error_frame or msg.is_remote_frame):
                 break
         self.stats.received += 1
-        frame = Frame.of(msg)
+        frame = Frame.of(msg, on_grid(msg.timestamp))
         if self.recorder:
             self.recorder.write(frame, rx=True)
         return frame
@@ -261,13 +267,13 @@ class BusPort:
         (docs/bus.md, "Timestamps"): a stamp taken after send() returns can fall after the
         peer's answer to it, and a log would then show the answer before the question."""
         if not self._ensure():
-            self.last_send_at = time.time()
+            self.last_send_at = on_grid(time.time())
             self.stats.send_failed("down")
             return False
         msg = can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id,
                           is_fd=frame.is_fd)
         self._own_ids.add(frame.arbitration_id)
-        before = self.last_send_at = time.time()
+        before = self.last_send_at = on_grid(time.time())
         try:
             self._bus.send(msg, timeout=0.005)
         except (OSError, can.CanError) as exc:

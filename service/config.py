@@ -65,7 +65,7 @@ class BusSpec:
     interface: str = "udp_multicast"  # socketcan | udp_multicast | virtual
     channel: str = "239.74.163.2"
     port: int = 43113  # udp_multicast only: every bus on one port hears every group on it
-    record: str = ""  # python-can log file (.blf, .asc, .log); empty: none
+    record: str = ""  # candump log (.log) of both directions, kept through a crash; empty: none
     dbc: str = ""  # empty: the DBC shipped in configs/; a relative path is the config file's folder's
     bitrate: int = 500000  # bit/s of can0, set by the kernel (README); check-config weighs ptdamp's load on it
 

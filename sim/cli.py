@@ -142,11 +142,15 @@ def cmd_sim(args) -> int:
 
 def _sim_runs(args, cfg) -> int:
     from ptdamp.drivers.bus import BusPort
+    from ptdamp.drivers.record import record_problem
     from .rig import VirtualRig
 
+    record = args.record or cfg.bus.record
+    if record and (why := record_problem(record)):
+        print(f"ptdamp sim: record {record!r}: {why}", file=sys.stderr)
+        return 1
     runs = 0
     while True:
-        record = args.record or cfg.bus.record
         bus = BusPort(cfg.bus.interface, cfg.bus.channel, None, cfg.bus.port, record=record)
         if not bus.open():
             print(f"ptdamp sim: cannot open {cfg.bus.interface}:{cfg.bus.channel}: {bus.stats.last_error}",
@@ -217,7 +221,8 @@ def register(sub) -> None:
     p.add_argument("--case", type=int, choices=range(1, 8), help="fluctuation case 1-7 (sim/timing.py)")
     p.add_argument("--seed", type=int)
     p.add_argument("--plant", default="nominal", help="the true plant: nominal or a robustness plant of the study")
-    p.add_argument("--record", default="", help="python-can log of the whole bus (.blf, .asc, .log)")
+    p.add_argument("--record", default="", help="candump log (.log) of the whole bus, kept through a crash; "
+                                                   "ptdamp export makes .blf, .asc or .mf4 of it")
     p.add_argument("--json", default="", help="write the run's report as JSON here")
     p.add_argument("--repeat", type=int, default=None, nargs="?", const=-1,
                    help="run the scenario N times (no N: forever)")

@@ -134,7 +134,7 @@ def demo(cfg: Config, strategies: list[str], plant_name: str, out: Path) -> list
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for strategy in strategies:
-            log = out / f"{strategy}.blf"
+            log = out / f"{strategy}.log"
             rep = run_over_bus(cfg, strategy, plant_name, log, Path(tmp))
             off = offline(cfg, strategy, plant_name, rep.controller_tick_phase)
             rows.append({"strategy": strategy, "bus_e2": rep.e2, "bus_e2_late": rep.e2_late, "offline_e2": off,

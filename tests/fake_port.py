@@ -1,12 +1,12 @@
 """A bus port in memory, for running the daemon in-process: frames handed to it are kept,
 frames queued on it are received in order, and both go into `log` as a recording port would
-write them (a sent frame stamped `now`)."""
+write them (a sent frame stamped `now`), every stamp on the port's microsecond grid."""
 from __future__ import annotations
 
 from dataclasses import replace
 
 from ptdamp.drivers.bus import PortStats
-from ptdamp.drivers.frame import Frame
+from ptdamp.drivers.frame import Frame, on_grid
 
 
 class FakePort:
@@ -24,14 +24,15 @@ class FakePort:
 
     def send(self, frame: Frame) -> bool:
         self.sent.append(frame)
-        self.last_send_at = self.now
-        self.log.append((replace(frame, timestamp=self.now), False))
+        self.last_send_at = on_grid(self.now)
+        self.log.append((replace(frame, timestamp=self.last_send_at), False))
         return True
 
     def recv(self, timeout):
         if not self.queued:
             return None
         frame = self.queued.pop(0)
+        frame = replace(frame, timestamp=on_grid(frame.timestamp))
         self.log.append((frame, True))
         return frame
 

@@ -148,9 +148,8 @@ def test_backoff_grows_and_is_capped(flaky):
     assert all(b >= a for a, b in zip(gaps, gaps[1:]))
 
 
-@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
-def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
-    path = tmp_path / f"run{suffix}"
+def test_recorded_log_reads_back_with_python_can(tmp_path):
+    path = tmp_path / "run.log"
     a = BusPort("virtual", "rec-test", record=str(path))
     b = BusPort("virtual", "rec-test")
     a.open(), b.open()
@@ -172,6 +171,39 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     # and the project's own reader gives the same frames, in order
     frames = list(read_log(str(path)))
     assert [(f.arbitration_id, f.data) for f in frames] == [(m.arbitration_id, bytes(m.data)) for m in back]
+
+
+def test_the_record_goes_to_the_kernel_at_the_first_wait_once_due_and_never_in_a_drain(tmp_path):
+    """What a SIGKILL leaves of a record is what the process had handed to the kernel. The port
+    hands it over when its owner waits for the bus (recv with a timeout) and FLUSH_EVERY has
+    passed since the last time; a drain (recv(0.0), where a trigger may be next) never does.
+    The lines it hands over read back with their absolute stamps."""
+    from ptdamp.drivers.record import FLUSH_EVERY
+
+    path, clock = tmp_path / "run.log", {"t": 0.0}
+    a = BusPort("virtual", "flush-test", record=str(path), clock=lambda: clock["t"])
+    b = BusPort("virtual", "flush-test")
+    a.open(), b.open()
+
+    def on_disk() -> list[float]:
+        return [m.timestamp for m in can.LogReader(str(path))]
+
+    for i in range(5):
+        b.send(Frame(0x110, bytes([i] * 8)))
+    got = [a.recv(0.0) for _ in range(5)]
+    clock["t"] = FLUSH_EVERY * 0.99
+    assert a.recv(0.001) is None and on_disk() == []  # waited, but not due
+    clock["t"] = FLUSH_EVERY
+    assert a.recv(0.0) is None and on_disk() == []  # due, but a drain
+    assert a.recv(0.001) is None
+    assert on_disk() == [f.timestamp for f in got] and all(t > 1.7e9 for t in on_disk())
+    b.send(Frame(0x110, bytes(8)))
+    a.recv(0.0)
+    clock["t"] = 1.99 * FLUSH_EVERY
+    a.recv(0.001)
+    assert len(on_disk()) == 5  # the interval counts from the last flush
+    a.close(), b.close()
+    assert len(on_disk()) == 6
 
 
 def test_a_socketcan_channel_that_is_down_is_not_opened_so_an_outage_costs_one_reopen(tmp_path, monkeypatch):
@@ -210,10 +242,10 @@ def test_candump_logs_read_back_with_their_fd_and_extended_frames_marked(tmp_pat
 def test_an_fd_frame_is_recorded_as_fd(tmp_path):
     from ptdamp.drivers.record import Recorder
 
-    rec = Recorder(str(tmp_path / "run.blf"))
+    rec = Recorder(str(tmp_path / "run.log"))
     rec.write(Frame(0x110, bytes(range(64)), 1.0, is_fd=True), rx=True)
     rec.close()
-    (back,) = read_log(str(tmp_path / "run.blf"))
+    (back,) = read_log(str(tmp_path / "run.log"))
     assert back.is_fd and back.data == bytes(range(64))
 
 
@@ -402,5 +434,5 @@ def test_the_filter_rule_is_python_cans():
 
 def test_only_a_kernel_filtered_port_not_echoing_its_own_frames_drops_only_frames_it_consumes(tmp_path):
     assert BusPort("socketcan", "vcan0", []).drops_are_consumed
-    assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.blf")).drops_are_consumed
+    assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.log")).drops_are_consumed
     assert not BusPort("udp_multicast", "239.74.163.2", []).drops_are_consumed

@@ -36,7 +36,7 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
     e2e = _dbc(tmp, "e2e", ' SG_ Counter : 8|4@1+ (1,0) [0|15] "" Controller',
                ' SG_ Counter : 12|4@1+ (1,0) [0|15] "" Controller')
     short = _dbc(tmp, "short", "BO_ 272 BodyEncoder: 8 Rig", "BO_ 272 BodyEncoder: 6 Rig")
-    folder = tmp / "run.blf"
+    folder = tmp / "run.log"
     folder.mkdir()
     rows = {
         "no_such_dbc": ('[bus]\ndbc = "/nonexistent.dbc"\n', "[bus] dbc = '/nonexistent.dbc': no such file"),
@@ -53,13 +53,15 @@ def bad_cases(tmp: Path) -> dict[str, tuple[str, str]]:
         "e2e_counter_moved": (f'[bus]\ndbc = "{e2e}"\n', "E2E profile 2 needs signal Counter at bit 8"),
         "limits_beyond_dbc": ("[limits]\nu_max = 100.0\n",
                               "[limits] u_max = 100.0: outside the DBC's TorqueCommand.Torque range [-65, 65] N"),
-        "record_folder_missing": ('[bus]\nrecord = "/nonexistent/run.blf"\n',
-                                  "[bus] record = '/nonexistent/run.blf': folder /nonexistent does not exist"),
+        "record_folder_missing": ('[bus]\nrecord = "/nonexistent/run.log"\n',
+                                  "[bus] record = '/nonexistent/run.log': folder /nonexistent does not exist"),
+        "record_not_crash_safe": ('[bus]\nrecord = "/var/lib/ptdamp/run.blf"\n',
+                                  "[bus] record = '/var/lib/ptdamp/run.blf': run.blf: a live record is a candump log"),
         "record_format_unknown": (f'[bus]\nrecord = "{tmp / "run.pcap"}"\n', "no log format for .pcap"),
         "signal_too_short": (f'[bus]\ndbc = "{_dbc(tmp, "short_torque", " SG_ Torque : 16|16@1- ", " SG_ Torque : 16|8@1- ")}"\n',
                              "TorqueCommand.Torque: 8 bits signed at scale 0.002 cannot carry its range [-65, 65]"),
         "record_is_a_folder": (f'[bus]\nrecord = "{folder}"\n', f"[bus] record = '{folder}': {folder} is a folder"),
-        "record_not_writable": ('[bus]\nrecord = "/proc/run.blf"\n', "[bus] record = '/proc/run.blf': "),
+        "record_not_writable": ('[bus]\nrecord = "/proc/run.log"\n', "[bus] record = '/proc/run.log': "),
         "unknown_interface": ('[bus]\ninterface = "pcan"\n', "[bus] interface = 'pcan': must be one of"),
         "design_does_not_solve": ("[plant]\nK_G = 1e9\nm_G = 1e-4\n",
                                   "[plant] [weights] [noise] [controller] period: the SDC's control and estimator "
@@ -115,7 +117,7 @@ def test_every_bad_case_is_refused_by_check_config_and_by_run_with_the_same_line
 
 def test_every_check_that_fails_is_reported_not_just_the_first(tmp_path):
     renamed = _dbc(tmp_path, "renamed", "BO_ 320 TorqueCommand", "BO_ 320 TorqueCmd")
-    path = _write(tmp_path, "many", f'[bus]\ndbc = "{renamed}"\nrecord = "/nonexistent/x.blf"\n'
+    path = _write(tmp_path, "many", f'[bus]\ndbc = "{renamed}"\nrecord = "/nonexistent/x.log"\n'
                                     "[plant]\nK_G = 1e9\nm_G = 1e-4\n")
     with pytest.raises(checks.CheckFailed) as exc:
         checks.check(str(path))

@@ -48,17 +48,26 @@ def test_a_dbc_edited_on_disk_is_parsed_again(tmp_path):
 
 # --- where a record may go -------------------------------------------------------------------------
 def test_record_places_refused_with_their_reason(tmp_path):
-    assert "does not exist" in record_problem(str(tmp_path / "no" / "run.blf"))
+    assert "does not exist" in record_problem(str(tmp_path / "no" / "run.log"))
     assert "no log format for .pcap" in record_problem(str(tmp_path / "run.pcap"))
-    (tmp_path / "dir.blf").mkdir()
-    assert "is a folder" in record_problem(str(tmp_path / "dir.blf"))
-    assert record_problem(str(tmp_path / "run.blf")) is None and not (tmp_path / "run.blf").exists()
-    (tmp_path / "kept.asc").write_text("")
-    assert record_problem(str(tmp_path / "kept.asc")) is None and (tmp_path / "kept.asc").exists()
+    (tmp_path / "dir.log").mkdir()
+    assert "is a folder" in record_problem(str(tmp_path / "dir.log"))
+    assert record_problem(str(tmp_path / "run.log")) is None and not (tmp_path / "run.log").exists()
+    (tmp_path / "kept.log").write_text("")
+    assert record_problem(str(tmp_path / "kept.log")) is None and (tmp_path / "kept.log").exists()
+
+
+@pytest.mark.parametrize("name, why", [("run.blf", "start time only at close"), ("run.mf4", "only at stop"),
+                                       ("run.asc", "relative to a start"), ("run.log.gz", "compressed stream"),
+                                       ("run.csv", "csv writer is not one")])
+def test_a_live_record_in_a_format_a_crash_spoils_is_refused_with_the_way_to_get_that_format(tmp_path, name, why):
+    got = record_problem(str(tmp_path / name))
+    assert why in got and "Record to run.log" in got and f"ptdamp export run.log --to {name}" in got, got
+    assert not (tmp_path / name).exists()
 
 
 def test_a_record_the_kernel_refuses_is_refused_even_where_the_permission_bits_allow_it():
-    why = record_problem("/proc/run.blf")
+    why = record_problem("/proc/run.log")
     assert why is not None and ("cannot be written" in why or "not writable" in why)
 
 

@@ -39,7 +39,7 @@ def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Conf
     cfg = cfg or Config()
     lines = []
     for attempt in range(1 if SPOILED_IN_A_ROW[0] >= 4 else 4):
-        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
+        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.log", tmp_path)
         if not rep.spoiled and not frozen(rep):
             SPOILED_IN_A_ROW[0] = 0
             return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
@@ -127,9 +127,9 @@ def test_every_command_on_the_bus_is_the_cores_for_what_the_service_received(tmp
     from ptdamp.sim import replay
 
     cfg = replace(Config(), actuator=replace(Config().actuator, faults=faults))
-    rep = demo.run_over_bus(cfg, strategy, "nominal", tmp_path / "rig.blf", tmp_path,
-                            service_record=tmp_path / "service.blf")
-    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+    rep = demo.run_over_bus(cfg, strategy, "nominal", tmp_path / "rig.log", tmp_path,
+                            service_record=tmp_path / "service.log")
+    got = replay.replay(str(tmp_path / "service.log"), replace(cfg, controller=replace(cfg.controller,
                                                                                        strategy=strategy)))
     print(rep.line(), got.line(), flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
@@ -139,7 +139,7 @@ def test_report_redraws_the_run_from_its_bus_log(tmp_path):
     from ptdamp.sim import report
 
     rep, _ = run_pair(tmp_path, "six_rule", "nominal")
-    log_path = next(tmp_path.glob("six_rule-nominal-*.blf"))
+    log_path = next(tmp_path.glob("six_rule-nominal-*.log"))
     log = report.read(str(log_path))
     assert len(log.triggers) == rep.updates + rep.missed
     # one command per trigger (the very first may be fallback: it is answered before the first
@@ -190,7 +190,7 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
     if window:
         cfg = replace(cfg, actuator=replace(cfg.actuator, latch_delay=window / 2, latch_window=window))
     window = cfg.actuator.latch_window
-    rig_log, service_log = tmp_path / "rig.blf", tmp_path / "service.blf"
+    rig_log, service_log = tmp_path / "rig.log", tmp_path / "service.log"
     rep = demo.run_over_bus(cfg, strategy, "nominal", rig_log, tmp_path, service_record=service_log)
     from_rig, from_service = report.read(str(rig_log), window), report.read(str(service_log), window)
     assert len(from_rig.missed) == rep.missed, (len(from_rig.missed), rep.line())
@@ -258,9 +258,9 @@ def test_the_commands_sent_through_a_j1939_mapping_are_the_cores(tmp_path):
     from ptdamp.sim import replay
 
     cfg = mapped_example(tmp_path, "j1939")
-    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.blf", tmp_path,
-                            service_record=tmp_path / "service.blf")
-    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.log", tmp_path,
+                            service_record=tmp_path / "service.log")
+    got = replay.replay(str(tmp_path / "service.log"), replace(cfg, controller=replace(cfg.controller,
                                                                                        strategy="six_rule")))
     print(rep.line(), got.line(), flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])

@@ -98,7 +98,7 @@ def run_in_process(tmp_path, seed: int, daemon_class=Daemon, strategy: str = "si
                 timeline.append((report.timestamp, report))
         answered = len(port.sent)
         timeline.sort(key=lambda x: x[0])
-    log = tmp_path / "service.blf"
+    log = tmp_path / "service.log"
     recorder = Recorder(str(log))
     for f, received in port.log:
         recorder.write(f, rx=received)
@@ -150,7 +150,7 @@ def test_a_command_the_log_holds_without_its_trace_is_not_called_replayed(tmp_pa
     _, cfg, daemon = run_in_process(tmp_path, 5)
     torque, trace = RIG.frame_id("torque_command"), RIG.frame_id("trace")
     last = max(i for i, (f, _) in enumerate(daemon.port.log) if f.arbitration_id == torque)
-    log = tmp_path / "traceless.blf"
+    log = tmp_path / "traceless.log"
     recorder = Recorder(str(log))
     for i, (f, received) in enumerate(daemon.port.log):
         if not (i > last and f.arbitration_id == trace):

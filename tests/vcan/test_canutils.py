@@ -271,7 +271,7 @@ def test_candump_sees_one_valid_command_per_trigger_and_report_draws_the_same_ru
     from ptdamp import cli
     from ptdamp.sim import report
 
-    dump, own = tmp_path / "candump.log", tmp_path / "service.blf"
+    dump, own = tmp_path / "candump.log", tmp_path / "service.log"
     with candump(dump):
         rep = closed_loop(tmp_path, service_record=own)
     seen = parse_candump(dump)

@@ -80,7 +80,7 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     # when it runs again, so the run's timing is the machine's (CI, 2026-12-21: a run with 2
     # misses, both in stalls, and 33 late latches, 0.0939 against 0.0639 offline).
     while len(pairs) < 2:
-        rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{len(pairs)}.blf", tmp_path,
+        rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{len(pairs)}.log", tmp_path,
                                 interface="socketcan", channel="vcan0")
         print(f"vcan0 {plant}: {rep.line()}; round trip {rep.answer_rtt_us}", flush=True)
         if rep.missed_in_stalls > 2 or rep.late_in_stalls > 2:
@@ -125,9 +125,9 @@ def test_every_command_on_vcan0_is_the_cores_for_what_the_service_received(tmp_p
     cfg = Config()
     cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY),
                   actuator=replace(cfg.actuator, faults="burst"))
-    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.blf", tmp_path, interface="socketcan",
-                            channel="vcan0", service_record=tmp_path / "service.blf")
-    got = replay.replay(str(tmp_path / "service.blf"), cfg)
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.log", tmp_path, interface="socketcan",
+                            channel="vcan0", service_record=tmp_path / "service.log")
+    got = replay.replay(str(tmp_path / "service.log"), cfg)
     print(f"vcan0: {rep.line()}; replay: {got.line()}", flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
 
@@ -153,7 +153,7 @@ def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tm
     # (2026-12-17), one such run's service log lacked 10 of the 151 triggers (cause not found)
     frozen = []
     while True:
-        rig_log, service_log = tmp_path / f"rig{len(frozen)}.blf", tmp_path / f"service{len(frozen)}.blf"
+        rig_log, service_log = tmp_path / f"rig{len(frozen)}.log", tmp_path / f"service{len(frozen)}.log"
         rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, interface="socketcan",
                                 channel="vcan0", service_record=service_log)
         print(rep.line(), flush=True)
