@@ -9,6 +9,7 @@ python-can writes, are made from a finished log by `export`.
 """
 from __future__ import annotations
 
+import importlib.util
 import os
 import threading
 import time
@@ -45,6 +46,8 @@ def export_problem(path: str) -> str | None:
     suffix = _suffix(p)
     if suffix not in MESSAGE_WRITERS:
         return f"{p.name}: no log format for {suffix or 'a name without a suffix'}; one of {', '.join(MESSAGE_WRITERS)}"
+    if suffix == ".mf4" and importlib.util.find_spec("asammdf") is None:
+        return f"{p.name}: MF4 needs python-can's mf4 extra (asammdf): pip install 'ptdamp[mf4]'"
     return None
 
 

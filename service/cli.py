@@ -1,4 +1,4 @@
-"""The rig-PC commands of `ptdamp`: `run`, `check-config` and `design`.
+"""The rig-PC commands of `ptdamp`: `run`, `check-config`, `design` and `export`.
 
 They need the service alone; the lab commands live in sim/cli.py and both are composed into
 one `ptdamp` in ptdamp/cli.py. Each command imports what it needs when it runs.
@@ -63,6 +63,21 @@ def cmd_design(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    """A finished record in another format: the live record is a candump log (drivers/record.py)."""
+    from pathlib import Path
+
+    from ptdamp.drivers import record
+
+    if why := record.export_problem(args.to):
+        raise SystemExit(f"ptdamp export: --to {args.to}: {why}")
+    if Path(args.to).resolve() == Path(args.log).resolve():
+        raise SystemExit(f"ptdamp export: --to {args.to}: is the log itself; name another file")
+    n = record.export(args.log, args.to)
+    print(f"{args.log}: {n} frames written to {args.to}")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("check-config", help="validate a configuration file")
     p.add_argument("file")
@@ -76,3 +91,8 @@ def register(sub) -> None:
     add_config(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("export", help="a bus log in another format: .blf, .asc, .mf4 (ptdamp[mf4]), ...")
+    p.add_argument("log", help="any log python-can reads, e.g. the live record ([bus] record)")
+    p.add_argument("--to", required=True, help="the file to write; its suffix is the format")
+    p.set_defaults(func=cmd_export)

@@ -249,6 +249,56 @@ def test_an_fd_frame_is_recorded_as_fd(tmp_path):
     assert back.is_fd and back.data == bytes(range(64))
 
 
+@pytest.mark.parametrize("suffix", [".mf4", ".blf", ".asc"])
+def test_a_finished_record_exports_to_the_formats_a_crash_would_spoil_frame_for_frame(tmp_path, suffix, capsys):
+    """`ptdamp export`: what a live record cannot be (drivers/record.py) is made from a finished
+    one, and reads back as the same frames: IDs, data, FD and extended flags, direction, times
+    (ASC's relative to its first frame, as python-can reads them)."""
+    from ptdamp import cli
+    from ptdamp.drivers.record import Recorder
+
+    frames = [(Frame(0x110, bytes([i] * 8), 1797917624.123456 + i * 1e-3), True) for i in range(20)]
+    frames += [(Frame(0x140, bytes([9] * 8), 1797917624.2, False), False),
+               (Frame(0x18FEF100, bytes(range(8)), 1797917624.201001, True), True),
+               (Frame(0x123, bytes(range(64)), 1797917624.202, False, is_fd=True), True)]
+    live = tmp_path / "run.log"
+    rec = Recorder(str(live))
+    for frame, rx in frames:
+        rec.write(frame, rx)
+    rec.close()
+    out = tmp_path / f"run{suffix}"
+    assert cli.main(["export", str(live), "--to", str(out)]) == 0
+    assert f"{len(frames)} frames written" in capsys.readouterr().out
+    back = list(can.LogReader(str(out)))
+    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id, m.is_fd, m.is_rx) for m in back] == [
+        (f.arbitration_id, f.data, f.is_extended_id, f.is_fd, rx) for f, rx in frames]
+    t0 = frames[0][0].timestamp if suffix == ".asc" else 0.0
+    assert max(abs(m.timestamp - (f.timestamp - t0)) for m, (f, _) in zip(back, frames)) < 1e-6
+
+
+def test_an_export_it_cannot_write_says_why_before_it_touches_the_log(tmp_path, monkeypatch):
+    from ptdamp import cli
+    from ptdamp.drivers import record
+
+    live = tmp_path / "run.log"
+    live.write_text("(1797917624.000001) vcan0 110#00\n")
+    with pytest.raises(SystemExit, match="no log format for .pcap"):
+        cli.main(["export", str(live), "--to", str(tmp_path / "run.pcap")])
+    with pytest.raises(SystemExit, match="is the log itself"):
+        cli.main(["export", str(live), "--to", str(live)])
+    monkeypatch.setattr(record.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(SystemExit, match=r"pip install 'ptdamp\[mf4\]'"):
+        cli.main(["export", str(live), "--to", str(tmp_path / "run.mf4")])
+    assert live.read_text() == "(1797917624.000001) vcan0 110#00\n"
+
+
+def test_a_recorder_refuses_a_format_a_crash_spoils(tmp_path):
+    from ptdamp.drivers.record import Recorder
+
+    with pytest.raises(ValueError, match="a live record is a candump log"):
+        Recorder(str(tmp_path / "run.blf"))
+
+
 class EchoBus(can.BusABC):
     """SocketCAN with receive_own_messages: every frame sent comes back to the sender's socket."""
 
