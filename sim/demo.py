@@ -5,10 +5,13 @@ the same case and seed, compared with the offline study's numbers for the same r
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from contextlib import contextmanager, nullcontext
 from dataclasses import replace
 from pathlib import Path
@@ -50,12 +53,15 @@ def free_udp_port() -> int:
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
                  interface: str = "udp_multicast", channel: str | None = None,
-                 service_record: Path | None = None, peer: str = "service") -> RigReport:
+                 service_record: Path | None = None, peer: str = "service",
+                 kill_service_at: float | None = None) -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
     udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel. `record`
     is the rig's log of the bus, `service_record` the service's own. With `peer="echo"` the
     bare echo (drivers/echo.py) answers in the service's place, at its priority and on its CPU:
-    the floor under the service's round trip."""
+    the floor under the service's round trip. `kill_service_at` (s into the rig's run): the
+    service is killed then with SIGKILL, as a crash ends it, and the rig runs on unanswered;
+    what the service's record kept is what a crash leaves (docs/operation.md)."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=free_udp_port())
     plan = cpu_plan(cfg.service.cpu)
@@ -67,10 +73,19 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
         if not bus.open():
             raise RuntimeError(f"cannot open the rig's bus: {bus.stats.last_error}")
         rig = VirtualRig.for_scenario(cfg, bus, plant_name)
+        killed = []
+        crash = threading.Timer(kill_service_at, lambda: (killed.append(time.time()),
+                                                          os.kill(answerer.pid, signal.SIGKILL))) \
+            if kill_service_at is not None else None
         with (canary.watching(plan[0], WATCH_PRIORITY) if plan else nullcontext()) as watch, \
                 (canary.pinned(plan[1]) if plan else nullcontext()), realtime.fifo(RIG_PRIORITY) as priority:
+            if crash:
+                crash.start()
             rig.run()
+        if crash:
+            crash.join()
         report = rig.report(watch)
+        report.service_killed_at = killed[0] if killed else None
         report.priority = priority
         bus.close()
     if isinstance(answerer, ServiceProcess):  # stopped: its journal has the account of its answers

@@ -50,6 +50,9 @@ class RigReport:
     # its parts (service/counts.py AnswerSplit); empty where no service answered (the echo)
     service_late: str = ""
     service_misses: list = field(default_factory=list)
+    # when the service was killed mid-run (run_over_bus's kill_service_at), on the bus clock,
+    # taken just before the signal: what its record lost is judged from here
+    service_killed_at: float | None = None
 
     def line(self) -> str:
         lat = self.lateness_us

@@ -264,3 +264,37 @@ def test_the_commands_sent_through_a_j1939_mapping_are_the_cores(tmp_path):
                                                                                        strategy="six_rule")))
     print(rep.line(), got.line(), flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
+
+
+def test_a_service_killed_mid_run_leaves_a_record_of_every_command_up_to_100_ms_before(tmp_path):
+    """Issue 26: SIGKILL 3 s into the tip-in. The service's live record then holds every
+    command the rig received up to 0.1 s before the kill, with the same absolute times as the
+    rig's log (a command is stamped before it went out, the rig's copy when it came in), and
+    `ptdamp report` and `ptdamp replay` read it. The record is cut where the service last waited
+    for the bus, after its answers' traces: every command in it computes again."""
+    from ptdamp.drivers.codec import Codec
+    from ptdamp.drivers.record import read_log
+    from ptdamp.sim import replay, report
+
+    cfg = Config()
+    rig_log, service_log = tmp_path / "rig.log", tmp_path / "service.log"
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, service_record=service_log,
+                            kill_service_at=3.0)
+    killed = rep.service_killed_at
+    assert killed is not None
+    torque = Codec().frame_id("torque_command")
+    at_rig = [f for f in read_log(str(rig_log)) if f.arbitration_id == torque]
+    kept = {f.data: f.timestamp for f in read_log(str(service_log)) if f.arbitration_id == torque}
+    due = [f for f in at_rig if f.timestamp <= killed - 0.1]
+    assert len(due) >= 70, (len(due), rep.line())  # 2.9 s of triggers every 28-50 ms
+    assert [f.timestamp for f in due if f.data not in kept] == [], (killed, rep.line())
+    # absolute: each command's stamp in the service's record is the instant before it went out,
+    # the rig's that of its arrival, a fraction of a millisecond later on this host
+    gaps = [f.timestamp - kept[f.data] for f in at_rig if f.data in kept]
+    assert all(0 < g < 0.05 for g in gaps), (min(gaps), max(gaps))
+    assert len(at_rig) < rep.updates + rep.missed  # the rig went on unanswered after the kill
+    log = report.read(str(service_log), cfg.actuator.latch_window)
+    assert len([c for c in log.commands if c[2] != 0]) == len(kept) >= len(due)
+    assert all(p.stat().st_size > 10_000 for p in report.draw(str(service_log), tmp_path / "fig"))
+    got = replay.replay(str(service_log), cfg)
+    assert got.equal and got.commands == len(kept), (got.line(), [m.line() for m in got.mismatches[:5]])
