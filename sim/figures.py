@@ -42,19 +42,57 @@ class Series:
                    np.array([c.trace.weights for c in cmds]).reshape(-1, 6))
 
 
+def tip_in(s: Series, before: float = 0.1, after: float = 1.5) -> tuple[float, float] | None:
+    """The stretch around the first move of the target, where the methods part ways; None where
+    the target is not known or never moves."""
+    known = ~np.isnan(s.r)
+    if not known.any():
+        return None
+    moved = known & (np.abs(s.r - s.r[known][0]) > 1e-4)  # 0.1 mm off where the target began
+    if not moved.any():
+        return None
+    t = s.t[np.argmax(moved)]
+    return t - before, t + after
+
+
 def response(series: list[Series], path: Path, title: str) -> Path:
-    """Body position against the target, and the applied force, per method (Fig. 8-9)."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    """Body position against the target and the applied force, per method (Fig. 8-9), and the
+    error X_B - r zoomed on the tip-in: at full scale the methods' responses lie on one another.
+    The target is drawn where it is known only (NaN elsewhere)."""
+    fig, (ax1, ax2, ax3) = plt.subplots(3, 1, figsize=(10, 10), gridspec_kw={"height_ratios": [3, 2, 3]})
+    ax2.sharex(ax1)
     ax1.plot(series[0].t, series[0].r * 1e3, "k--", lw=1.5, label="target r")
+    window = tip_in(series[0])
+    lo, hi = np.inf, -np.inf
     for s in series:
         ax1.plot(s.t, s.y * 1e3, lw=1, label=s.label)
         ax2.step(s.t, s.u, where="post", lw=1, label=s.label)
+        if window:
+            sel = (s.t >= window[0]) & (s.t <= window[1])
+            e = (s.y[sel] - s.r[sel]) * 1e3
+            ax3.plot(s.t[sel], e, lw=1, label=s.label)
+            if np.isfinite(e).any():
+                lo, hi = min(lo, np.nanmin(e)), max(hi, np.nanmax(e))
     ax1.set_ylabel("X_B (mm)")
     ax2.set_ylabel("applied force (N)")
     ax2.set_xlabel("t (s)")
     ax1.legend(fontsize=8, ncol=2)
     ax1.set_title(title)
-    for ax in (ax1, ax2):
+    if window:
+        ax3.axhline(0.0, color="k", lw=0.8)
+        ax3.set_xlim(*window)
+        if hi > lo:
+            pad = 0.05 * (hi - lo)
+            ax3.set_ylim(lo - pad, hi + pad)
+        ax3.set_ylabel("X_B - r (mm)")
+        ax3.set_title("error on the tip-in", fontsize=9)
+        ax3.legend(fontsize=8, ncol=2)
+    else:
+        ax3.text(0.5, 0.5, "no error to draw: the target is not known here", ha="center", va="center",
+                 transform=ax3.transAxes)
+        ax3.set_axis_off()
+    ax3.set_xlabel("t (s)")
+    for ax in (ax1, ax2, ax3):
         ax.grid(alpha=0.3)
     return _save(fig, path)
 

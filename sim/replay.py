@@ -67,7 +67,7 @@ class Replay:
                 + (f", {self.sent - self.commands} of the {self.sent} commands sent without a trace" if self.sent != self.commands else ""))
 
 
-def _unwrap(value: int, modulo: int, at_or_before: int) -> int:
+def unwrap(value: int, modulo: int, at_or_before: int) -> int:
     """The largest integer at or before `at_or_before` that is `value` modulo `modulo`."""
     return at_or_before - (at_or_before - value) % modulo
 
@@ -105,9 +105,9 @@ def _steps(frames, codec: Codec) -> tuple[list[_Step], int, int]:
     for g in groups:
         if 4 not in g:
             continue
-        taken_in = _unwrap(g[4].taken_in, TAKEN_IN_MOD, g["received"])
+        taken_in = unwrap(g[4].taken_in, TAKEN_IN_MOD, g["received"])
         if 3 in g:  # the microseconds as the daemon rounds them
-            t_k = _unwrap(int(round(g[3].t_k * 1e6)), STAMP_MOD, round(g["stamp"] * 1e6)) / 1e6
+            t_k = unwrap(int(round(g[3].t_k * 1e6)), STAMP_MOD, round(g["stamp"] * 1e6)) / 1e6
             steps.append(_Step(taken_in, tick=(t_k, g[0].u_k, g[0].u_k1)))
         elif 2 in g:
             delay = g[4].answer_delay

@@ -10,12 +10,13 @@ import numpy as np
 
 from ptdamp.drivers.codec import CONTROLLER_RX, CONTROLLER_TX, PAGE_OF, Codec, each
 from ptdamp.drivers.mapping import Mapping
-from ptdamp.drivers.messages import ActuatorReport, CommandSample, EncoderSample, Trigger
+from ptdamp.drivers.messages import ActuatorReport, CommandSample, DemandSample, EncoderSample, Trigger
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import ActuatorSpec
 from ptdamp.service.control.latches import Latch
 
 from . import figures
+from .replay import STAMP_MOD, unwrap
 
 
 @dataclass
@@ -24,6 +25,8 @@ class LogContents:
     triggers: list = field(default_factory=list)  # (t, event, latch delay)
     commands: list = field(default_factory=list)  # (t, torque, mode, event)
     ticks: list = field(default_factory=list)  # (t, u_k, u_k1, r)
+    # (t, r) of the ticks whose target the service knew: from the first that had an input setting it
+    target: list = field(default_factory=list)
     updates: list = field(default_factory=list)  # (t, u_k, u_k1, u_cmd, t_star, r, w1..w6)
     missed: list = field(default_factory=list)  # trigger times of the updates the actuator missed
     feedback: list = field(default_factory=list)  # (t, applied torque, event, latch) of ActuatorFeedback
@@ -38,11 +41,19 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
     (ActuatorFeedback) says which updates it missed, the ones it was made to miss between the
     service and the engine too (sim/actuator.py): those count then."""
     codec = Codec(CONTROLLER_RX, CONTROLLER_TX, mapping=mapping)
+    tx = set(codec.tx_ids())
     out = LogContents()
     groups: list[dict] = []
+    received = 0  # the frames of the log the service would have received, as page 4 counts them
+    # `received` with the first frame that sets the service's target: its first body sample
+    # (the rest position) or demand; a fixed demand sets it at the first tick
+    first_input = None if codec.mapping.fixed_demand is None else 0
     for frame in read_log(path):
+        received += frame.arbitration_id not in tx
         for got in each(codec.read(frame)):
             t = frame.timestamp
+            if isinstance(got, (EncoderSample, DemandSample)) and first_input is None:
+                first_input = received
             if isinstance(got, EncoderSample):
                 out.encoder.append((t, got.x_b))
             elif isinstance(got, Trigger):
@@ -57,7 +68,7 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
             elif type(got) in PAGE_OF:
                 page = PAGE_OF[type(got)]
                 if page == 0 or not groups:
-                    groups.append({"t": t})
+                    groups.append({"t": t, "received": received})
                 groups[-1][page] = got
     active = iter([c for c in out.commands if c[2] != 0])
     for g in groups:
@@ -70,6 +81,7 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
             out.updates.append((t_upd, p0.u_k, p0.u_k1, p0.u_cmd, p1.t_star, p1.r, *g[2].weights))
         else:
             out.ticks.append((g["t"], p0.u_k, p0.u_k1, p1.r))
+    out.target = _known_target(groups, first_input)
     answered: dict[int, list[float]] = {}
     for t, _, _, ev in out.commands:
         answered.setdefault(ev, []).append(t)
@@ -83,13 +95,34 @@ def read(path: str, latch_window: float = ActuatorSpec.latch_window, mapping: Ma
     return out
 
 
+def _known_target(groups: list[dict], first_input: int | None) -> list:
+    """The ticks' (t, r) from the first tick that had taken in an input setting the target. Before
+    it the service's target is a placeholder of 0 mm (control/reference.py): drawn, it jumped to
+    the real one. Page 4 says how many frames received a tick had taken in; a log counts them
+    from its own start, the service from its own, so the difference is the largest lead of the
+    one over the other, which a tick with all its input taken in shows (each tick takes in all
+    it has received first). A rig's log stamps a frame when the rig sent it, before the service
+    had it: a tick just after that stamp may still have lacked it, and its count says so."""
+    traced = [g for g in groups if 0 in g and 1 in g and 3 in g and 4 in g]
+    if first_input is None or not traced:
+        return []
+    lead = max((g[4].taken_in - g["received"] + 2**31) % 2**32 - 2**31 for g in traced)
+    # at the tick's own instant (page 3), not its trace's: an idle loop sends that a period late
+    return [(unwrap(int(round(g[3].t_k * 1e6)), STAMP_MOD, round(g["t"] * 1e6)) / 1e6, g[1].r) for g in traced
+            if (g[4].taken_in - lead - first_input + 2**31) % 2**32 - 2**31 >= 0]
+
+
 def series(log: LogContents, label: str) -> figures.Series:
     enc = np.array(log.encoder)
     t0 = enc[0, 0]
     t = enc[:, 0] - t0
-    ticks = np.array(log.ticks)
-    # the target comes with the trace: a bus without it has none to draw
-    r = np.interp(enc[:, 0], ticks[:, 0], ticks[:, 3]) if len(ticks) else np.full(len(t), np.nan)
+    # the target comes with the trace, from the first tick that knew it: before it, and on a bus
+    # without a trace, there is none to draw
+    known = np.array(log.target).reshape(-1, 2)
+    r = np.full(len(t), np.nan)
+    if len(known):
+        after = enc[:, 0] >= known[0, 0]
+        r[after] = np.interp(enc[after, 0], known[:, 0], known[:, 1])
     cmds = np.array([c for c in log.commands if c[2] != 0])
     trig = {ev: (tt, d) for tt, ev, d in log.triggers}
     if log.feedback:  # the actuator's word: the force it applied, from each report on
