@@ -148,9 +148,8 @@ def test_backoff_grows_and_is_capped(flaky):
     assert all(b >= a for a, b in zip(gaps, gaps[1:]))
 
 
-@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
-def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
-    path = tmp_path / f"run{suffix}"
+def test_recorded_log_reads_back_with_python_can(tmp_path):
+    path = tmp_path / "run.log"
     a = BusPort("virtual", "rec-test", record=str(path))
     b = BusPort("virtual", "rec-test")
     a.open(), b.open()
@@ -172,6 +171,39 @@ def test_recorded_log_reads_back_with_python_can(tmp_path, suffix):
     # and the project's own reader gives the same frames, in order
     frames = list(read_log(str(path)))
     assert [(f.arbitration_id, f.data) for f in frames] == [(m.arbitration_id, bytes(m.data)) for m in back]
+
+
+def test_the_record_goes_to_the_kernel_at_the_first_wait_once_due_and_never_in_a_drain(tmp_path):
+    """What a SIGKILL leaves of a record is what the process had handed to the kernel. The port
+    hands it over when its owner waits for the bus (recv with a timeout) and FLUSH_EVERY has
+    passed since the last time; a drain (recv(0.0), where a trigger may be next) never does.
+    The lines it hands over read back with their absolute stamps."""
+    from ptdamp.drivers.record import FLUSH_EVERY
+
+    path, clock = tmp_path / "run.log", {"t": 0.0}
+    a = BusPort("virtual", "flush-test", record=str(path), clock=lambda: clock["t"])
+    b = BusPort("virtual", "flush-test")
+    a.open(), b.open()
+
+    def on_disk() -> list[float]:
+        return [m.timestamp for m in can.LogReader(str(path))]
+
+    for i in range(5):
+        b.send(Frame(0x110, bytes([i] * 8)))
+    got = [a.recv(0.0) for _ in range(5)]
+    clock["t"] = FLUSH_EVERY * 0.99
+    assert a.recv(0.001) is None and on_disk() == []  # waited, but not due
+    clock["t"] = FLUSH_EVERY
+    assert a.recv(0.0) is None and on_disk() == []  # due, but a drain
+    assert a.recv(0.001) is None
+    assert on_disk() == [f.timestamp for f in got] and all(t > 1.7e9 for t in on_disk())
+    b.send(Frame(0x110, bytes(8)))
+    a.recv(0.0)
+    clock["t"] = 1.99 * FLUSH_EVERY
+    a.recv(0.001)
+    assert len(on_disk()) == 5  # the interval counts from the last flush
+    a.close(), b.close()
+    assert len(on_disk()) == 6
 
 
 def test_a_socketcan_channel_that_is_down_is_not_opened_so_an_outage_costs_one_reopen(tmp_path, monkeypatch):
@@ -210,11 +242,61 @@ def test_candump_logs_read_back_with_their_fd_and_extended_frames_marked(tmp_pat
 def test_an_fd_frame_is_recorded_as_fd(tmp_path):
     from ptdamp.drivers.record import Recorder
 
-    rec = Recorder(str(tmp_path / "run.blf"))
+    rec = Recorder(str(tmp_path / "run.log"))
     rec.write(Frame(0x110, bytes(range(64)), 1.0, is_fd=True), rx=True)
     rec.close()
-    (back,) = read_log(str(tmp_path / "run.blf"))
+    (back,) = read_log(str(tmp_path / "run.log"))
     assert back.is_fd and back.data == bytes(range(64))
+
+
+@pytest.mark.parametrize("suffix", [".mf4", ".blf", ".asc"])
+def test_a_finished_record_exports_to_the_formats_a_crash_would_spoil_frame_for_frame(tmp_path, suffix, capsys):
+    """`ptdamp export`: what a live record cannot be (drivers/record.py) is made from a finished
+    one, and reads back as the same frames: IDs, data, FD and extended flags, direction, times
+    (ASC's relative to its first frame, as python-can reads them)."""
+    from ptdamp import cli
+    from ptdamp.drivers.record import Recorder
+
+    frames = [(Frame(0x110, bytes([i] * 8), 1797917624.123456 + i * 1e-3), True) for i in range(20)]
+    frames += [(Frame(0x140, bytes([9] * 8), 1797917624.2, False), False),
+               (Frame(0x18FEF100, bytes(range(8)), 1797917624.201001, True), True),
+               (Frame(0x123, bytes(range(64)), 1797917624.202, False, is_fd=True), True)]
+    live = tmp_path / "run.log"
+    rec = Recorder(str(live))
+    for frame, rx in frames:
+        rec.write(frame, rx)
+    rec.close()
+    out = tmp_path / f"run{suffix}"
+    assert cli.main(["export", str(live), "--to", str(out)]) == 0
+    assert f"{len(frames)} frames written" in capsys.readouterr().out
+    back = list(can.LogReader(str(out)))
+    assert [(m.arbitration_id, bytes(m.data), m.is_extended_id, m.is_fd, m.is_rx) for m in back] == [
+        (f.arbitration_id, f.data, f.is_extended_id, f.is_fd, rx) for f, rx in frames]
+    t0 = frames[0][0].timestamp if suffix == ".asc" else 0.0
+    assert max(abs(m.timestamp - (f.timestamp - t0)) for m, (f, _) in zip(back, frames)) < 1e-6
+
+
+def test_an_export_it_cannot_write_says_why_before_it_touches_the_log(tmp_path, monkeypatch):
+    from ptdamp import cli
+    from ptdamp.drivers import record
+
+    live = tmp_path / "run.log"
+    live.write_text("(1797917624.000001) vcan0 110#00\n")
+    with pytest.raises(SystemExit, match="no log format for .pcap"):
+        cli.main(["export", str(live), "--to", str(tmp_path / "run.pcap")])
+    with pytest.raises(SystemExit, match="is the log itself"):
+        cli.main(["export", str(live), "--to", str(live)])
+    monkeypatch.setattr(record.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(SystemExit, match=r"pip install 'ptdamp\[mf4\]'"):
+        cli.main(["export", str(live), "--to", str(tmp_path / "run.mf4")])
+    assert live.read_text() == "(1797917624.000001) vcan0 110#00\n"
+
+
+def test_a_recorder_refuses_a_format_a_crash_spoils(tmp_path):
+    from ptdamp.drivers.record import Recorder
+
+    with pytest.raises(ValueError, match="a live record is a candump log"):
+        Recorder(str(tmp_path / "run.blf"))
 
 
 class EchoBus(can.BusABC):
@@ -402,5 +484,5 @@ def test_the_filter_rule_is_python_cans():
 
 def test_only_a_kernel_filtered_port_not_echoing_its_own_frames_drops_only_frames_it_consumes(tmp_path):
     assert BusPort("socketcan", "vcan0", []).drops_are_consumed
-    assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.blf")).drops_are_consumed
+    assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.log")).drops_are_consumed
     assert not BusPort("udp_multicast", "239.74.163.2", []).drops_are_consumed

@@ -39,7 +39,7 @@ def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Conf
     cfg = cfg or Config()
     lines = []
     for attempt in range(1 if SPOILED_IN_A_ROW[0] >= 4 else 4):
-        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.blf", tmp_path)
+        rep = demo.run_over_bus(cfg, strategy, plant, tmp_path / f"{strategy}-{plant}{tag}-{attempt}.log", tmp_path)
         if not rep.spoiled and not frozen(rep):
             SPOILED_IN_A_ROW[0] = 0
             return rep, demo.offline(cfg, strategy, plant, rep.controller_tick_phase)
@@ -127,9 +127,9 @@ def test_every_command_on_the_bus_is_the_cores_for_what_the_service_received(tmp
     from ptdamp.sim import replay
 
     cfg = replace(Config(), actuator=replace(Config().actuator, faults=faults))
-    rep = demo.run_over_bus(cfg, strategy, "nominal", tmp_path / "rig.blf", tmp_path,
-                            service_record=tmp_path / "service.blf")
-    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+    rep = demo.run_over_bus(cfg, strategy, "nominal", tmp_path / "rig.log", tmp_path,
+                            service_record=tmp_path / "service.log")
+    got = replay.replay(str(tmp_path / "service.log"), replace(cfg, controller=replace(cfg.controller,
                                                                                        strategy=strategy)))
     print(rep.line(), got.line(), flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
@@ -139,7 +139,7 @@ def test_report_redraws_the_run_from_its_bus_log(tmp_path):
     from ptdamp.sim import report
 
     rep, _ = run_pair(tmp_path, "six_rule", "nominal")
-    log_path = next(tmp_path.glob("six_rule-nominal-*.blf"))
+    log_path = next(tmp_path.glob("six_rule-nominal-*.log"))
     log = report.read(str(log_path))
     assert len(log.triggers) == rep.updates + rep.missed
     # one command per trigger (the very first may be fallback: it is answered before the first
@@ -190,7 +190,7 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
     if window:
         cfg = replace(cfg, actuator=replace(cfg.actuator, latch_delay=window / 2, latch_window=window))
     window = cfg.actuator.latch_window
-    rig_log, service_log = tmp_path / "rig.blf", tmp_path / "service.blf"
+    rig_log, service_log = tmp_path / "rig.log", tmp_path / "service.log"
     rep = demo.run_over_bus(cfg, strategy, "nominal", rig_log, tmp_path, service_record=service_log)
     from_rig, from_service = report.read(str(rig_log), window), report.read(str(service_log), window)
     assert len(from_rig.missed) == rep.missed, (len(from_rig.missed), rep.line())
@@ -258,9 +258,43 @@ def test_the_commands_sent_through_a_j1939_mapping_are_the_cores(tmp_path):
     from ptdamp.sim import replay
 
     cfg = mapped_example(tmp_path, "j1939")
-    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.blf", tmp_path,
-                            service_record=tmp_path / "service.blf")
-    got = replay.replay(str(tmp_path / "service.blf"), replace(cfg, controller=replace(cfg.controller,
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", tmp_path / "rig.log", tmp_path,
+                            service_record=tmp_path / "service.log")
+    got = replay.replay(str(tmp_path / "service.log"), replace(cfg, controller=replace(cfg.controller,
                                                                                        strategy="six_rule")))
     print(rep.line(), got.line(), flush=True)
     assert got.equal, (got.line(), [m.line() for m in got.mismatches[:5]])
+
+
+def test_a_service_killed_mid_run_leaves_a_record_of_every_command_up_to_100_ms_before(tmp_path):
+    """Issue 26: SIGKILL 3 s into the tip-in. The service's live record then holds every
+    command the rig received up to 0.1 s before the kill, with the same absolute times as the
+    rig's log (a command is stamped before it went out, the rig's copy when it came in), and
+    `ptdamp report` and `ptdamp replay` read it. The record is cut where the service last waited
+    for the bus, after its answers' traces: every command in it computes again."""
+    from ptdamp.drivers.codec import Codec
+    from ptdamp.drivers.record import read_log
+    from ptdamp.sim import replay, report
+
+    cfg = Config()
+    rig_log, service_log = tmp_path / "rig.log", tmp_path / "service.log"
+    rep = demo.run_over_bus(cfg, "six_rule", "nominal", rig_log, tmp_path, service_record=service_log,
+                            kill_service_at=3.0)
+    killed = rep.service_killed_at
+    assert killed is not None
+    torque = Codec().frame_id("torque_command")
+    at_rig = [f for f in read_log(str(rig_log)) if f.arbitration_id == torque]
+    kept = {f.data: f.timestamp for f in read_log(str(service_log)) if f.arbitration_id == torque}
+    due = [f for f in at_rig if f.timestamp <= killed - 0.1]
+    assert len(due) >= 70, (len(due), rep.line())  # 2.9 s of triggers every 28-50 ms
+    assert [f.timestamp for f in due if f.data not in kept] == [], (killed, rep.line())
+    # absolute: each command's stamp in the service's record is the instant before it went out,
+    # the rig's that of its arrival, a fraction of a millisecond later on this host
+    gaps = [f.timestamp - kept[f.data] for f in at_rig if f.data in kept]
+    assert all(0 < g < 0.05 for g in gaps), (min(gaps), max(gaps))
+    assert len(at_rig) < rep.updates + rep.missed  # the rig went on unanswered after the kill
+    log = report.read(str(service_log), cfg.actuator.latch_window)
+    assert len([c for c in log.commands if c[2] != 0]) == len(kept) >= len(due)
+    assert all(p.stat().st_size > 10_000 for p in report.draw(str(service_log), tmp_path / "fig"))
+    got = replay.replay(str(service_log), cfg)
+    assert got.equal and got.commands == len(kept), (got.line(), [m.line() for m in got.mismatches[:5]])
