@@ -10,6 +10,7 @@ python-can writes, are made from a finished log by `export`.
 from __future__ import annotations
 
 import importlib.util
+import io
 import os
 import threading
 import time
@@ -145,21 +146,42 @@ class Recorder:
         self._writer.stop()
 
 
+def cut_tail(path: str) -> int:
+    """How many bytes of a live record (.log) follow its last whole line: a crash, or a copy cut
+    short, leaves part of a frame's line at the end (the writer's buffer can fill mid-line), which
+    python-can's reader refuses with the whole file. 0 for a whole log or another format."""
+    if Path(path).suffix.lower() != LIVE:
+        return 0
+    with open(path, "rb") as fh:
+        data = fh.read()
+    return len(data) - (data.rfind(b"\n") + 1)
+
+
+def _reader(path: str):
+    """python-can's reader of `path`; a live record without its cut last line."""
+    if cut_tail(path):
+        with open(path, "rb") as fh:
+            data = fh.read()
+        return can.CanutilsLogReader(io.StringIO(data[:data.rfind(b"\n") + 1].decode()))
+    return can.LogReader(path)
+
+
 def read_log(path: str) -> Iterator[Frame]:
     """Every data frame in a log, in its order, CAN FD frames marked as such: a log from
-    candump -L holds whatever was on the bus, not only what the contract allows."""
-    with can.LogReader(path) as reader:
+    candump -L holds whatever was on the bus, not only what the contract allows. A live record
+    cut by a crash is read to its last whole line (cut_tail says what was left out)."""
+    with _reader(path) as reader:
         for msg in reader:
             if not (msg.is_error_frame or msg.is_remote_frame):
                 yield Frame.of(msg)
 
 
 def export(log: str, to: str) -> int:
-    """Every frame of `log` (any format python-can reads) into `to` (any it writes, by suffix:
-    .blf, .asc, .mf4 with python-can's mf4 extra, ...), with its time, direction and channel;
-    the number of frames."""
+    """Every frame of `log` (any format python-can reads; a live record to its last whole line)
+    into `to` (any it writes, by suffix: .blf, .asc, .mf4 with python-can's mf4 extra, ...), with
+    its time, direction and channel; the number of frames."""
     n = 0
-    with can.LogReader(log) as reader, can.Logger(to) as writer:
+    with _reader(log) as reader, can.Logger(to) as writer:
         for msg in reader:
             writer.on_message_received(msg)
             n += 1

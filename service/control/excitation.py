@@ -64,7 +64,7 @@ class Excitation:
             level = -math.copysign(rng.uniform(s.level_min, s.level_max), level)
             knots.append((t, t + ramp, level))
             t += ramp
-        knots.append((max(end, t), s.duration, 0.0))  # the fade out is the last ramp
+        knots.append((end, s.duration, 0.0))  # the fade out is the last ramp: the last plateau ends by `end`
         self._starts = np.array([k[0] for k in knots])
         self._knots = knots
         lines = np.arange(math.ceil(s.f_low * MULTISINE_PERIOD), math.floor(s.f_high * MULTISINE_PERIOD) + 1)

@@ -111,8 +111,11 @@ class EngagedProblem:
         self.windows = []
         for e, side in zip(exps, sides):
             per = e.stride * 1e-4
-            w = linear.engaged_windows(side, int(round(s.settle / per)), int(round(s.shortest / per)))
-            self.windows.append([(lo, hi) for lo, hi in w if lo * per >= s.skip and np.isfinite(e.y[lo:hi]).all()])
+            first, shortest = int(round(s.skip / per)), int(round(s.shortest / per))
+            side = side.copy()
+            side[:first] = 0
+            side[~np.isfinite(e.y)] = 0  # a lost sample ends a window: its free response must run on
+            self.windows.append(linear.engaged_windows(side, int(round(s.settle / per)), shortest))
         self.evaluations = 0
 
     @property
@@ -210,6 +213,10 @@ def _scan_play(whole, base, grid, stages, label):
 
 def identify(exps: list[Experiment], model: PlantParams, s: FitSettings = FitSettings()) -> Fit:
     lo, hi = -np.log(s.bounds), np.log(s.bounds)
+    forces = np.concatenate([e.forces for e in exps])
+    if np.ptp(forces) < s.margin:
+        raise IdentifyError(f"the applied force stayed within {forces.min():.3g} .. {forces.max():.3g} N: an idle "
+                            "rig, no excitation to fit; record a run with strategy = \"excite\" (configs/excite.toml)")
     fit_play = "delta" in s.names
     lin = tuple(n for n in s.names if n != "delta")
     stages: list[Stage] = []

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from ptdamp.drivers.record import cut_tail
 from ptdamp.service.config import Config
 from ptdamp.service.control.latches import Latch
 
@@ -23,6 +24,9 @@ from .fit import IdentifyError
 
 
 def experiment(path: str, cfg: Config, name: str | None = None) -> Experiment:
+    if cut := cut_tail(path):
+        raise IdentifyError(f"{path}: its last line is cut off ({cut} bytes after the last whole frame): a crash or "
+                            f"a copy cut short; `ptdamp export {path} --to whole.log` keeps its whole frames")
     try:
         log = report.read(path, cfg.actuator.latch_window, cfg.mapping())
     except (ValueError, OSError, EOFError, KeyError) as exc:  # python-can's readers raise these on a damaged file
@@ -57,44 +61,43 @@ def experiment(path: str, cfg: Config, name: str | None = None) -> Experiment:
     return Experiment(name or path, float(t_grid[0]), stride, y, at, forces, source)
 
 
-def sample_grid(stamps: np.ndarray, period: float, stretch: int = 100) -> tuple[np.ndarray, np.ndarray]:
-    """The grid instants and the grid index of each stamped sample. A frame is never early, only
-    late, and a late one is followed by others caught up at once: so each frame is the next
-    sample, unless the earliest stamps of the next `stretch` frames all sit at least half a
-    period later than the earliest before it, which says frames were lost there. The grid is
-    the line under the stamps (lower_line), whatever the recorder's jitter."""
-    n = len(stamps)
-    index = np.arange(n)
-    slope, start = period, float(stamps[0])
-    for _ in range(2):
-        late = stamps - (start + index * slope)
-        ahead = np.array([late[i:i + stretch].min() for i in range(n)])  # the earliest from i on
-        jump = np.concatenate([[0.0], ahead[1:] - np.minimum.accumulate(ahead)[:-1]])
-        lost = np.where(jump > 0.5 * period, np.round(jump / period), 0.0).astype(np.int64)
-        index = np.arange(n) + np.cumsum(lost)
+def sample_grid(stamps: np.ndarray, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grid instants and the grid index of each stamped sample. A frame is never early,
+    only late (by less than 3/4 of a period, mostly), and a late one is followed by others
+    caught up at once: so a frame is at most the sample its stamp rounds down to on the line
+    under the stamps, and before the next frame's. Indices from the last frame back, then the
+    line again through them (lower_line), three times."""
+    # first on the configured rate from the first frames' floor (a clock off by 50 ppm drifts a
+    # quarter period in 5 s only), then on the line through the indices found
+    slope, start = period, float(np.min(stamps[:200] - np.arange(min(200, len(stamps))) * period))
+    for _ in range(3):
+        most = np.floor((stamps - start) / slope + 0.25).astype(np.int64)
+        # index[j] = min(most[j], index[j + 1] - 1), from the last frame back
+        index = np.minimum.accumulate((most - np.arange(len(stamps)))[::-1])[::-1] + np.arange(len(stamps))
+        index -= index[0]
         slope, start = lower_line(index, stamps)
     return start + np.arange(index[-1] + 1) * slope, index
 
 
 def lower_line(x: np.ndarray, y: np.ndarray, block: int = 200) -> tuple[float, float]:
-    """The line under the points: fitted to the least y of each block of x, then again to the
-    blocks that sit no higher above it than the median one, until it settles (a stretch where the
-    rig or the recorder ran late for a while does not lift it)."""
+    """The line under the points (x increasing): fitted to the least of each block of x, taken
+    about a first slope (the median one), then again without the blocks whose least sits well
+    above it (a stretch where the rig or the recorder ran late for a whole block does not lift it)."""
+    x = np.asarray(x, dtype=float)
+    dx = np.diff(x)
+    s0 = float(np.median(np.diff(y)[dx > 0] / dx[dx > 0])) if (dx > 0).any() else 0.0
+    r = y - y[0] - s0 * (x - x[0])
     edges = range(0, len(x), block)
-    bx = np.array([x[i:i + block][np.argmin(y[i:i + block])] for i in edges], dtype=float)
-    by = np.array([y[i:i + block].min() for i in edges])
+    at = [i + int(np.argmin(r[i:i + block])) for i in edges]
+    bx, by = x[at] - x[0], r[at]
     keep = np.ones(len(bx), dtype=bool)
-    for _ in range(10):
-        if keep.sum() < 2:
-            break
-        slope, start = np.polyfit(bx[keep], by[keep], 1)
+    for _ in range(3):
+        slope, start = np.polyfit(bx[keep], by[keep], 1) if keep.sum() >= 2 else (0.0, float(by.min()))
         above = by - (start + slope * bx)
-        new = above <= np.median(above[keep])
-        if (new == keep).all():
-            break
-        keep = new
-    above = y - (start + slope * x)
-    return float(slope), float(start + min(above.min(), 0.0))
+        spread = 1.4826 * float(np.median(np.abs(above - np.median(above)))) + 1e-9
+        keep = above <= np.median(above) + 3.0 * spread
+    slope += s0
+    return float(slope), float(y[0] + start - slope * x[0])
 
 
 PINNED = 0.655  # s: HeldFor's largest value; a longer hold is pinned there (docs/bus.md)
