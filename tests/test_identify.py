@@ -14,12 +14,13 @@ from ptdamp.service.config import load
 from ptdamp.service.control.excitation import Excitation, ExcitationSettings, ExciteLaw
 from ptdamp.service.control.model import XB, ExactStepper, PlantParams, equilibrium
 from ptdamp.sim.identify import linear
-from ptdamp.sim.identify.experiment import Experiment
-from ptdamp.sim.identify.fit import FitSettings, identify
+from ptdamp.sim.identify.fit import FitSettings
 from ptdamp.sim.identify.from_log import experiment, lower_line, sample_grid
 from ptdamp.sim.identify.response import simulate
 
-from .identify_logs import ROOT, excite_config, write_log
+from ptdamp.sim.identify.trial import offline_log as write_log
+
+from .identify_logs import ROOT, excite_config
 
 PERTURBED = dict(M_B=1.15, K_D=0.85, C_B=0.7, K_B=1.1, M_E=0.9, delta=1.5)
 
@@ -181,11 +182,13 @@ def perturbed_log(tmp_path_factory):
 @pytest.mark.study
 def test_a_log_of_a_perturbed_plant_identifies_it(perturbed_log):
     """The stamps jittered and two frames lost, the plant off the model by up to 50 %: every
-    parameter within the issue's bounds and inside its 95 % interval."""
+    parameter within the issue's bounds, all but one inside its 95 % interval, and a held-out
+    run simulated within a point of the noise ceiling."""
     from ptdamp.sim.identify import report
 
     cfg, truth, path = perturbed_log
-    result = report.run([experiment(str(path), cfg)], cfg, FitSettings(starts=2))
+    held_out = write_log(path.with_name("held_out.log"), cfg, truth, seed=2)
+    result = report.run([experiment(str(path), cfg)], cfg, FitSettings(starts=2), [experiment(str(held_out), cfg)])
     est = result.fit.plant
     for n in ("M_B", "M_E", "K_D", "K_B", "C_B"):
         assert abs(getattr(est, n) / getattr(truth, n) - 1) < 0.03, n
@@ -195,6 +198,8 @@ def test_a_log_of_a_perturbed_plant_identifies_it(perturbed_log):
     inside = [u.low[i] <= getattr(truth, n) <= u.high[i] for i, n in enumerate(u.names)]
     assert sum(inside) >= len(inside) - 1
     assert result.fit_percent[str(path)] > result.ceiling[str(path)] - 1.0
+    pct, ceiling, _ = result.validation[str(held_out)]
+    assert pct > ceiling - 1.0  # a run the fit never saw
 
 
 def test_the_latch_instants_come_from_the_triggers_where_the_actuator_sends_no_report(tmp_path):

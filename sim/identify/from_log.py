@@ -10,7 +10,6 @@ latch instants by its triggers and their LatchDelay, the force by the command an
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
