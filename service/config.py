@@ -67,7 +67,7 @@ class BusSpec:
     port: int = 43113  # udp_multicast only: every bus on one port hears every group on it
     record: str = ""  # candump log (.log) of both directions, kept through a crash; empty: none
     dbc: str = ""  # empty: the DBC shipped in configs/; a relative path is the config file's folder's
-    bitrate: int = 500000  # bit/s of can0, set by the kernel (README); check-config weighs ptdamp's load on it
+    bitrate: int = 500000  # bit/s of can0, set by the kernel (docs/operation.md); check-config weighs ptdamp's load on it
 
 
 @dataclass(frozen=True)

@@ -97,7 +97,7 @@ class Telemetry:
         return f"{seen}; trips {trips}"
 
     def line(self, t: float, controller: Controller, strategy: str) -> str:
-        """The STATUS= line (README, "Reading its status")."""
+        """The STATUS= line (docs/operation.md, "Reading the status")."""
         mode = controller.mode(t).name.lower()
         rej = ", ".join(f"{r.value} {self.codec.rejected[r]}" for r in Reason if self.codec.rejected[r]) or "none"
         s, c = self.port.stats, self.counts

@@ -5,7 +5,7 @@ plants x actuator timing faults (each cell averaged over its seeds first), with 
 commands the safety limits had to change (clamped or slew-limited), a far heavier one on runs
 that ran away into the limits, and, when faults are tuned on, one as heavy on every cell worse
 than open loop: a design tuned fault-free alone met the misses with a gain three times stiffer
-than the hand-tuned one and came out worse than no controller in a fault cell (README, "Automatic
+than the hand-tuned one and came out worse than no controller in a fault cell (docs/results.md, "Automatic
 tuning"), which would break the supervisor's promise. An update the fault plan drops is the
 actuator's, not the design's, so it is not penalised. Every candidate is run on the same seeds,
 timings, noise and fault plans (common random numbers), so the objective is a deterministic
@@ -39,7 +39,7 @@ VALIDATION_FIRST_SEED = 100  # validation seeds start here: never the ones tuned
 INITIAL_STEP = 0.1  # of the unit cube, for the first simplex
 # A run with this share of its commands clamped or slew-limited has left linear control. The
 # objective punishes it hard and the validation table names it: a tuned timing_aware that sat on
-# this edge ran away in 10 of 336 study runs on seeds the search had not seen (README).
+# this edge ran away in 10 of 336 study runs on seeds the search had not seen (docs/results.md).
 RUNAWAY_LIMITED = 0.1
 
 

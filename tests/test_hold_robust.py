@@ -177,7 +177,7 @@ def test_planning_for_the_spread_of_the_holds_keeps_a_stiff_gain_from_running_aw
 
 
 # --- missed updates -----------------------------------------------------------------------
-TUNED = H2Weights(q_xb=2.30491e8, q_vb=1.32220e5)  # the tuned timing_aware (README, "Automatic tuning")
+TUNED = H2Weights(q_xb=2.30491e8, q_vb=1.32220e5)  # the tuned timing_aware (docs/results.md, "Automatic tuning")
 
 
 def test_a_missed_update_is_a_longer_hold_for_the_command_that_latches(plant):

@@ -255,3 +255,18 @@ def test_a_gear_play_the_log_never_crossed_is_held_and_said(tmp_path):
     assert got.returncode == 0, got.stderr
     assert "never crossed the gear play: it is not identifiable" in got.stdout
     assert load(out).plant.delta == cfg.plant.delta
+
+
+def test_held_parameters_stay_at_the_models_values(tmp_path):
+    """--fit K_B,C_B: those two move to the rig's, every other keeps the model's."""
+    cfg = excite_config(5, duration=8.0)
+    truth = cfg.plant.scaled(K_B=1.2, C_B=0.8)
+    log = write_log(tmp_path / "run.log", cfg, truth, seed=5)
+    out = tmp_path / "id.toml"
+    got = _identify(log, "--config", ROOT / "configs" / "rig.toml", "--out", out, "--fit", "K_B,C_B", "--starts", 1)
+    assert got.returncode == 0, got.stderr
+    plant = load(out).plant
+    assert abs(plant.K_B / truth.K_B - 1) < 0.01 and abs(plant.C_B / truth.C_B - 1) < 0.03
+    assert all(getattr(plant, n) == getattr(cfg.plant, n) for n in ("M_B", "m_G", "M_E", "K_D", "K_G", "C_D", "C_G",
+                                                                       "C_E", "delta"))
+    assert "held at the model's values: M_B, m_G, M_E, K_D, K_G, C_D, C_G, C_E, delta" in got.stdout

@@ -47,7 +47,7 @@ def test_the_oracle_plans_each_command_for_the_hold_the_fault_plan_gives_it(cfg,
 def test_knowing_the_holds_is_worth_most_under_bursts(cfg):
     """What the reference is for: under bursts, the command before a burst is held 4-6 intervals
     (or until the actuator lets go), and only a law told so can plan for it. Measured on cases 3
-    and 7, 3 seeds (README): oracle_hold 0.0490 against timing_aware's 0.0597; on case 3,
+    and 7, 3 seeds (docs/results.md): oracle_hold 0.0490 against timing_aware's 0.0597; on case 3,
     seeds 1 and 2 here, 0.056 and 0.047 against 0.076 and 0.061."""
     e2 = {m: [] for m in ("timing_aware", "oracle_hold")}
     for seed in (1, 2):

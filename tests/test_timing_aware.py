@@ -127,7 +127,7 @@ def test_engine_speed_is_measured_over_the_interval_that_just_ended():
 @pytest.mark.study
 def test_timing_aware_closes_the_gap_to_ideal_timing_in_closed_loop():
     """Cases 3 (random intervals) and 7 (engine-speed step), two seeds each: at least 90 % of
-    the none -> ideal_timing gap closed (measured: more than 100 %, see the README study)."""
+    the none -> ideal_timing gap closed (measured: more than 100 %, see docs/results.md)."""
     cfg = Config()
     for case in (3, 7):
         e2 = {m: np.mean([run_one(cfg, RunSpec(m, case, seed, 0.030, "nominal")).e2 for seed in range(2)])

@@ -2,7 +2,7 @@
 
 sdc.held_input_gain gives the gain for an input held for exactly h. Timing-aware compensation
 knows the hold only as well as the crank trigger predicts it: with random intervals the
-prediction is off by about 10 ms rms (README, "Results"), and the gain for the predicted hold is
+prediction is off by about 10 ms rms (docs/results.md, "The offline study"), and the gain for the predicted hold is
 then applied to a hold up to three times longer or shorter. A stiff gain can go unstable on
 that (the first tuned timing_aware diverged in 3 % of its runs, always with random intervals).
 

@@ -4,7 +4,7 @@ the observer of the whole bus, `cangen`/`cansend` the garbage source, `ip`/`tc` 
 What the service is judged by here is what candump saw, checked with cantools directly against
 the contract (docs/bus.md, "E2E protection"), never through the project's own codec, and the
 counts the service itself reports at stop (its `STATUS=` line in the journal, "Reading its
-status" in README.md). These run wherever vcan0 and can-utils exist (tests/vcan/run.sh's
+status" in docs/operation.md). These run wherever vcan0 and can-utils exist (tests/vcan/run.sh's
 guest, a rig PC, a laptop); the ones that take vcan0 down, change its MTU or its queue need
 root, and each skips with its reason elsewhere.
 """
@@ -184,7 +184,7 @@ def closed_loop(tmp_path: Path, service_record: Path | None = None):
 
 @dataclass
 class Final:
-    """The service's counts at stop, from its last log line (the STATUS= text, README "Reading its status")."""
+    """The service's counts at stop, from its last log line (the STATUS= text, docs/operation.md "Reading the status")."""
     line: str
     rejected: dict
     send_errors: int
