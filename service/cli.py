@@ -1,4 +1,4 @@
-"""The rig-PC commands of `ptdamp`: `run`, `check-config` and `design`.
+"""The rig-PC commands of `ptdamp`: `run`, `check-config`, `design` and `monitor`.
 
 They need the service alone; the lab commands live in sim/cli.py and both are composed into
 one `ptdamp` in ptdamp/cli.py. Each command imports what it needs when it runs.
@@ -63,6 +63,12 @@ def cmd_design(args) -> int:
     return 0
 
 
+def cmd_monitor(args) -> int:
+    from .monitor import server
+
+    return server.run(args.config, args.listen, args.rig_network, args.seconds, args.record_dir)
+
+
 def register(sub) -> None:
     p = sub.add_parser("check-config", help="validate a configuration file")
     p.add_argument("file")
@@ -76,3 +82,12 @@ def register(sub) -> None:
     add_config(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_design)
+
+    p = sub.add_parser("monitor", help="watch a run live in a browser (its own process, read-only on the bus)")
+    add_config(p)
+    p.add_argument("--listen", default="127.0.0.1:8080", help="HOST:PORT of the page (default: 127.0.0.1:8080)")
+    p.add_argument("--rig-network", action="store_true",
+                   help="allow a --listen address other than loopback: the page has no login")
+    p.add_argument("--seconds", type=float, default=20.0, help="the span the page scrolls (default: 20 s)")
+    p.add_argument("--record-dir", default=".", help="where the record button writes its logs (default: here)")
+    p.set_defaults(func=cmd_monitor)

@@ -50,14 +50,15 @@ def free_udp_port() -> int:
 
 def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | None, workdir: Path,
                  interface: str = "udp_multicast", channel: str | None = None,
-                 service_record: Path | None = None, peer: str = "service") -> RigReport:
+                 service_record: Path | None = None, peer: str = "service", port: int | None = None) -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
-    udp_multicast (a fresh port, so nothing else is heard) or on a SocketCAN channel. `record`
+    udp_multicast (a fresh port, so nothing else is heard, or `port`, where a monitor listens)
+    or on a SocketCAN channel. `record`
     is the rig's log of the bus, `service_record` the service's own. With `peer="echo"` the
     bare echo (drivers/echo.py) answers in the service's place, at its priority and on its CPU:
     the floor under the service's round trip."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
-                      channel=channel or cfg.bus.channel, port=free_udp_port())
+                      channel=channel or cfg.bus.channel, port=port or free_udp_port())
     plan = cpu_plan(cfg.service.cpu)
     service_cfg = replace(cfg.service, cpu=plan[0]) if plan else cfg.service
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg, service=service_cfg)
