@@ -103,11 +103,13 @@ class BusPort:
     BACKOFF_MIN, BACKOFF_MAX = 0.05, 2.0
 
     def __init__(self, interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
-                 record: str = "", clock=time.monotonic, tx_ids: tuple[int, ...] = ()):
-        """`tx_ids`: the IDs this port sends. Recording on SocketCAN, their frames are logged from
+                 record: str = "", clock=time.monotonic, tx_ids: tuple[int, ...] = (),
+                 receive_buffer: int | None = None):
+        """`tx_ids`: the IDs this port sends. `receive_buffer`: open_bus's. Recording on SocketCAN, their frames are logged from
         the kernel's echo, with the kernel's timestamp of the frame going out (docs/bus.md,
         "Timestamps"); elsewhere with the instant before send()."""
         self.interface, self.channel, self.port = interface, channel, port
+        self.receive_buffer = receive_buffer
         self.echo = bool(record) and interface == "socketcan"
         if self.echo and filters is not None:
             filters = [*filters, *({"can_id": i, "can_mask": 0x1FFFFFFF if i > 0x7FF else 0x7FF, "extended": i > 0x7FF}
@@ -139,7 +141,7 @@ class BusPort:
     def open(self) -> bool:
         """Try to (re)open now; False if the interface is not there (counted, backed off)."""
         try:
-            self._bus = open_bus(self.interface, self.channel, self.filters, self.port, self.echo)
+            self._bus = open_bus(self.interface, self.channel, self.filters, self.port, self.echo, self.receive_buffer)
         except (OSError, can.CanError) as exc:
             self._down(f"open: {exc}")
             return False

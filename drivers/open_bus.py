@@ -21,8 +21,11 @@ SYS_NET = "/sys/class/net"  # where Linux lists the network interfaces and their
 
 
 def open_bus(interface: str, channel: str, filters: list[dict] | None = None, port: int = 43113,
-             echo: bool = False) -> can.BusABC:
+             echo: bool = False, receive_buffer: int | None = None) -> can.BusABC:
     """`echo` (SocketCAN): the kernel hands our own sent frames back, stamped when they went out.
+    `receive_buffer`: bytes of the socket's receive queue on any interface with a socket, for a
+    reader that may be descheduled for a while yet must not lose a frame (the monitor); without
+    it SocketCAN's is raised to RCVBUF_BYTES and udp_multicast keeps the kernel's default.
 
     A SocketCAN channel that is down is refused (OSError ENETDOWN): the kernel lets a raw
     socket bind to it, but the socket's first receive fails with ENETDOWN, so the port would
@@ -48,8 +51,8 @@ def open_bus(interface: str, channel: str, filters: list[dict] | None = None, po
     if interface == "udp_multicast":
         kwargs["port"] = port
     bus = can.Bus(**kwargs)
-    if interface == "socketcan":
-        _raise_receive_buffer(bus)
+    if receive_buffer or interface == "socketcan":
+        _raise_receive_buffer(bus, receive_buffer or RCVBUF_BYTES)
     return bus
 
 
@@ -96,15 +99,25 @@ def interface_problems(interface: str, channel: str) -> tuple[list[str], list[st
     return errors, warnings
 
 
-def _raise_receive_buffer(bus) -> None:
+def _raise_receive_buffer(bus, size: int) -> None:
+    """SocketCAN names its socket; udp_multicast gives its descriptor only, and a duplicate of
+    it is the same kernel socket (as bus.py reads its drop count)."""
     import socket
 
     sock = getattr(bus, "socket", None)
+    dup = None
     if sock is None:
-        return
-    for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
         try:
-            sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+            sock = dup = socket.socket(fileno=os.dup(bus.fileno()))
+        except (AttributeError, NotImplementedError, OSError, TypeError):
             return
-        except OSError:
-            continue
+    try:
+        for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                return
+            except OSError:
+                continue
+    finally:
+        if dup is not None:
+            dup.close()

@@ -45,7 +45,7 @@ class FlakyBus(can.BusABC):
 def flaky(monkeypatch):
     FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, False, False
 
-    def fake_open(interface, channel, filters=None, port=0, echo=False):
+    def fake_open(interface, channel, filters=None, port=0, echo=False, receive_buffer=None):
         if FlakyBus.gone:
             raise OSError(19, "No such device")
         return FlakyBus(channel)
@@ -120,12 +120,33 @@ def test_the_receive_buffer_is_raised_with_force_where_allowed_else_as_far_as_th
     from types import SimpleNamespace
 
     as_root = SimpleNamespace(socket=_Socket(refuse=()))
-    openmod._raise_receive_buffer(as_root)
+    openmod._raise_receive_buffer(as_root, openmod.RCVBUF_BYTES)
     assert as_root.socket.set == [(openmod.SO_RCVBUFFORCE, openmod.RCVBUF_BYTES)]
     unprivileged = SimpleNamespace(socket=_Socket(refuse=(openmod.SO_RCVBUFFORCE,)))
-    openmod._raise_receive_buffer(unprivileged)
+    openmod._raise_receive_buffer(unprivileged, openmod.RCVBUF_BYTES)
     assert unprivileged.socket.set == [(socket.SO_RCVBUF, openmod.RCVBUF_BYTES)]
-    openmod._raise_receive_buffer(SimpleNamespace())  # a bus with no socket of its own: nothing to do
+    openmod._raise_receive_buffer(SimpleNamespace(), 1 << 20)  # a bus with no socket of its own: nothing to do
+
+
+def test_a_receive_buffer_asked_for_is_set_on_udp_multicast_through_its_descriptor():
+    """The monitor's (service/monitor/server.py): udp_multicast names no socket, its descriptor is it."""
+    import os
+    import socket
+
+    from ptdamp.sim.demo import free_udp_port
+
+    def queue(bus):
+        with socket.socket(fileno=os.dup(bus.fileno())) as s:
+            return s.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+    port = free_udp_port()
+    plain = openmod.open_bus("udp_multicast", "239.74.163.2", port=port)
+    asked = openmod.open_bus("udp_multicast", "239.74.163.2", port=port, receive_buffer=8 << 20)
+    try:
+        assert queue(plain) < 8 << 20 <= queue(asked)  # Linux doubles what it is asked (socket(7))
+    finally:
+        plain.shutdown()
+        asked.shutdown()
 
 
 def test_receive_failure_takes_the_port_down_without_raising(flaky):
