@@ -34,6 +34,9 @@ from .state import Aggregator, DropOldest
 STATIC = Path(__file__).resolve().parent / "static"
 FPS = 30  # updates a second to each page: the plots scroll at the page's own frame rate between them
 QUEUE = 90  # updates a page may fall behind (3 s) before its oldest are dropped
+# the socket's queue: ~10 s of the shipped bus (a frame takes about 1 kB of it), so a monitor that
+# the machine deschedules for seconds beside the service and the rig still counts every frame
+RECEIVE_BUFFER = 16 << 20
 KEEP_FRAMES_PER_S = 2000  # the frames kept for "record this stretch": the shipped bus carries ~1.5 k/s
 
 
@@ -45,7 +48,7 @@ def parse_listen(text: str, rig_network: bool) -> tuple[str, int]:
     """HOST:PORT. A host other than loopback serves the page (and its record button, which
     writes files on this machine) to whoever reaches it, so it needs --rig-network too."""
     host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+    if not sep or not port.isdigit() or not 0 <= int(port) < 65536:  # 0: a free port, printed at start
         raise MonitorError(f"--listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8080")
     host = host.strip("[]") or "127.0.0.1"
     try:
@@ -233,8 +236,13 @@ def make_app(mon: Monitor):
         except (ConnectionError, RuntimeError):  # the page went away mid-send
             pass
 
+    def ended(task) -> None:  # only a bug ends it: say so, or the pages would just stand still
+        if not task.cancelled() and task.exception():
+            logging.getLogger("ptdamp.monitor").error("updates to the pages stopped", exc_info=task.exception())
+
     async def ticker(app):
         task = asyncio.create_task(mon.broadcast())
+        task.add_done_callback(ended)
         yield
         task.cancel()
 
@@ -265,6 +273,7 @@ async def _serve(mon: Monitor, host: str, port: int) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    host, port = runner.addresses[0][:2]
     shown = f"[{host}]" if ":" in host else host
     print(f"ptdamp monitor: http://{shown}:{port}/ reading {mon.cfg.bus.interface}:{mon.cfg.bus.channel} "
           f"({mon.cfg.path}); Ctrl-C ends it", flush=True)
@@ -283,7 +292,8 @@ def run(config: str, listen: str, rig_network: bool, seconds: float, record_dir:
         if why := record_problem(str(folder / "probe.blf")):
             raise MonitorError(f"--record-dir {record_dir}: {why}")
         b = cfg.bus
-        port = BusPort(b.interface, b.channel, None, b.port)  # every ID: it watches, it consumes nothing
+        # every ID: it watches, it consumes nothing
+        port = BusPort(b.interface, b.channel, None, b.port, receive_buffer=RECEIVE_BUFFER)
         bus_log = logging.getLogger("ptdamp.bus")
         bus_log.disabled = True  # a bus that is not there at start is this command's one line, below
         opened = port.open()

@@ -280,7 +280,8 @@ class Aggregator:
         and the counters as they stand (whole, so a page that lost an update loses no count)."""
         b = self.bucket
         end = math.floor(self.now / b) * b
-        start = self._sent_upto if self._sent_upto is not None else end
+        # from the first frame on; after a silence (or a stamp far ahead) no further back than kept
+        start = max(self._sent_upto, end - self.seconds) if self._sent_upto is not None else end
         series = {}
         if end > start:
             for name, ring in self.rings.items():
@@ -288,7 +289,8 @@ class Aggregator:
                 cols = decimate(t, v, start, end, int(round((end - start) / b)))
                 if cols.index.size:
                     series[name] = columns_json(cols, int(round(start / b)))
-        self._sent_upto = end
+        if self.counts.frames:
+            self._sent_upto = end
         changes, self._new_changes = self._new_changes, []
         return {"kind": "update", "now": self.now, "series": series, "changes": changes, **self.figures()}
 

@@ -22,7 +22,7 @@ const LANE_COLORS = {
 };
 const $ = id => document.getElementById(id);
 const plots = {};
-let justZoomed = false;
+let downX = null;  // where the mouse went down: a click that moved is a zoom's drag, not a cursor
 
 // --- the link -----------------------------------------------------------------------------
 function connect() {
@@ -142,7 +142,7 @@ function build() {
       .filter(Boolean);
     const u = new uPlot(plotOpts(el, lay.label, series, lay.height, {bands}), [[0], ...series.map(() => [null])], el);
     plots[name] = u;
-    u.over.addEventListener("click", e => placeCursor(u, e));
+    listen(u);
   }
   const lanes = laneRows();
   const el = $("p-lanes");
@@ -153,7 +153,7 @@ function build() {
     legend: {show: false},
     hooks: {draw: [drawLanes, drawMarks], setSelect: [zoomTo]},
   }), [[0, 1], [null, null]], el);
-  plots.lanes.over.addEventListener("click", e => placeCursor(plots.lanes, e));
+  listen(plots.lanes);
   const hel = $("p-latency");
   plots.latency = new uPlot({
     width: hel.clientWidth || 320, height: 140, scales: {x: {time: false}},
@@ -273,13 +273,16 @@ function zoomTo(u) {
   if (u.select.width < 3) return;
   const t0 = u.posToVal(u.select.left, "x"), t1 = u.posToVal(u.select.left + u.select.width, "x");
   u.setSelect({left: 0, width: 0, top: 0, height: 0}, false);
-  justZoomed = true;
   freeze(t0, t1);
 }
 
+function listen(u) {
+  u.over.addEventListener("mousedown", e => { downX = e.clientX; });
+  u.over.addEventListener("click", e => placeCursor(u, e));
+}
+
 function placeCursor(u, e) {
-  if (justZoomed) { justZoomed = false; return; }
-  if (!M.frozen) return;
+  if (!M.frozen || downX === null || Math.abs(e.clientX - downX) > 3) return;
   const t = u.posToVal(e.offsetX, "x");
   M.cursors = M.cursors.length === 2 ? [t] : [...M.cursors, t];
   $("stretch").disabled = M.cursors.length !== 2;
