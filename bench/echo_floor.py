@@ -4,13 +4,18 @@ priority, in alternating runs of one bench run, so the machine's state is shared
 is what the controller's work and the service's own plumbing add to what the bus and the
 interpreter cost anyway.
 
-    python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0]
+    python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0] [--monitor]
+
+With --monitor, each round also runs the service with `ptdamp monitor` beside it on the same bus
+and one page reading its updates: the service's answer latency with and without it.
 
 On vcan0 inside User-Mode Linux: tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0
 """
 import argparse
 import sys
 import tempfile
+from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +23,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from _report import write  # noqa: E402
+from monitor_load import pages_on  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
 from ptdamp.sim import demo  # noqa: E402
+from ptdamp.sim.monitor_process import MonitorProcess  # noqa: E402
 
 
 def summary(reports) -> dict:
@@ -42,24 +49,49 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=3)
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default=None)
+    ap.add_argument("--monitor", action="store_true", help="also the service with `ptdamp monitor` beside it")
     args = ap.parse_args()
     cfg = Config()
-    runs = {"echo": [], "service": []}
+    runs = {"echo": [], "service": [], **({"service_with_monitor": []} if args.monitor else {})}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.pairs):
-            for peer in runs:
-                rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
-                                        peer=peer)
-                print(f"pair {i + 1}, {peer}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
-                runs[peer].append(rep)
+            for kind in runs:
+                with watched(kind, cfg, Path(tmp), args.interface, args.channel) as port:
+                    rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
+                                            peer=kind.split("_")[0], port=port)
+                print(f"pair {i + 1}, {kind}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
+                runs[kind].append(rep)
     floor, service = summary(runs["echo"]), summary(runs["service"])
-    write(f"echo_floor_{args.interface}", {
+    beside = {}
+    if args.monitor:
+        with_monitor = summary(runs["service_with_monitor"])
+        beside = {"service_with_monitor": with_monitor,
+                  "with_monitor_over_without_p50": with_monitor["p50_us"] / service["p50_us"],
+                  "with_monitor_over_without_p99": with_monitor["p99_us"] / service["p99_us"]}
+    write(f"echo_floor_{args.interface}{'_monitor' if args.monitor else ''}", {
         "interface": args.interface, "channel": args.channel or cfg.bus.channel, "pairs": args.pairs,
         "priority": runs["service"][0].priority, "service_cpu_watch": runs["service"][0].service_cpu,
         "echo": floor, "service": service,
         "ratio_p50": service["p50_us"] / floor["p50_us"], "ratio_p99": service["p99_us"] / floor["p99_us"],
-        "goal": "ratio <= 1.2 at p50, <= 1.5 at p99",
+        "goal": "ratio <= 1.2 at p50, <= 1.5 at p99", **beside,
     })
+
+
+@contextmanager
+def watched(kind: str, cfg: Config, tmp: Path, interface: str, channel: str | None):
+    """The bus port of the run (None: a fresh one), with the monitor and a page on it for the
+    runs that have one."""
+    if kind != "service_with_monitor":
+        yield None
+        return
+    port = demo.free_udp_port()
+    bus = replace(cfg.bus, interface=interface, port=port, channel=channel or cfg.bus.channel)
+    mon = MonitorProcess(tmp, replace(cfg, bus=bus))
+    try:
+        with pages_on(mon.url, ["reader"]):
+            yield port
+    finally:
+        mon.stop()
 
 
 if __name__ == "__main__":

@@ -7,9 +7,6 @@ Screenshots go to $PTDAMP_SCREENSHOTS when set (docs/monitor/ holds the ones of 
 """
 import os
 import shutil
-import signal
-import subprocess
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -19,8 +16,9 @@ from pathlib import Path
 import pytest
 
 from ptdamp.drivers.record import read_log
-from ptdamp.service.config import Config, to_toml
+from ptdamp.service.config import Config
 from ptdamp.sim import demo
+from ptdamp.sim.monitor_process import MonitorProcess
 
 from .rig_peer import RigPeer, ServiceProcess, free_udp_port
 
@@ -38,29 +36,6 @@ encoder_timeout = 0.05
 """
 CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-
-class MonitorProcess:
-    def __init__(self, workdir: Path, cfg: Config):
-        self.config = workdir / "monitor.toml"
-        self.config.write_text(to_toml(cfg))
-        self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "monitor", "--config", str(self.config),
-                                      "--listen", "127.0.0.1:0", "--seconds", "8", "--record-dir", str(workdir)],
-                                     stdout=subprocess.PIPE, stderr=open(workdir / "monitor.err", "w"), text=True)
-        line = self.proc.stdout.readline()  # its first line names the page, or it has ended
-        assert line.startswith("ptdamp monitor: http://"), (line, (workdir / "monitor.err").read_text())
-        self.url = line.split()[2]
-
-    def state(self) -> dict:
-        import json
-        import urllib.request
-
-        with urllib.request.urlopen(self.url + "api/state", timeout=5) as r:
-            return json.load(r)
-
-    def stop(self) -> int:
-        self.proc.send_signal(signal.SIGTERM)
-        return self.proc.wait(10)
 
 
 @contextmanager

@@ -58,6 +58,9 @@ def test_a_ring_keeps_the_latest_samples_sorted_whatever_the_stamps_do():
         r.append(float(i), float(i))
     t, v = r.since(-1.0)
     assert list(t) == list(range(15, 25)) and list(v) == list(range(15, 25)) and r.oldest == 15.0
+    for t0 in np.arange(-1.0, 27.0, 0.5):  # from either part of the wrapped ring, or both
+        t, _ = r.since(t0)
+        assert list(t) == [x for x in range(15, 25) if x >= t0], t0
     r.append(3.0, -1.0)  # a stamp from the past is held at the latest
     t, v = r.since(24.0)
     assert list(t) == [24.0, 24.0] and list(v) == [24.0, -1.0]
@@ -120,6 +123,7 @@ def test_garbage_is_counted_by_reason_and_nothing_of_it_is_drawn():
 def test_updates_carry_the_buckets_of_decimate_and_each_lane_change_once():
     bus = Bus()
     rng = np.random.default_rng(3)
+    assert bus.agg.take_update()["series"] == {}  # a page that came before the first frame
     bus.tick(r=0.01)
     xs, updates = [], []
     for k in range(500):  # 0.5 s of encoder with a status each 30 ms, the mode going to fallback at 0.2 s

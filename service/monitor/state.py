@@ -96,15 +96,18 @@ class Ring:
         self.n += 1
 
     def since(self, t0: float) -> tuple[np.ndarray, np.ndarray]:
-        """The samples kept at or after t0, oldest first."""
+        """The samples kept at or after t0, oldest first. The page's updates ask for the last
+        30 ms of a minute kept: only the part asked for is copied."""
         cap = len(self.t)
         if self.n <= cap:
-            t, v = self.t[: self.n], self.v[: self.n]
-        else:
-            cut = self.n % cap
-            t, v = np.concatenate((self.t[cut:], self.t[:cut])), np.concatenate((self.v[cut:], self.v[:cut]))
-        i = np.searchsorted(t, t0, side="left")
-        return t[i:], v[i:]
+            i = np.searchsorted(self.t[: self.n], t0, side="left")
+            return self.t[i: self.n], self.v[i: self.n]
+        cut = self.n % cap  # the ring holds t[cut:] then t[:cut], each sorted
+        if cut and t0 >= self.t[0]:  # all of it in the newer part
+            i = np.searchsorted(self.t[:cut], t0, side="left")
+            return self.t[i:cut], self.v[i:cut]
+        i = cut + np.searchsorted(self.t[cut:], t0, side="left")
+        return np.concatenate((self.t[i:], self.t[:cut])), np.concatenate((self.v[i:], self.v[:cut]))
 
     @property
     def oldest(self) -> float | None:
