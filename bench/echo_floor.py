@@ -7,11 +7,13 @@ interpreter cost anyway.
     python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0] [--monitor]
 
 With --monitor, each round also runs the service with `ptdamp monitor` beside it on the same bus
-and one page reading its updates: the service's answer latency with and without it.
+and one page reading its updates, the monitor kept off the service's CPU as on a rig PC whose
+service has a core of its own: the service's answer latency with and without it.
 
 On vcan0 inside User-Mode Linux: tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0
 """
 import argparse
+import os
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -87,6 +89,9 @@ def watched(kind: str, cfg: Config, tmp: Path, interface: str, channel: str | No
     port = demo.free_udp_port()
     bus = replace(cfg.bus, interface=interface, port=port, channel=channel or cfg.bus.channel)
     mon = MonitorProcess(tmp, replace(cfg, bus=bus))
+    plan = demo.cpu_plan(cfg.service.cpu)
+    if plan:  # off the service's CPU, as on a rig PC that gives the service a core of its own
+        os.sched_setaffinity(mon.pid, plan[1])
     try:
         with pages_on(mon.url, ["reader"]):
             yield port

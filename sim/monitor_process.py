@@ -11,6 +11,12 @@ from pathlib import Path
 
 from ptdamp.service.config import Config, to_toml
 
+# headless Debian chromium as root, for the browser test and the page bench: without the
+# background-networking flags its connections to the internet are refused by a closed
+# network, many at a time
+CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
 
 class MonitorProcess:
     def __init__(self, workdir: Path, cfg: Config, seconds: float = 8.0):

@@ -18,15 +18,13 @@ import pytest
 from ptdamp.drivers.record import read_log
 from ptdamp.service.config import Config
 from ptdamp.sim import demo
-from ptdamp.sim.monitor_process import MonitorProcess
+from ptdamp.sim.monitor_process import CHROMIUM_FLAGS, MonitorProcess
 
 from .rig_peer import RigPeer, ServiceProcess, free_udp_port
 
 # the rig runs in this process in real time (pyproject.toml)
 pytestmark = pytest.mark.realtime
 
-# without the background-networking flags Chromium's connections to the
-# internet are refused by the closed network, many at a time
 SERVICE = """
 [bus]
 interface = "udp_multicast"
@@ -34,8 +32,6 @@ port = {port}
 [limits]
 encoder_timeout = 0.05
 """
-CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 
 
 @contextmanager

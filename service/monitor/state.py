@@ -173,6 +173,7 @@ class Aggregator:
         self._new_changes: list = []
         self.latency = np.zeros(LATENCY_BINS + 1, dtype=np.int64)
         self.latencies: deque = deque(maxlen=4096)  # the last answers' delays, for percentiles
+        self._percentiles: tuple = (0, None, None)  # (answers counted, p50, p99) when last computed
         # message name -> frames, and the rate at the last reading (frames/s) with its instant
         self.per_message: Counter[str] = Counter()
         self.rates: dict[str, float] = {}
@@ -322,7 +323,10 @@ class Aggregator:
 
     def figures(self) -> dict:
         c = self.counts
-        lat = np.array(self.latencies) if self.latencies else None
+        n = int(self.latency.sum())
+        if self._percentiles[0] != n:  # 30 times a second: only when an answer came since
+            lat = np.array(self.latencies) if self.latencies else None
+            self._percentiles = (n, *(float(np.percentile(lat, q)) if lat is not None else None for q in (50, 99)))
         return {"counts": {"frames": c.frames, "unknown": c.unknown, "triggers": c.triggers, "commands": c.commands,
                            "off_commands": c.off_commands, "latched": c.latched, "late": c.late, "missed": c.missed,
                            "rejected": {r.value: n for r, n in self.rejected.items()},
@@ -330,10 +334,8 @@ class Aggregator:
                 "lanes_now": self.lane_now,
                 "rates": {n: {"measured": self.rates.get(n, 0.0), "frames": self.per_message[n],
                               "cycle": self.cycle.get(n)} for n in self.cycle},
-                "latency": {"counts": self.latency.tolist(),
-                            "p50": float(np.percentile(lat, 50)) if lat is not None else None,
-                            "p99": float(np.percentile(lat, 99)) if lat is not None else None,
-                            "n": int(self.latency.sum())}}
+                "latency": {"counts": self.latency.tolist(), "p50": self._percentiles[1],
+                            "p99": self._percentiles[2], "n": n}}
 
 
 def columns_json(cols: Columns, first: int) -> dict:
