@@ -39,7 +39,8 @@ def chromium_page(url: str):
     exe = shutil.which("chromium")
     if exe is None:
         pytest.skip("no chromium here: the browser test drives Debian's (apt-get install chromium)")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is in the test extra: pip install -e '.[test]'")
+    sync_api = pytest.importorskip("playwright.sync_api",
+                                   reason="playwright is in the test extra: pip install -e '.[test]'")
     with sync_api.sync_playwright() as p:
         browser = p.chromium.launch(executable_path=exe, args=CHROMIUM_FLAGS)
         page = browser.new_page(viewport={"width": 1400, "height": 980})
@@ -63,7 +64,8 @@ def shot(page, name: str, tmp_path: Path) -> Path:
 def seen(page) -> dict:
     return page.evaluate("""() => ({drawn: monitor.drawn, frozen: monitor.frozen, exact: monitor.exact !== null,
         triggers: +document.getElementById('c-triggers').textContent,
-        xb: (() => { const v = view(); return columnsOf('x_b', v.t0, v.t1, 400).hi.filter(x => x !== null).length })()})""")
+        xb: (() => { const v = view();
+                     return columnsOf('x_b', v.t0, v.t1, 400).hi.filter(x => x !== null).length })()})""")
 
 
 def counters(page) -> dict:

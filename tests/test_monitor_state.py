@@ -209,3 +209,26 @@ def test_the_monitor_never_sends_on_the_bus_it_watches(tmp_path):
     finally:
         mon.close()
         peer.close()
+
+
+def test_a_mapped_bus_is_read_through_its_roles():
+    """The J1939 example (configs/examples/j1939): 29-bit IDs received by PGN, the engine speed
+    from EEC1, TSC1 in % of a reference torque; the monitor counts and draws it as the contract's."""
+    from ptdamp import configs
+    from ptdamp.service.config import load
+
+    mapping = load(str(configs.path("examples") / "j1939" / "ptdamp.toml")).mapping()
+    rig, service = Codec((), RIG_TX, mapping=mapping), Codec((), CONTROLLER_TX, mapping=mapping)
+    agg = Aggregator(mapping, seconds=5.0)
+    t = 50.0
+    for event in range(5):
+        for f in (*rig.frames(EncoderSample(0, 0.003)), *rig.frames(Trigger(0, 90.0, 800.0, 0.002, event)),
+                  service.pack(TorqueOut(5.2, 1, event))):
+            t += 0.001
+            agg.ingest(Frame(f.arbitration_id, f.data, t, f.is_extended_id))
+    c = agg.figures()["counts"]
+    assert (c["triggers"], c["commands"], c["unknown"], c["rejected"]) == (5, 5, 0, {})
+    t_x, v_x = agg.rings["x_b"].since(0.0)
+    assert len(t_x) == 5 and np.allclose(v_x, 0.003, atol=1e-5)
+    _, v_cmd = agg.rings["command"].since(0.0)
+    assert np.allclose(v_cmd, 5.2, atol=0.6)  # TSC1 carries 1 % steps of its reference torque

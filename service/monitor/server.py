@@ -114,7 +114,9 @@ class Monitor:
 
     # --- recording ---------------------------------------------------------------------------
     def _log_path(self, what: str) -> Path:
-        path = self.record_dir / f"monitor-{time.strftime('%Y%m%d-%H%M%S')}-{what}.blf"
+        now = time.time()  # to the millisecond: two stretches saved within a second keep both
+        stamp = f"{time.strftime('%Y%m%d-%H%M%S', time.localtime(now))}.{int(now * 1e3) % 1000:03d}"
+        path = self.record_dir / f"monitor-{stamp}-{what}.blf"
         config = Path(self.cfg.path)
         if config.is_file():  # the configuration beside the log: `ptdamp report LOG --config` it
             shutil.copyfile(config, path.with_suffix(".toml"))
@@ -197,8 +199,12 @@ def make_app(mon: Monitor):
             return web.json_response(mon.record_start())
         if what == "stop":
             return web.json_response(mon.record_stop())
-        body = await request.json()
-        return web.json_response(mon.record_stretch(float(body["t0"]), float(body["t1"])))
+        try:
+            body = await request.json()
+            t0, t1 = float(body["t0"]), float(body["t1"])
+        except (ValueError, KeyError, TypeError):
+            raise web.HTTPBadRequest(text='{"t0": s, "t1": s} on the bus clock wanted') from None
+        return web.json_response(mon.record_stretch(t0, t1))
 
     async def socket(request):
         ws = web.WebSocketResponse(heartbeat=10.0)
