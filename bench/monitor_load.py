@@ -1,8 +1,8 @@
 """The monitor under load and faults, beside the service and the rig on udp_multicast (the
 tip-in repeated, `ptdamp sim --repeat`, the rig under `chrt -f 50` where allowed): first
 --baseline seconds with no page, then 10 pages at once (eight that read everything, one that
-reads an update every half second, so its queue drops its oldest, and one that drops its
-connection mid-stream every few seconds and comes back) and a sender of garbage frames (IDs the
+stops reading for 90 s after every 300 updates, so its queue drops its oldest, and one that
+drops its connection mid-stream every few seconds and comes back) and a sender of garbage frames (IDs the
 DBC does not have, bad checksums on the service's own IDs, short encoder frames). Every --sample
 seconds: the monitor's resident memory and CPU, the frames it counted. At the end: its CPU as a
 share of one core in both phases, the slope of its memory after --warmup, what each kind of
@@ -84,8 +84,11 @@ async def page(url: str, kind: str, stop: asyncio.Event, seen: dict) -> None:
                     seen["bytes"] += len(msg.data)
                     if msg.data.startswith('{"kind": "dropped"'):
                         seen["dropped_told"] += 1
-                    if kind == "slow":
-                        await asyncio.sleep(0.5)
+                    if kind == "slow" and seen["messages"] % 300 == 0:  # a tab in the background:
+                        transport = ws._response.connection.transport  # its socket unread for 90 s,
+                        transport.pause_reading()  # past what the kernel's buffers hold
+                        await asyncio.sleep(90.0)
+                        transport.resume_reading()
                     if kind == "churn" and time.monotonic() - began > 3.0:
                         ws._response.connection.transport.abort()  # gone mid-stream, no closing handshake
                         break
@@ -125,6 +128,7 @@ def main() -> None:
     ap.add_argument("--baseline", type=float, default=30.0, help="seconds with no page and no garbage first")
     ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the memory fit")
     args = ap.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit("stopped"))  # its children are stopped on the way out
     tmp = Path(tempfile.mkdtemp())
     cfg = replace(Config(), bus=replace(Config().bus, port=free_udp_port()))
     daemon = ServiceProcess(tmp, cfg, name="service")

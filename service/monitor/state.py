@@ -173,7 +173,7 @@ class Aggregator:
         self._new_changes: list = []
         self.latency = np.zeros(LATENCY_BINS + 1, dtype=np.int64)
         self.latencies: deque = deque(maxlen=4096)  # the last answers' delays, for percentiles
-        self._percentiles: tuple = (0, None, None)  # (answers counted, p50, p99) when last computed
+        self._percentiles: tuple = (0, -math.inf, None, None)  # (answers counted, at, p50, p99) when computed
         # message name -> frames, and the rate at the last reading (frames/s) with its instant
         self.per_message: Counter[str] = Counter()
         self.rates: dict[str, float] = {}
@@ -324,9 +324,11 @@ class Aggregator:
     def figures(self) -> dict:
         c = self.counts
         n = int(self.latency.sum())
-        if self._percentiles[0] != n:  # 30 times a second: only when an answer came since
-            lat = np.array(self.latencies) if self.latencies else None
-            self._percentiles = (n, *(float(np.percentile(lat, q)) if lat is not None else None for q in (50, 99)))
+        # asked 30 times a second, computed at most once a second of the bus: over 4096 answers
+        # that took a tenth of the monitor's CPU when done for each answer
+        if self._percentiles[0] != n and self.now - self._percentiles[1] >= 1.0:
+            lat = np.array(self.latencies)
+            self._percentiles = (n, self.now, float(np.percentile(lat, 50)), float(np.percentile(lat, 99)))
         return {"counts": {"frames": c.frames, "unknown": c.unknown, "triggers": c.triggers, "commands": c.commands,
                            "off_commands": c.off_commands, "latched": c.latched, "late": c.late, "missed": c.missed,
                            "rejected": {r.value: n for r, n in self.rejected.items()},
@@ -334,8 +336,8 @@ class Aggregator:
                 "lanes_now": self.lane_now,
                 "rates": {n: {"measured": self.rates.get(n, 0.0), "frames": self.per_message[n],
                               "cycle": self.cycle.get(n)} for n in self.cycle},
-                "latency": {"counts": self.latency.tolist(), "p50": self._percentiles[1],
-                            "p99": self._percentiles[2], "n": n}}
+                "latency": {"counts": self.latency.tolist(), "p50": self._percentiles[2],
+                            "p99": self._percentiles[3], "n": n}}
 
 
 def columns_json(cols: Columns, first: int) -> dict:
