@@ -1,8 +1,9 @@
 """The monitor under load and faults, beside the service and the rig on udp_multicast (the
 tip-in repeated, `ptdamp sim --repeat`, the rig under `chrt -f 50` where allowed): first
---baseline seconds with no page, then 10 pages at once (eight that read everything, one that
-stops reading for 90 s after every 300 updates, so its queue drops its oldest, and one that
-drops its connection mid-stream every few seconds and comes back) and a sender of garbage frames (IDs the
+--baseline seconds with no page, then 10 pages at once (eight that read everything, one behind
+a slow link that takes an update each half second through a 64 kB socket queue, so the
+monitor's queue for it fills and drops its oldest, and one that drops its connection
+mid-stream every few seconds and comes back) and a sender of garbage frames (IDs the
 DBC does not have, bad checksums on the service's own IDs, short encoder frames). Every --sample
 seconds: the monitor's resident memory and CPU, the frames it counted. At the end: its CPU as a
 share of one core in both phases, the slope of its memory after --warmup, what each kind of
@@ -17,6 +18,7 @@ import asyncio
 import random
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -68,11 +70,14 @@ def garbage(cfg: Config, stop: threading.Event, sent: list[int]) -> None:
 async def page(url: str, kind: str, stop: asyncio.Event, seen: dict) -> None:
     import aiohttp
 
-    seen.update(messages=0, bytes=0, dropped_told=0, reconnects=0)
+    seen.update(messages=0, bytes=0, dropped_told=0, reconnects=-1)
     async with aiohttp.ClientSession() as session:
         while not stop.is_set():
             async with session.ws_connect(url + "ws", heartbeat=None) as ws:
                 began = time.monotonic()
+                if kind == "slow":  # a browser's queue, not Linux's autotuned 32 MB one on loopback
+                    ws._response.connection.transport.get_extra_info("socket").setsockopt(
+                        socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
                 while not stop.is_set():
                     try:
                         msg = await asyncio.wait_for(ws.receive(), 1.0)
@@ -84,15 +89,12 @@ async def page(url: str, kind: str, stop: asyncio.Event, seen: dict) -> None:
                     seen["bytes"] += len(msg.data)
                     if msg.data.startswith('{"kind": "dropped"'):
                         seen["dropped_told"] += 1
-                    if kind == "slow" and seen["messages"] % 300 == 0:  # a tab in the background:
-                        transport = ws._response.connection.transport  # its socket unread for 90 s,
-                        transport.pause_reading()  # past what the kernel's buffers hold
-                        await asyncio.sleep(90.0)
-                        transport.resume_reading()
+                    if kind == "slow":  # a page behind a slow link: an update each half second
+                        await asyncio.sleep(0.5)
                     if kind == "churn" and time.monotonic() - began > 3.0:
                         ws._response.connection.transport.abort()  # gone mid-stream, no closing handshake
                         break
-            seen["reconnects"] += kind == "churn"
+            seen["reconnects"] += 1  # the churning page's own doing; any other's, the monitor's
 
 
 PAGES = ["reader"] * 8 + ["slow", "churn"]

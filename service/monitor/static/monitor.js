@@ -120,7 +120,9 @@ function plotOpts(el, label, series, height, extra = {}) {
   }, extra);
 }
 
-const band = name => [  // the column's largest and smallest sample, the band between them filled
+// the column's largest and smallest sample: drawn through every column, the two lines are the
+// envelope (a fill between them cost the page a third of its frame time, rasterised on the CPU)
+const band = name => [
   {label: LABEL[name] + " max", stroke: COLORS[name], width: 1},
   {label: LABEL[name] + " min", stroke: COLORS[name], width: 1},
 ];
@@ -138,9 +140,7 @@ function build() {
   for (const [name, lay] of Object.entries(LAYOUT)) {
     const el = $("p-" + name), series = [];
     for (const [s, kind] of lay.series) series.push(...(kind === "band" ? band(s) : [step(s)]));
-    const bands = lay.series.map(([s, kind], i) => kind === "band" ? {series: [1 + 2 * i, 2 + 2 * i], fill: COLORS[s] + "40"} : null)
-      .filter(Boolean);
-    const u = new uPlot(plotOpts(el, lay.label, series, lay.height, {bands}), [[0], ...series.map(() => [null])], el);
+    const u = new uPlot(plotOpts(el, lay.label, series, lay.height), [[0], ...series.map(() => [null])], el);
     plots[name] = u;
     listen(u);
   }
@@ -328,8 +328,12 @@ $("stretch").onclick = () => {
 };
 
 // --- drawing --------------------------------------------------------------------------------
+let drawnKey = "";  // a frozen picture is drawn again only when something in it changed
+
 function frame() {
-  if (M.hello && plots.position) {
+  const key = M.frozen && JSON.stringify([M.frozen, M.exact !== null, M.cursors, M.changes.length]);
+  if (M.hello && plots.position && (!key || key !== drawnKey)) {
+    drawnKey = key || "";
     const began = performance.now();
     const {t0, t1} = view();
     M.markers = markersIn(t0, t1);
