@@ -106,7 +106,9 @@ class Monitor:
         while True:
             await asyncio.sleep(1.0 / FPS)
             with self.lock:
-                update = self.agg.take_update()
+                update = self.agg.take_update()  # also with no page: the grid goes on
+            if not self.pages:
+                continue
             update["monitor"] = self.health()
             text = json.dumps(update)
             for page in self.pages:

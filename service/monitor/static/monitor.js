@@ -27,7 +27,7 @@ let downX = null;  // where the mouse went down: a click that moved is a zoom's 
 // --- the link -----------------------------------------------------------------------------
 function connect() {
   const ws = new WebSocket(`ws://${location.host}/ws`);
-  ws.onopen = () => { $("link").textContent = "live"; $("link").className = "good"; };
+  ws.onopen = () => { $("link").textContent = "connected"; $("link").className = "good"; };
   ws.onclose = () => {
     $("link").textContent = "not connected: retrying"; $("link").className = "bad";
     setTimeout(connect, 1000);
