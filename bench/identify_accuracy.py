@@ -1,6 +1,6 @@
 """How well `ptdamp identify` finds a plant the service's model is not, on the virtual rig.
 
-    python bench/identify_accuracy.py [--plants all_three,mixed_A] [--seeds 3] [--out DIR]
+    python bench/identify_accuracy.py [--plants all_three,mixed_A] [--seeds 3] [--out DIR [--reuse]]
 
 For each plant (the study's robustness plants and sim/identify/trial.py's own, each fitted
 parameter off by up to 40 %): an excitation run over udp_multicast against a rig playing it
@@ -21,7 +21,8 @@ from _report import write  # noqa: E402
 from ptdamp.service.config import load  # noqa: E402
 from ptdamp.sim.identify import trial  # noqa: E402
 
-EXCITE = str(Path(__file__).resolve().parent.parent / "configs" / "excite.toml")
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+EXCITE, RIG = str(CONFIGS / "excite.toml"), str(CONFIGS / "rig.toml")
 
 
 def compare(args):
@@ -38,11 +39,12 @@ def main() -> None:
     ap.add_argument("--plants", default=",".join(trial.TRIAL_PLANTS))
     ap.add_argument("--seeds", type=int, default=3, help="seeds per case of the design comparison")
     ap.add_argument("--out", default="", help="keep the logs here (default: a temporary folder)")
+    ap.add_argument("--reuse", action="store_true", help="identify the logs an earlier run left in --out again")
     args = ap.parse_args()
     cfg = load(EXCITE)
     names = [p for p in args.plants.split(",") if p]
     work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ptdamp-identify-"))
-    judged = [trial.judge(cfg, n, trial.TRIAL_PLANTS[n], work) for n in names]
+    judged = [trial.judge(cfg, n, trial.TRIAL_PLANTS[n], work, reuse=args.reuse) for n in names]
     q = cfg.encoder.resolution
     fit_names = judged[0].result.fit.names
     rows, inside = [], []
@@ -63,8 +65,9 @@ def main() -> None:
                      "report": j.result.lines()})
     print(f"\ntruth inside the 95 % interval: {sum(inside)} of {len(inside)} parameter-cases "
           f"({100 * sum(inside) / len(inside):.0f} %)")
+    tip_in = load(RIG)  # the study's scenario, not the excitation's
     with ProcessPoolExecutor(2) as pool:
-        compared = list(pool.map(compare, [(cfg, j.truth, j.result.fit.plant, args.seeds) for j in judged]))
+        compared = list(pool.map(compare, [(tip_in, j.truth, j.result.fit.plant, args.seeds) for j in judged]))
     print(f"\nsix_rule on the true plant, designed on each plant; cases 1-7 x {args.seeds} seeds, paired")
     print("| plant | e2 designed on identified | on truth | on nominal | identified vs truth (95 %) "
           "| identified vs nominal (95 %) |")

@@ -96,7 +96,8 @@ def run(logs: list[Experiment], model_cfg: Config, settings: FitSettings,
     unc = stats.uncertainty(fit.plant, fit.linear_names, fit.linear_jac, fit.linear_residual)
     residual = np.concatenate([r[np.isfinite(r)] for r in fit.residuals.values()])
     whole_sigma = float(np.sqrt(np.mean(residual ** 2)))
-    play = stats.play_interval(fit.play_profile, whole_sigma) if fit.play_profile is not None else None
+    lag1 = float(np.mean([w.auto[0] for w in white.values()]))
+    play = stats.play_interval(fit.play_profile, whole_sigma, lag1) if fit.play_profile is not None else None
     val = {}
     for e in validate:
         ys = simulate(fit.plant, e.latch_at, e.forces, e.n, e.stride)[:, XB]

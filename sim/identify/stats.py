@@ -95,12 +95,15 @@ def uncertainty(plant: PlantParams, names: tuple[str, ...], jac: np.ndarray, res
                        float(np.sqrt(s2)))
 
 
-def play_interval(profile: tuple[np.ndarray, np.ndarray], sigma_um: float) -> tuple[float, float]:
+def play_interval(profile: tuple[np.ndarray, np.ndarray], sigma_um: float, lag1: float) -> tuple[float, float]:
     """The gear play's 95 % interval from its cost profile (the rest held): where the cost stays
-    within 3.84 s^2 of its least, as a likelihood ratio test draws it. The play moves a switch by
-    whole fine steps, so its cost is a staircase that a Jacobian does not see."""
+    within 3.84 s^2 of its least, as a likelihood ratio test draws it, s^2 inflated by
+    (1 + rho) / (1 - rho) for a residual correlated sample to sample with lag-1 rho (an AR(1)
+    residual has that many fewer independent samples). The play moves a switch by whole fine
+    steps, so its cost is a staircase that a Jacobian does not see."""
     delta, cost = profile
-    inside = np.flatnonzero(cost <= cost.min() + Z_95 ** 2 * sigma_um ** 2)
+    rho = min(max(lag1, 0.0), 0.99)
+    inside = np.flatnonzero(cost <= cost.min() + Z_95 ** 2 * sigma_um ** 2 * (1 + rho) / (1 - rho))
     # the profile is known at its grid only: the interval reaches to the first points outside it
     return float(delta[max(inside.min() - 1, 0)]), float(delta[min(inside.max() + 1, len(delta) - 1)])
 

@@ -45,10 +45,13 @@ def excitation(cfg: Config, seed: int) -> Config:
                    scenario=replace(cfg.scenario, seed=seed))
 
 
-def record(cfg: Config, truth: PlantParams, seed: int, workdir: Path) -> Path:
-    """An excitation run over udp_multicast against a rig playing `truth`: the service's own record."""
+def record(cfg: Config, truth: PlantParams, seed: int, workdir: Path, reuse: bool = False) -> Path:
+    """An excitation run over udp_multicast against a rig playing `truth`: the service's own
+    record (with `reuse`, the one an earlier trial left in `workdir`)."""
     workdir.mkdir(parents=True, exist_ok=True)
     log = workdir / f"excite-{seed}.log"
+    if reuse and log.exists():
+        return log
     run_over_bus(excitation(cfg, seed), "excite", "nominal", None, workdir, service_record=log, true_plant=truth)
     return log
 
@@ -109,12 +112,12 @@ def paired_ratio(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
 
 
 def judge(cfg: Config, name: str, factors: dict[str, float], workdir: Path, settings: FitSettings = FitSettings(),
-          estimation_seed: int = 1, validation_seed: int = 2) -> Judged:
+          estimation_seed: int = 1, validation_seed: int = 2, reuse: bool = False) -> Judged:
     import time
 
     truth = cfg.plant.scaled(**factors)
-    logs = [record(cfg, truth, estimation_seed, workdir / name)]
-    held_out = [record(cfg, truth, validation_seed, workdir / name)]
+    logs = [record(cfg, truth, estimation_seed, workdir / name, reuse)]
+    held_out = [record(cfg, truth, validation_seed, workdir / name, reuse)]
     t = time.monotonic()
     result = report.run([from_log.experiment(str(p), cfg) for p in logs], cfg, settings,
                         [from_log.experiment(str(p), cfg) for p in held_out])
