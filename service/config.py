@@ -202,7 +202,8 @@ def _cross_checks(cfg: Config) -> None:
     if act.latch_delay >= act.latch_window:
         raise ConfigError(f"{p}: [actuator] latch_delay = {act.latch_delay!r}: must be below latch_window = "
                           f"{act.latch_window!r}, or no command could ever be latched")
-    _excite_checks(p, c.excite, lim)
+    if c.strategy == "excite":  # its defaults need room a tighter [limits] may not give
+        _excite_checks(p, c.excite, lim)
     sup = c.supervisor
     if sup.miss_clear > sup.miss_trip:
         raise ConfigError(f"{p}: [supervisor] miss_clear = {sup.miss_clear!r}: must not exceed miss_trip = "

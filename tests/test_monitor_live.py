@@ -84,7 +84,7 @@ def live_run(tmp_path_factory):
     out = {"tmp": tmp}
 
     def run():
-        out["report"] = demo.run_over_bus(Config(), "six_rule", "nominal", tmp / "rig.blf", tmp, port=port)
+        out["report"] = demo.run_over_bus(Config(), "six_rule", "nominal", tmp / "rig.log", tmp, port=port)
 
     runner = threading.Thread(target=run)
     try:

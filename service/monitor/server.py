@@ -118,7 +118,7 @@ class Monitor:
     def _log_path(self, what: str) -> Path:
         now = time.time()  # to the millisecond: two stretches saved within a second keep both
         stamp = f"{time.strftime('%Y%m%d-%H%M%S', time.localtime(now))}.{int(now * 1e3) % 1000:03d}"
-        path = self.record_dir / f"monitor-{stamp}-{what}.blf"
+        path = self.record_dir / f"monitor-{stamp}-{what}.log"
         config = Path(self.cfg.path)
         if config.is_file():  # the configuration beside the log: `ptdamp report LOG --config` it
             shutil.copyfile(config, path.with_suffix(".toml"))
@@ -297,7 +297,7 @@ def run(config: str, listen: str, rig_network: bool, seconds: float, record_dir:
         cfg = load(config)
         cfg.mapping()  # a DBC that does not load, or a mapping that does not hold, stops it here
         folder = Path(record_dir)
-        if why := record_problem(str(folder / "probe.blf")):
+        if why := record_problem(str(folder / "probe.log")):
             raise MonitorError(f"--record-dir {record_dir}: {why}")
         b = cfg.bus
         # every ID: it watches, it consumes nothing
