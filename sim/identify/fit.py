@@ -260,8 +260,17 @@ def identify(exps: list[Experiment], model: PlantParams, s: FitSettings = FitSet
     steps = np.array([1e-2 if n == "delta" else 1e-6 for n in names])  # the play moves a switch by whole fine steps
     r = least_squares(lambda v: whole.residuals(names, v), x0, bounds=(lo, hi), diff_step=steps)
     plant = with_factors(model, names, r.x)
-    parts = whole.parts(plant)
     stages.append(Stage("joint", plant, _rms(r.fun), whole.evaluations))
+    if fit_play:
+        # the play's profile where the joint fit ended, the rest held there: its interval is read
+        # from it, and its least point is taken where the joint fit's steps could not see it
+        base = replace(plant, delta=model.delta)
+        g0 = float(np.log(plant.delta / model.delta))
+        g, profile = _scan_play(whole, base, np.clip(g0 + np.linspace(-0.01, 0.01, 41), lo, hi), stages,
+                                "gear play, where the joint fit ended")
+        if stages[-1].rms < _rms(r.fun):
+            plant = replace(plant, delta=model.delta * float(np.exp(g)))
+    parts = whole.parts(plant)
     residuals, simulated, offsets = {}, {}, {}
     for e, m, (st, res, off) in zip(exps, whole.masks, parts):
         full = np.full(e.n, np.nan)
@@ -270,7 +279,8 @@ def identify(exps: list[Experiment], model: PlantParams, s: FitSettings = FitSet
     v = np.array([dict(zip(names, r.x))[n] for n in lin])
     lin_res = eng.residuals(lin, v) if lin else np.zeros(0)
     lin_jac = _central_jacobian(lambda w: eng.residuals(lin, w), v) if lin else np.zeros((0, 0))
-    return Fit(plant, names, r.x, lin, lin_res, lin_jac, residuals, simulated, offsets, stages, starts, profile,
+    x_end = np.log([getattr(plant, n) / getattr(model, n) for n in names])
+    return Fit(plant, names, x_end, lin, lin_res, lin_jac, residuals, simulated, offsets, stages, starts, profile,
                play_held)
 
 
