@@ -64,7 +64,7 @@ def main() -> None:
                      "identified": {n: getattr(j.result.fit.plant, n) for n in fit_names},
                      "report": j.result.lines()})
     print(f"\ntruth inside the 95 % interval: {sum(inside)} of {len(inside)} parameter-cases "
-          f"({100 * sum(inside) / len(inside):.0f} %)")
+          f"({100 * sum(inside) / len(inside):.1f} %)")
     tip_in = load(RIG)  # the study's scenario, not the excitation's
     with ProcessPoolExecutor(2) as pool:
         compared = list(pool.map(compare, [(tip_in, j.truth, j.result.fit.plant, args.seeds) for j in judged]))
