@@ -68,6 +68,9 @@ class Fit:
     starts: list[tuple[float, PlantParams]] = field(default_factory=list)  # stage 1: rms (um), end point
     play_profile: tuple[np.ndarray, np.ndarray] | None = None  # gear play (m) and its cost (um^2 sum)
     play_held: str = ""  # why the gear play was not fitted, if it was not
+    # d log(play's optimum) / d log(each linear parameter), where the fit ended: the play's
+    # optimum moves with the linear parameters, and its interval carries their covariance
+    play_sensitivity: np.ndarray | None = None
 
 
 def with_factors(model: PlantParams, names, x) -> PlantParams:
@@ -279,9 +282,30 @@ def identify(exps: list[Experiment], model: PlantParams, s: FitSettings = FitSet
     v = np.array([dict(zip(names, r.x))[n] for n in lin])
     lin_res = eng.residuals(lin, v) if lin else np.zeros(0)
     lin_jac = _central_jacobian(lambda w: eng.residuals(lin, w), v) if lin else np.zeros((0, 0))
+    sensitivity = _play_sensitivity(whole, model, plant, lin, lin_jac, lin_res) if fit_play and lin else None
     x_end = np.log([getattr(plant, n) / getattr(model, n) for n in names])
     return Fit(plant, names, x_end, lin, lin_res, lin_jac, residuals, simulated, offsets, stages, starts, profile,
-               play_held)
+               play_held, sensitivity)
+
+
+def _play_sensitivity(whole, model, plant, lin, jac, res) -> np.ndarray:
+    """How far the play's optimum moves when each linear parameter moves by two of its standard
+    deviations (the engaged windows' covariance), by the play's least point on a grid of 0.1 %
+    about where it is: 13 runs of the whole model per parameter."""
+    sd = np.sqrt(np.maximum(np.diag(float(res @ res) / max(len(res) - len(lin), 1) * np.linalg.pinv(jac.T @ jac)), 0))
+    grid = np.linspace(-0.006, 0.006, 13)
+    g0 = float(np.log(plant.delta / model.delta))
+
+    def best(p: PlantParams) -> float:
+        base = replace(p, delta=model.delta)
+        return g0 + float(grid[int(np.argmin([_cost(whole, base, g0 + x) for x in grid]))])
+
+    at = best(plant)
+    out = []
+    for name, k in zip(lin, 2.0 * sd):
+        moved = replace(plant, **{name: getattr(plant, name) * float(np.exp(k))}) if k > 0 else plant
+        out.append((best(moved) - at) / k if k > 0 else 0.0)
+    return np.array(out)
 
 
 def _central_jacobian(f, x: np.ndarray, h: float = 1e-5) -> np.ndarray:

@@ -98,6 +98,8 @@ def run(logs: list[Experiment], model_cfg: Config, settings: FitSettings,
     whole_sigma = float(np.sqrt(np.mean(residual ** 2)))
     lag1 = float(np.mean([w.auto[0] for w in white.values()]))
     play = stats.play_interval(fit.play_profile, whole_sigma, lag1) if fit.play_profile is not None else None
+    if play is not None and fit.play_sensitivity is not None and unc.names:
+        play = stats.play_interval_carried(play, fit.plant.delta, unc, fit.play_sensitivity)
     val = {}
     for e in validate:
         ys = simulate(fit.plant, e.latch_at, e.forces, e.n, e.stride)[:, XB]

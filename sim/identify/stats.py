@@ -108,6 +108,21 @@ def play_interval(profile: tuple[np.ndarray, np.ndarray], sigma_um: float, lag1:
     return float(delta[max(inside.min() - 1, 0)]), float(delta[min(inside.max() + 1, len(delta) - 1)])
 
 
+def play_interval_carried(profile_interval: tuple[float, float], play: float, u: "Uncertainty",
+                          sensitivity: np.ndarray) -> tuple[float, float]:
+    """The play's 95 % interval widened by the linear parameters' covariance carried through its
+    optimum (var = s^T C s, s = d log(play) / d log(parameters)), around the estimate: the
+    profile alone holds the rest fixed where the fit put them, and held the truth in 2 of 7
+    plants (docs/identification.md, §6)."""
+    sd = (np.log(u.high) - np.log(u.low)) / (2 * Z_95)
+    cov = u.correlation * np.outer(sd, sd)
+    var = float(sensitivity @ cov @ sensitivity) if np.all(np.isfinite(cov)) else 0.0
+    lo, hi = profile_interval
+    half = max(np.log(hi / play), np.log(play / lo), 0.0) / Z_95  # the profile's own, as a standard deviation
+    spread = Z_95 * float(np.sqrt(var + half ** 2))
+    return float(play * np.exp(-spread)), float(play * np.exp(spread))
+
+
 def model_frf(p: PlantParams, freq: np.ndarray) -> np.ndarray:
     """The engaged plant's response from the engine force to the body position (m/N)."""
     a, b = system_matrix(p, 1), input_matrix(p)[:, :1]
