@@ -7,7 +7,11 @@ are to judge, so both trees run in one bench, each in a worker process of its ow
 the package `ptdamp`), and the bench alternates between them run by run (ABBA, so a drift of
 the machine falls on both alike). The older commit runs from `git archive` (bench/_baseline.py).
 Each worker reports the process CPU time of `simulate` (case 3, the given seed, no faults) and
-the run's e2, so the table also says whether the two trees computed the same run to the bit.
+the run's e2, so the table also says how far apart the two trees computed the run.
+
+Then, in this process, the Kalman step per sample: the estimator's written-out one against
+filterpy's KalmanFilter on the same matrices, alternating, the reason the estimator has its
+own (docs/control.md, §4).
 """
 import argparse
 import json
@@ -16,7 +20,10 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import timeit
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _baseline import ROOT, package_of, short  # noqa: E402
@@ -66,6 +73,30 @@ class Worker:
         self.proc.wait()
 
 
+def filter_step_us(rounds: int = 7, steps: int = 2000) -> dict:
+    """Best-of-`rounds` cost of one predict + update at the encoder's 1 ms, in us: the
+    estimator's own and filterpy's on its cached matrices."""
+    from filterpy.kalman import KalmanFilter
+    from ptdamp.service.config import Config
+    from ptdamp.service.control.estimator import SwitchedKalman
+    cfg = Config()
+    ours = SwitchedKalman(cfg.plant, cfg.controller.estimator)
+    ours.reset(0.0, -0.02)
+    clock = iter(range(1, 10 ** 9))
+    phi, _, gam, q = ours._discretise(1, 100)
+    kf = KalmanFilter(dim_x=6, dim_z=1, dim_u=2)
+    kf.H, kf.R, kf.inv = np.eye(1, 6, 0), np.array([[cfg.controller.estimator.encoder]]), np.reciprocal
+    kf.x, kf.P = ours.x.copy(), ours.P.copy()
+    u, z = np.array([-3.0, 0.0]), np.array([-0.02])
+    steps_of = {"written_out": lambda: ours.step(next(clock) * 1e-3, -0.02, -3.0),
+                "filterpy": lambda: (kf.predict(u=u, B=gam, F=phi, Q=q), kf.update(z))}
+    best = dict.fromkeys(steps_of, float("inf"))
+    for _ in range(rounds):
+        for name, fn in steps_of.items():
+            best[name] = min(best[name], timeit.timeit(fn, number=steps) / steps * 1e6)
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--base", default="58ac93a", help="the older commit")
@@ -101,16 +132,20 @@ def main() -> None:
 
     figures = {"base": base, "this": head, "case": args.case, "seed": args.seed, "runs": args.runs,
                "cpu": "process CPU time of one simulate() call, s"}
-    print(f"{'strategy':<14}{base + ' median':>16}{'this median':>14}{'ratio':>8}   min {base} / this   same e2")
+    print(f"{'strategy':<14}{base + ' median':>16}{'this median':>14}{'ratio':>8}   min {base} / this   e2 apart (rel.)")
     for strategy in strategies:
         b, t = cpu["base", strategy], cpu["this", strategy]
         ratio = statistics.median(b) / statistics.median(t)
-        same = e2["base", strategy] == e2["this", strategy]
+        (e_b, _), (e_t, _) = e2["base", strategy], e2["this", strategy]
+        apart = abs(float(e_t) - float(e_b)) / float(e_b)
         print(f"{strategy:<14}{statistics.median(b):>16.3f}{statistics.median(t):>14.3f}{ratio:>7.2f}x"
-              f"   {min(b):.3f} / {min(t):.3f}   {same}")
+              f"   {min(b):.3f} / {min(t):.3f}   {apart:.1e}")
         figures[strategy] = {"base_median_s": statistics.median(b), "this_median_s": statistics.median(t),
                              "base_min_s": min(b), "this_min_s": min(t), "ratio_of_medians": ratio,
-                             "same_e2": same, "e2": e2["this", strategy][0]}
+                             "e2_relative_difference": apart, "e2": e_t, "e2_base": e_b}
+    figures["kalman_step_us"] = step = filter_step_us()
+    print(f"Kalman step per sample, best of 7 x 2000: written out {step['written_out']:.1f} us, "
+          f"filterpy's KalmanFilter {step['filterpy']:.1f} us")
     write("sim_speed", figures)
 
 

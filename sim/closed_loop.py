@@ -107,7 +107,7 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
         reports.append((index, event, kind, u))
         reports.sort()
 
-    for index, kind in sched:
+    for index, kind in sched.tolist():
         while late and late[0][0] <= index:  # a late latch falls between two events
             latch(*late.pop(0), Latch.LATE)
         if index > last_latch + timeout_ticks and rig.u != 0.0:

@@ -63,7 +63,8 @@ class RigPhysics:
         self.cfg = cfg
         self.plant = plant or cfg.plant
         self.stepper = ExactStepper(self.plant, DT)
-        self.rng = np.random.default_rng(noise_seed)
+        # the encoder's noise drawn at once: the stream of one draw per sample, bit for bit
+        self.noise = np.random.default_rng(noise_seed).normal(0.0, cfg.encoder.noise, n_samples).tolist()
         f0 = scenario.demand(cfg.scenario, 0.0)
         self.x = equilibrium(self.plant, f0)
         self.u = f0  # the force the actuator holds
@@ -89,7 +90,7 @@ class RigPhysics:
         self.t[i], self.y[i], self.r[i], self.u_log[i] = t, self.x[XB], self.target.at(t), self.u
         self.n += 1
         q = self.cfg.encoder.resolution
-        meas = self.x[XB] + self.rng.normal(0.0, self.cfg.encoder.noise)
+        meas = self.x[XB] + self.noise[i]
         return round(meas / q) * q if q > 0 else meas
 
     def norms(self) -> tuple[float, float]:

@@ -40,7 +40,7 @@ def test_at_rest_on_target_commands_the_demand(ctrl):
 
 def test_encoder_timeout_falls_back_and_recovers_with_a_fresh_estimate(ctrl):
     feed(ctrl, 0.0, 0.3)
-    converged_speed_var = ctrl.estimator.kf.P[3, 3]
+    converged_speed_var = ctrl.estimator.P[3, 3]
     feed(ctrl, 0.3, 0.4, encoder=False)  # encoder silent for 100 ms, timeout 20 ms
     cmd = ctrl.update(0.395)
     assert cmd.mode is Mode.FALLBACK and cmd.faults & Fault.ENCODER_TIMEOUT
@@ -49,7 +49,7 @@ def test_encoder_timeout_falls_back_and_recovers_with_a_fresh_estimate(ctrl):
     # starts afresh) and its estimate starts at the measured position, to within a count
     ctrl.encoder(0.4, -0.015)
     assert ctrl.estimator.x[0] == pytest.approx(-0.015, abs=1e-5)
-    assert ctrl.estimator.kf.P[3, 3] > 10 * converged_speed_var
+    assert ctrl.estimator.P[3, 3] > 10 * converged_speed_var
     feed(ctrl, 0.401, 0.5, x_b=-0.015)
     cmd = ctrl.update(0.49)
     assert cmd.mode is Mode.ACTIVE and not cmd.faults & Fault.ENCODER_TIMEOUT

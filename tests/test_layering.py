@@ -47,7 +47,7 @@ def test_imports_are_resolved_relative_and_from_packages(tmp_path):
 
 
 def test_control_core_imports_only_numerics():
-    allowed = {"numpy", "scipy", "filterpy", "__future__", "dataclasses", "enum", "functools",
+    allowed = {"numpy", "scipy", "__future__", "dataclasses", "enum", "functools",
                "math", "typing", "bisect", "collections"}
     core = "ptdamp.service.control"
     for f in (ROOT / "service" / "control").glob("*.py"):

@@ -97,7 +97,7 @@ class Controller:
         """A copy of everything learnt so far, for a controller of another design to carry on."""
         est, ref = self.estimator, self.reference
         return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events), samples=self._s.samples.copy(),
-                       filter=(est.t, est.kf.x.copy(), est.kf.P.copy()), sdc_x=self.sdc.x.copy(),
+                       filter=(est.t, est.x.copy(), est.P.copy()), sdc_x=self.sdc.x.copy(),
                        reference=(ref.t, ref.r, ref.dr, ref.target), holds=self.holds.learnt(),
                        supervisor=self.supervisor.copy())
 
@@ -108,7 +108,7 @@ class Controller:
             self.supervisor.carry(s.supervisor)
         if s.filter is not None:
             self.estimator.t, x, p = s.filter
-            self.estimator.kf.x, self.estimator.kf.P = x.copy(), p.copy()
+            self.estimator.x, self.estimator.P = x.copy(), p.copy()
         if s.sdc_x is not None:
             self.sdc.x = s.sdc_x.copy()
         if s.reference is not None:

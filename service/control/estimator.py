@@ -11,9 +11,8 @@ from __future__ import annotations
 from functools import lru_cache
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
-from .model import OUTPUT, XE, XG, VB, N_STATES, PlantParams, backlash_offset, equilibrium, input_matrix, noise_matrix, region, system_matrix, zoh
+from .model import XB, XE, XG, VB, N_STATES, PlantParams, backlash_offset, equilibrium, input_matrix, noise_matrix, region, system_matrix, zoh
 from .sdc import NoiseModel, noise_integral
 
 # Intervals are rounded to this before the cache lookup: bus timestamps jitter by microseconds.
@@ -26,6 +25,15 @@ _P0 = np.diag([1e-8, 1e-5, 1e-5, 1e-4, 1e-3, 1e-3])
 
 
 class SwitchedKalman:
+    """The filter's step is written out for what this model is: six states and one
+    measurement that reads one state (H = e_XB). The innovation is then a scalar and the gain
+    a column of P over it; the covariance update keeps the Joseph form, whose products with
+    (I - k h) become two rank-one corrections. The plain P - k p^T drifted from it by up to 1 %
+    of the filter's own deviation in the directions the body barely sees (the engine side in
+    the play). filterpy's KalmanFilter computes the same (tests/test_estimator.py holds them
+    equal over random models and steps), through general matrices, a 1x1 inverse and
+    per-step copies: the cost of it is in docs/results.md, "Simulation speed"."""
+
     def __init__(self, p: PlantParams, noise: NoiseModel):
         self.p = p
         self.noise = noise
@@ -34,19 +42,16 @@ class SwitchedKalman:
         self._a = {sw: system_matrix(p, sw) for sw in (0, 1)}
         self._g = noise_matrix(p)
         self._discrete = lru_cache(maxsize=512)(self._discretise)
-        self.kf = KalmanFilter(dim_x=N_STATES, dim_z=1, dim_u=2)
-        self.kf.H = OUTPUT.copy()
-        self.kf.R = np.array([[noise.encoder]])
-        # one measurement: the innovation covariance is 1x1 and its inverse a reciprocal
-        # (filterpy's documented hook; linalg.inv costs a third of the update here)
-        self.kf.inv = np.reciprocal
+        self._r = float(noise.encoder)
+        self.x = np.zeros(N_STATES)
+        self.P = _P0.copy()
         self.t: float | None = None
 
     def _discretise(self, sw: int, n_quanta: int):
         dt = n_quanta * _DT_QUANTUM
         phi, gam = zoh(self._a[sw], self._b, dt)
         q = noise_integral(self._a[sw], self._g, self.noise.intensity, dt)
-        return phi, gam, q
+        return phi, np.ascontiguousarray(phi.T), gam, q
 
     @property
     def initialised(self) -> bool:
@@ -56,9 +61,8 @@ class SwitchedKalman:
         """Start from the static state that holds the body where it is measured: the body
         spring carries the whole force at rest, so F = K_B X_B (and its sign says on which
         side of the backlash the gear rests)."""
-        x0 = equilibrium(self.p, self.p.K_B * x_b)
-        self.kf.x = x0
-        self.kf.P = _P0.copy()
+        self.x = equilibrium(self.p, self.p.K_B * x_b)
+        self.P = _P0.copy()
         self.t = t
 
     def resume(self, t: float, x_b: float, u: float) -> None:
@@ -66,29 +70,35 @@ class SwitchedKalman:
         through the gap with the applied force, then start the covariance afresh, so the
         filter re-converges quickly from the model's best guess instead of a static one."""
         self._predict(t, u)
-        self.kf.P = _P0.copy()
-        self.kf.update(np.array([x_b]))
+        self.P = _P0.copy()
+        self._update(x_b)
         self.t = t
 
     def step(self, t: float, x_b: float, u: float) -> None:
         """Propagate to t with the applied force u held, then correct with the sample."""
         self._predict(t, u)
-        self.kf.update(np.array([x_b]))
+        self._update(x_b)
         self.t = t
 
     def _predict(self, t: float, u: float) -> None:
         n = int(round((t - self.t) / _DT_QUANTUM))
         if n > 0:
-            x = self.kf.x
+            x = self.x
             reg = region(x[XE] - x[XG], self.p.delta)
             sw = int(reg != 0)
-            phi, gam, q = self._discrete(sw, n) if n <= _CACHE_UP_TO else self._discretise(sw, n)
-            self.kf.predict(u=np.array([u, self._offset[reg]]), B=gam, F=phi, Q=q)
+            phi, phi_t, gam, q = self._discrete(sw, n) if n <= _CACHE_UP_TO else self._discretise(sw, n)
+            self.x = phi.dot(x) + gam.dot(np.array([u, self._offset[reg]]))
+            self.P = phi.dot(self.P).dot(phi_t) + q
 
-    @property
-    def x(self) -> np.ndarray:
-        return self.kf.x
+    def _update(self, x_b: float) -> None:
+        p = self.P
+        k = p[:, XB] / (p[XB, XB] + self._r)
+        self.x = self.x + k * (x_b - self.x[XB])
+        # Joseph: (I - k h) P (I - k h)^T + r k k^T, with h = e_XB
+        kc = k[:, None]
+        a = p - kc * p[XB]
+        self.P = a - (a[:, XB:XB + 1] - self._r * kc) * k
 
     @property
     def body_speed(self) -> float:
-        return float(self.kf.x[VB])
+        return float(self.x[VB])

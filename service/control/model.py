@@ -158,7 +158,7 @@ class ExactStepper:
 
     def _jump(self, x: np.ndarray, u: float, reg: int, n: int) -> np.ndarray:
         phi, gam = self._tables[int(reg != 0)][n]
-        return phi @ x + gam[:, 0] * u + gam[:, 1] * self._offset[reg]
+        return phi.dot(x) + gam[:, 0] * u + gam[:, 1] * self._offset[reg]
 
     def hold(self, x: np.ndarray, u: float, jumps: int) -> np.ndarray:
         """The states after each of `jumps` whole jumps (max_jump fine steps each) under the force
@@ -230,7 +230,7 @@ class EulerModel:
         bu = self._b_u * u
         for _ in range(n_steps):
             reg = region(x[XE] - x[XG], delta)
-            x = self._phi[int(reg != 0)] @ x + bu + self._b_w[reg]
+            x = self._phi[int(reg != 0)].dot(x) + bu + self._b_w[reg]
         return x
 
 

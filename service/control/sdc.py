@@ -172,11 +172,11 @@ class SDCState:
         self.x = np.zeros(N_STATES)
 
     def step(self, e: float) -> float:
-        u = float(self._c @ self.x) + self._d * e
-        self.x = self.d.a_c @ self.x + self._bc * e
+        u = float(self._c.dot(self.x)) + self._d * e
+        self.x = self.d.a_c.dot(self.x) + self._bc * e
         return u
 
     def peek(self, e_next: float) -> float:
         """Feedback at the next step, after `step` has been called for this one."""
-        return float(self._c @ self.x) + self._d * e_next
+        return float(self._c.dot(self.x)) + self._d * e_next
 

@@ -223,4 +223,4 @@ class TimingAwareLaw:
     def command(self, x: np.ndarray, force: float, r: float, dr: float, hold: float, spread: float = 0.0,
                 missed: float = 0.0) -> float:
         dev = x - reference_state(self.p, force, r, dr)
-        return force - float(self.table.gain(hold, spread, missed) @ dev)
+        return force - float(self.table.gain(hold, spread, missed).dot(dev))
