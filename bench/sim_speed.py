@@ -79,13 +79,17 @@ def filter_step_us(rounds: int = 7, steps: int = 2000) -> dict:
     from filterpy.kalman import KalmanFilter
     from ptdamp.service.config import Config
     from ptdamp.service.control.estimator import SwitchedKalman
+    from ptdamp.service.control.model import input_matrix, noise_matrix, system_matrix, zoh
+    from ptdamp.service.control.sdc import noise_integral
     cfg = Config()
-    ours = SwitchedKalman(cfg.plant, cfg.controller.estimator)
+    p, noise = cfg.plant, cfg.controller.estimator
+    ours = SwitchedKalman(p, noise)
     ours.reset(0.0, -0.02)
     clock = iter(range(1, 10 ** 9))
-    phi, _, gam, q = ours._discretise(1, 100)
+    phi, gam = zoh(system_matrix(p, 1), input_matrix(p), 1e-3)
+    q = noise_integral(system_matrix(p, 1), noise_matrix(p), noise.intensity, 1e-3)
     kf = KalmanFilter(dim_x=6, dim_z=1, dim_u=2)
-    kf.H, kf.R, kf.inv = np.eye(1, 6, 0), np.array([[cfg.controller.estimator.encoder]]), np.reciprocal
+    kf.H, kf.R, kf.inv = np.eye(1, 6, 0), np.array([[noise.encoder]]), np.reciprocal
     kf.x, kf.P = ours.x.copy(), ours.P.copy()
     u, z = np.array([-3.0, 0.0]), np.array([-0.02])
     steps_of = {"written_out": lambda: ours.step(next(clock) * 1e-3, -0.02, -3.0),

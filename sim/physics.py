@@ -19,6 +19,7 @@ from . import scenario
 
 DT = 1e-4  # the plant's grid
 LATE_FROM = 2.5  # s: the residual shuffle after the tip-in
+JUMPS_AHEAD = 40  # whole jumps computed at once under a held force: about one crank period
 
 ENCODER, DEMAND, TICK, TRIGGER, LATCH = range(5)  # the order of events at the same instant
 
@@ -67,17 +68,46 @@ class RigPhysics:
         self.noise = np.random.default_rng(noise_seed).normal(0.0, cfg.encoder.noise, n_samples).tolist()
         f0 = scenario.demand(cfg.scenario, 0.0)
         self.x = equilibrium(self.plant, f0)
-        self.u = f0  # the force the actuator holds
+        self._u = f0
+        # the states at the next whole jumps under the force held, computed a batch at a time
+        # (ExactStepper.hold): the force changes only at latches, every 30 ms or so, and a
+        # jump at a time was a sixth of a run's cost. (index of the first, states)
+        self._ahead: tuple[int, np.ndarray] | None = None
         self.target = ReferenceModel(self.plant.K_B, cfg.controller.reference_frequency)
         self.target.reset(0.0, f0)
         self.index = 0
         self.t, self.y, self.r, self.u_log = (np.empty(n_samples) for _ in range(4))
         self.n = 0
 
+    @property
+    def u(self) -> float:
+        """The force the actuator holds."""
+        return self._u
+
+    @u.setter
+    def u(self, force: float) -> None:
+        if force != self._u:
+            self._u, self._ahead = force, None
+
     def advance_to(self, index: int) -> None:
-        if index > self.index:
-            self.x = self.stepper.advance(self.x, self.u, index - self.index)
-            self.index = index
+        """Whole jumps on the jump grid come from the batch ahead; the pieces off that grid
+        (a latch between two samples) are stepped as they come."""
+        jump = self.stepper.max_jump
+        while index > self.index:
+            off_grid = -self.index % jump
+            if off_grid or index - self.index < jump:
+                n = min(index - self.index, off_grid or jump)
+                self.x = self.stepper.advance(self.x, self._u, n)
+                self.index += n
+                self._ahead = None
+                continue
+            if self._ahead is None or self._ahead[0] != self.index + jump:
+                self._ahead = (self.index + jump, self.stepper.hold(self.x, self._u, JUMPS_AHEAD))
+            first, states = self._ahead
+            k = min((index - self.index) // jump, len(states))
+            self.x = states[k - 1]
+            self.index += k * jump
+            self._ahead = (self.index + jump, states[k:]) if k < len(states) else None
 
     def demand(self, t: float) -> float:
         return scenario.demand(self.cfg.scenario, t)

@@ -44,6 +44,8 @@ class SwitchedKalman:
         self._discrete = lru_cache(maxsize=512)(self._discretise)
         self._r = float(noise.encoder)
         self.x = np.zeros(N_STATES)
+        # ((quanta, region, force), Gamma [u, OKG]) of the last step
+        self._input: tuple[tuple, np.ndarray | None] = ((), None)
         self.P = _P0.copy()
         self.t: float | None = None
 
@@ -51,7 +53,9 @@ class SwitchedKalman:
         dt = n_quanta * _DT_QUANTUM
         phi, gam = zoh(self._a[sw], self._b, dt)
         q = noise_integral(self._a[sw], self._g, self.noise.intensity, dt)
-        return phi, np.ascontiguousarray(phi.T), gam, q
+        # Gamma [u, OKG] as the force's column times u plus the backlash's input of each region
+        play = {reg: gam[:, 1] * self._offset[reg] for reg in ((-1, 1) if sw else (0,))}
+        return phi, np.ascontiguousarray(phi.T), np.ascontiguousarray(gam[:, 0]), play, q
 
     @property
     def initialised(self) -> bool:
@@ -81,13 +85,15 @@ class SwitchedKalman:
         self.t = t
 
     def _predict(self, t: float, u: float) -> None:
-        n = int(round((t - self.t) / _DT_QUANTUM))
+        n = round((t - self.t) / _DT_QUANTUM)
         if n > 0:
             x = self.x
             reg = region(x[XE] - x[XG], self.p.delta)
             sw = int(reg != 0)
-            phi, phi_t, gam, q = self._discrete(sw, n) if n <= _CACHE_UP_TO else self._discretise(sw, n)
-            self.x = phi.dot(x) + gam.dot(np.array([u, self._offset[reg]]))
+            phi, phi_t, g_u, play, q = self._discrete(sw, n) if n <= _CACHE_UP_TO else self._discretise(sw, n)
+            if (n, reg, u) != self._input[0]:  # the force is held for a crank period or so
+                self._input = ((n, reg, u), g_u * u + play[reg])
+            self.x = phi.dot(x) + self._input[1]
             self.P = phi.dot(self.P).dot(phi_t) + q
 
     def _update(self, x_b: float) -> None:

@@ -155,10 +155,14 @@ class ExactStepper:
             self._tables[sw] = [(np.eye(N_STATES), np.zeros((N_STATES, 2)))] + [
                 zoh(a, b, n * dt) for n in range(1, max_jump + 1)
             ]
+        # per region and jump: Phi, the force's column, and the backlash's input made once
+        # (the same products as Gamma [u, OKG] would make at each jump, bit for bit)
+        self._jumps = {reg: [(phi, np.ascontiguousarray(gam[:, 0]), gam[:, 1] * self._offset[reg])
+                             for phi, gam in self._tables[int(reg != 0)]] for reg in REGIONS}
 
     def _jump(self, x: np.ndarray, u: float, reg: int, n: int) -> np.ndarray:
-        phi, gam = self._tables[int(reg != 0)][n]
-        return phi.dot(x) + gam[:, 0] * u + gam[:, 1] * self._offset[reg]
+        phi, g_u, g_play = self._jumps[reg][n]
+        return phi.dot(x) + g_u * u + g_play
 
     def hold(self, x: np.ndarray, u: float, jumps: int) -> np.ndarray:
         """The states after each of `jumps` whole jumps (max_jump fine steps each) under the force
