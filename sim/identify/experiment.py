@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-DT = 1e-4  # the fine grid the latch instants are placed on (the virtual rig's)
+from ..physics import DT  # the fine grid the latch instants are placed on: the virtual rig's
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from scipy.signal import lfilter
 
 from ptdamp.service.control.model import XB, PlantParams, input_matrix, system_matrix, zoh
 
-DT = 1e-4
+from .experiment import DT
 
 
 def force_per_interval(latch_at: np.ndarray, forces: np.ndarray, n: int, stride: int) -> np.ndarray:

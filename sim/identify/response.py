@@ -8,7 +8,7 @@ import numpy as np
 
 from ptdamp.service.control.model import N_STATES, ExactStepper, PlantParams, equilibrium
 
-DT = 1e-4  # the fine grid, the virtual rig's (sim/physics.py)
+from .experiment import DT
 
 
 def simulate(p: PlantParams, latch_at: np.ndarray, forces: np.ndarray, n: int, stride: int,
