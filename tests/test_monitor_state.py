@@ -80,9 +80,9 @@ class Bus:
         for f in codec.frames(message) if codec is self.rig else [codec.pack(message)]:
             self.agg.ingest(Frame(f.arbitration_id, f.data, self.t, f.is_extended_id))
 
-    def tick(self, r, u_k=1.0, u_k1=2.0):
+    def tick(self, r, u_k=1.0, u_k1=2.0, taken_in=7):
         for page in (TraceCommandsOut(u_k, u_k1, 0.5), TraceTimingOut(0.0, r), TraceTickOut(self.t, 0.03),
-                     TraceInputOut(7, None)):
+                     TraceInputOut(taken_in, None)):
             self.send(self.service, page, dt=0.0)
 
     def answer(self, delay):
@@ -158,6 +158,22 @@ def test_updates_carry_the_buckets_of_decimate_and_each_lane_change_once():
     faults = [v for _, lane, v in changes if lane == "faults"]
     assert faults == [4, 0, 4, 0, 4, 0, 4, 1]  # clamped at every 60th sample, then the encoder timeout
     assert rest["lanes_now"]["mode"] == 2
+
+
+def test_the_target_is_drawn_from_the_first_tick_that_had_taken_in_a_frame():
+    """Ticks before the service's first input carry its placeholder target of 0 mm: neither the
+    target nor the error is drawn from them, and their u(k), u(k+1) are."""
+    bus = Bus()
+    for _ in range(3):
+        bus.tick(r=0.0, taken_in=0)
+        bus.send(bus.rig, EncoderSample(0, -0.02))
+    assert bus.agg.rings["r"].n == 0 and bus.agg.rings["error"].n == 0 and bus.agg.rings["u_k"].n == 3
+    bus.tick(r=-0.02, taken_in=3)
+    bus.send(bus.rig, EncoderSample(0, -0.0199))
+    bus.tick(r=-0.0199, taken_in=0)  # 2^32 frames later the count wraps to 0: the target stays known
+    t, r = bus.agg.rings["r"].since(-np.inf)
+    assert r == pytest.approx([-0.02, -0.0199], abs=1e-9) and bus.agg.rings["error"].n == 1
+    assert bus.agg.rings["error"].since(-np.inf)[1][0] == pytest.approx(0.0001, abs=1e-9)
 
 
 def test_the_latency_histogram_takes_the_answers_delays_and_no_tick():

@@ -185,6 +185,7 @@ class Aggregator:
         self.now = 0.0  # the latest frame's stamp: the monitor's clock is the bus's
         self._sent_upto: float | None = None  # the end of the last bucket handed out
         self._r: float | None = None  # the latest target, from the tick trace
+        self._target_known = False  # a tick has said that the service had taken in a frame
         self._group: dict = {}  # the trace pages of the tick or answer being received
 
     # --- frames in ---------------------------------------------------------------------------
@@ -244,8 +245,11 @@ class Aggregator:
 
     def _trace(self, t: float, page) -> None:
         """A tick's pages come as 0, 1, 3, 4 and an answer's as 0, 1, 2, 4 (docs/bus.md): page 3
-        closes a tick, whose target and u(k), u(k+1) are drawn at its page 0; page 4 of an answer
-        carries the delay from the trigger to the command."""
+        closes a tick, whose u(k), u(k+1) are drawn at its page 0. Its target is drawn once its
+        page 4 says the service had taken in a frame: before any, the service's target is a
+        placeholder of 0 mm (control/reference.py), and drawn it would jump to the real one
+        (a rig's first frames are its encoder's, the input that sets the target). Page 4 of an
+        answer carries the delay from the trigger to the command."""
         g = self._group
         if isinstance(page, TraceCommandsOut):
             self._group = {"t": t, 0: page}
@@ -254,9 +258,14 @@ class Aggregator:
         elif isinstance(page, TraceWeightsOut):
             g[2] = page
         elif isinstance(page, TraceTickOut) and 0 in g and 1 in g:
-            self._r = g[1].r
-            for name, v in (("r", g[1].r), ("u_k", g[0].u_k), ("u_k1", g[0].u_k1)):
+            g[3] = page
+            for name, v in (("u_k", g[0].u_k), ("u_k1", g[0].u_k1)):
                 self.rings[name].append(g["t"], v)
+        elif isinstance(page, TraceInputOut) and 3 in g:
+            self._target_known = self._target_known or page.taken_in > 0
+            if self._target_known:
+                self._r = g[1].r
+                self.rings["r"].append(g["t"], g[1].r)
         elif isinstance(page, TraceInputOut) and page.answer_delay is not None and 2 in g:
             d = page.answer_delay
             self.latency[min(int(d / LATENCY_BIN), LATENCY_BINS)] += 1
