@@ -150,20 +150,24 @@ def cut_tail(path: str) -> int:
     """How many bytes of a live record (.log) follow its last whole line: a crash, or a copy cut
     short, leaves part of a frame's line at the end (the writer's buffer can fill mid-line), which
     python-can's reader refuses with the whole file. 0 for a whole log or another format."""
+    return _split_tail(path)[1]
+
+
+def _split_tail(path: str) -> tuple[bytes | None, int]:
+    """A cut live record's whole lines and the length of its cut tail; (None, 0) if it has none,
+    so a whole log is read by python-can from the file itself."""
     if Path(path).suffix.lower() != LIVE:
-        return 0
+        return None, 0
     with open(path, "rb") as fh:
         data = fh.read()
-    return len(data) - (data.rfind(b"\n") + 1)
+    whole = data.rfind(b"\n") + 1
+    return (data[:whole], len(data) - whole) if whole < len(data) else (None, 0)
 
 
 def _reader(path: str):
     """python-can's reader of `path`; a live record without its cut last line."""
-    if cut_tail(path):
-        with open(path, "rb") as fh:
-            data = fh.read()
-        return can.CanutilsLogReader(io.StringIO(data[:data.rfind(b"\n") + 1].decode()))
-    return can.LogReader(path)
+    whole, cut = _split_tail(path)
+    return can.CanutilsLogReader(io.StringIO(whole.decode())) if cut else can.LogReader(path)
 
 
 def read_log(path: str) -> Iterator[Frame]:
