@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from ptdamp.service.control import strategies
-from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller
+from ptdamp.service.control.controller import Controller
+from ptdamp.service.control.outcomes import FEEDBACK_SILENT
 from ptdamp.service.control.design import ControllerSettings
 from ptdamp.service.control.latches import Latches
 

@@ -14,8 +14,9 @@ import numpy as np
 from . import compensation, safety, strategies
 from .design import Command, ControllerDesign, ControllerSettings, TickResult, Trace
 from .estimator import SwitchedKalman
-from .latches import Latch, Latches
+from .latches import Latch
 from .model import PlantParams
+from .outcomes import Outcomes
 from .predictor import Predictor
 from .reference import ReferenceModel
 from .safety import Fault, Mode
@@ -32,9 +33,6 @@ RESUME_WITHIN = 0.5  # s
 # The samples kept for a tick the loop comes to late: more than a period at the encoder's 1 kHz
 # (a tick later than that is skipped as an overrun)
 SAMPLES_KEPT = 128
-# Without an actuator report for this long the controller judges its updates by its own answer
-# time against the latch window (an engine ECU that sends no ActuatorFeedback)
-FEEDBACK_SILENT = 0.5  # s
 
 
 @dataclass
@@ -53,9 +51,7 @@ class ControllerState:
     # zero if none comes. Acting on 0 N instead kicked a service started at rest on target:
     # -4.8 N two updates later and a 4 Hz ring still +-0.02 N 1.2 s on (tests/test_daemon.py).
     rest: tuple[float, float] | None = None
-    latches: Latches = field(default_factory=Latches)  # the forces the actuator held
-    events: dict[int, float] = field(default_factory=dict)  # trigger Event -> its planned latch instant
-    feedback_t: float | None = None  # the last actuator report
+    outcomes: Outcomes = field(default_factory=Outcomes)  # the commands sent and what became of them
     last_u: float | None = None
     tick: TickResult | None = None
     tick_valid: bool = False
@@ -72,6 +68,19 @@ class ControllerState:
     def encoder_t(self) -> float | None:
         """The last valid sample's instant."""
         return self.samples[-1][0] if self.samples else None
+
+    def demand_at(self, t: float, limits: safety.Limits) -> float:
+        """The demand in force at t: the last demand frame's, or before the first, the rest's."""
+        if self.demand_t is None and self.rest is not None:
+            return safety.effective_demand(self.rest[1], self.rest[0], t, limits)
+        return safety.effective_demand(self.demand, self.demand_t, t, limits)
+
+    def sample_at(self, t: float) -> tuple[float, float] | None:
+        """The latest sample (t, X_B) taken at or before t, of those kept."""
+        for sample in reversed(self.samples):
+            if sample[0] <= t:
+                return sample
+        return None
 
 
 class Controller:
@@ -96,13 +105,13 @@ class Controller:
     def state(self) -> ControllerState:
         """A copy of everything learnt so far, for a controller of another design to carry on."""
         est, ref = self.estimator, self.reference
-        return replace(self._s, latches=self._s.latches.copy(), events=dict(self._s.events), samples=self._s.samples.copy(),
+        return replace(self._s, outcomes=self._s.outcomes.copy(), samples=self._s.samples.copy(),
                        filter=(est.t, est.x.copy(), est.P.copy()), sdc_x=self.sdc.x.copy(),
                        reference=(ref.t, ref.r, ref.dr, ref.target), holds=self.holds.learnt(),
                        supervisor=self.supervisor.copy())
 
     def _restore(self, s: ControllerState) -> None:
-        self._s = replace(s, latches=s.latches.copy(), events=dict(s.events), samples=s.samples.copy(), filter=None, sdc_x=None,
+        self._s = replace(s, outcomes=s.outcomes.copy(), samples=s.samples.copy(), filter=None, sdc_x=None,
                           reference=None, holds=None, supervisor=None)
         if s.supervisor is not None:
             self.supervisor.carry(s.supervisor)
@@ -142,7 +151,7 @@ class Controller:
         else:
             self.estimator.step(t, x_b, self.applied_force(t))
         self._s.samples.append((t, x_b))
-        self._s.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
+        self._s.outcomes.latches.forget_before(t)  # only the filter's time never goes back: see forget_before
         self.supervisor.sample(t, x_b - self.reference.at(t))
         return True
 
@@ -152,14 +161,11 @@ class Controller:
 
     # --- state ------------------------------------------------------------------------
     def demand_at(self, t: float) -> float:
-        if self._s.demand_t is None and self._s.rest is not None:
-            rest_t, rest_force = self._s.rest
-            return safety.effective_demand(rest_force, rest_t, t, self.settings.limits)
-        return safety.effective_demand(self._s.demand, self._s.demand_t, t, self.settings.limits)
+        return self._s.demand_at(t, self.settings.limits)
 
     def applied_force(self, t: float) -> float:
         """The force the actuator holds at t: its reports, else the controller's own commands."""
-        u = self._s.latches.at(t)
+        u = self._s.outcomes.latches.at(t)
         return self.demand_at(t) if u is None else u
 
     def predicted_state(self, t: float):
@@ -167,7 +173,7 @@ class Controller:
         (each latched command from its instant on)."""
         t_from, x = self.estimator.t, self.estimator.x
         u = self.applied_force(t_from)
-        for t_latch, u_next in zip(*self._s.latches.after(t_from)):
+        for t_latch, u_next in zip(*self._s.outcomes.latches.after(t_from)):
             if t_latch >= t:
                 break
             x = self.predictor.state(x, u, t_from, t_latch)
@@ -181,60 +187,35 @@ class Controller:
         return (safety.input_faults(self._s.encoder_t, self._s.demand_t, t, self.settings.limits)
                 | rule_faults(self.supervisor.active()))
 
-    # --- what became of the commands (supervisor.py) ----------------------------------------
+    # --- what became of the commands (outcomes.py) -------------------------------------------
     def answered(self, event: int, t_trigger: float, t_sent: float) -> None:
-        """The answer to the trigger received at t_trigger went out at t_sent. Without actuator
-        reports, this is all the controller knows of the update: an answer past the latch window
-        missed it (the force before it held), one past the latch instant was latched on arrival."""
+        """The answer to the trigger received at t_trigger went out at t_sent: without actuator
+        reports, all the controller knows of the update."""
         self.supervisor.answered(t_sent, t_sent - t_trigger)
-        planned = self._s.events.get(event)
-        silent = self._s.feedback_t is None or t_sent - self._s.feedback_t > FEEDBACK_SILENT
-        if planned is None or not silent:
-            return
-        if t_sent - t_trigger > self.settings.supervisor.latch_window:
-            self._missed(planned)
-            self.supervisor.outcome(t_sent, missed=True)
-        else:
-            late = t_sent > planned
-            if late:
-                self._s.latches.latched(planned, t_sent)
-            self.supervisor.outcome(t_sent, missed=False, late=late)
+        verdict = self._s.outcomes.answered(event, t_trigger, t_sent, self.settings.supervisor.latch_window)
+        if verdict is not None:
+            if verdict.missed:
+                self._missed(verdict.planned)
+            self.supervisor.outcome(t_sent, missed=verdict.missed, late=verdict.late)
+
+    def actuator(self, t: float, event: int, u: float, latch: Latch) -> None:
+        """The actuator's report at t of the update of trigger `event`: the force it applies and
+        how it took that update."""
+        planned = self._s.outcomes.reported(t, event, u, latch)
+        if planned is not None and latch == Latch.MISSED:
+            self._missed(planned, u)
+        self.supervisor.outcome(t, missed=latch == Latch.MISSED, late=latch == Latch.LATE)
 
     def _missed(self, planned: float, held: float | None = None) -> None:
-        """The update planned for `planned` did not happen. If it was the latest, the next
-        command is slew-limited against the force really held."""
-        latches = self._s.latches
-        if held is None:  # inferred: the force before it, or the demand before the first command
-            held = latches.before(planned)
-            held = self.demand_at(planned) if held is None else held
-        latest = bool(latches.t) and latches.t[-1] == planned
-        if latches.missed(planned, held) and latest:
-            self._s.last_u = self._s.latches.u[-1]
-
-    def actuator(self, t: float, event: int, u: float, latch: int) -> None:
-        """The actuator's report at t of the update of trigger `event`: the force it applies and
-        whether it latched that update on time, late (at t) or missed it (holding u): a Latch."""
-        self._s.feedback_t = t
-        planned = self._s.events.get(event)
-        if planned is not None:
-            if latch == Latch.MISSED:
-                self._missed(planned, u)
-            else:
-                self._s.latches.latched(planned, t if latch == Latch.LATE else planned, u)
-        self.supervisor.outcome(t, missed=latch == Latch.MISSED, late=latch == Latch.LATE)
+        now_held = self._s.outcomes.missed(planned, held, self.demand_at(planned))
+        if now_held is not None:
+            self._s.last_u = now_held
 
     def lost(self, t: float, frames: int) -> None:
         """Frames lost on the way in (alive-counter gaps, the kernel's drops) since the last call."""
         self.supervisor.lost(t, frames)
 
     # --- the period -------------------------------------------------------------------
-    def sample_at(self, t: float) -> tuple[float, float] | None:
-        """The latest sample (t, X_B) taken at or before t, of those kept."""
-        for sample in reversed(self._s.samples):
-            if sample[0] <= t:
-                return sample
-        return None
-
     def tick(self, t_k: float) -> TickResult:
         """SDC step at t_k: u(k) from the sample at t_k, u(k+1) from the model prediction.
 
@@ -245,7 +226,7 @@ class Controller:
         h = self.settings.period
         u_ff = self.demand_at(t_k)
         r = self.reference.at(t_k)
-        sample = self.sample_at(t_k)
+        sample = self._s.sample_at(t_k)
         mode = safety.mode(sample[0] if sample else None, t_k, self.settings.limits)
         if mode is not Mode.ACTIVE:
             self._s.tick_valid = False
@@ -290,9 +271,7 @@ class Controller:
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
         self.supervisor.limited(t, bool(limited))
         self._s.last_u = u
-        self._s.latches.add(t, u)
-        if event is not None:
-            self._s.events[event] = t
+        self._s.outcomes.sent(t, u, event)
         trace = Trace(t_k, t - t_k, s, v, weights,
                       tick.u_k if tick else u_comp, tick.u_k1 if tick else u_comp, u_comp,
                       self.reference.at(t), hold, degrade)
