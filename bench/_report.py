@@ -1,10 +1,15 @@
-"""Benchmarks print their figures and write them to bench/results/NAME.json."""
+"""Benchmarks print their figures and write them to bench/results/NAME.json; a bench with a
+table in docs/results.md writes it there too, in its block `bench/NAME` (sim/results_doc.py)."""
 import json
 import platform
+import shlex
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from ptdamp.sim import results_doc
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -16,7 +21,7 @@ def percentiles(samples_s, unit=1e6) -> dict:
             "p99_9_us": float(np.percentile(a, 99.9)), "max_us": float(a.max())}
 
 
-def write(name: str, figures: dict) -> Path:
+def write(name: str, figures: dict, table: str | None = None) -> Path:
     RESULTS.mkdir(exist_ok=True)
     figures = {"when": time.strftime("%Y-%m-%dT%H:%M:%S"), "machine": platform.node(),
                "python": platform.python_version(), **figures}
@@ -24,4 +29,11 @@ def write(name: str, figures: dict) -> Path:
     path.write_text(json.dumps(figures, indent=1))
     print(json.dumps(figures, indent=1))
     print(f"written to {path}")
+    if table is not None:
+        print(table)
+        command = shlex.join(["python", f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+        try:
+            print(f"written into {results_doc.refresh(f'bench/{name}', table, command)}")
+        except results_doc.NoBlock as e:
+            print(f"not written into the results document: {e}")
     return path

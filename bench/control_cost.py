@@ -22,6 +22,9 @@ from ptdamp.sim.closed_loop import simulate  # noqa: E402
 from ptdamp.sim.timing import crank_events  # noqa: E402
 
 
+TARGET_RUN_S = 0.2  # issue 2: 30x real time
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=10)
@@ -65,18 +68,31 @@ def main() -> None:
     startup_timing_aware = time.perf_counter() - t
     # one SDC period of estimator work: the samples that arrive in it plus the tick
     per_period = cfg.controller.period * cfg.encoder.rate
+    run_s = statistics.median(cpu)
+    per_period_us = statistics.median(samples["encoder"]) * 1e6 * per_period + statistics.median(samples["tick"]) * 1e6
+    calls = {"encoder sample (Kalman step)": percentiles(samples["encoder"]),
+             "tick (SDC + 31-step predictor)": percentiles(samples["tick"]),
+             "update six_rule (compensation + safety + trace)": percentiles(per_update["six_rule"]),
+             "update timing_aware (latch-instant prediction + interpolated gain + safety)":
+                 percentiles(per_update["timing_aware"])}
+    table = "\n".join([
+        "| what | measured | target |", "|---|---|---|",
+        f"| one 6 s closed-loop `six_rule` run (CPU, median of {args.runs}) | {run_s:.3f} s "
+        f"({cfg.scenario.duration / run_s:.0f}× real time) | ≤ {TARGET_RUN_S} s (30×): "
+        f"{'met' if run_s <= TARGET_RUN_S else '**missed**'} |",
+        *(f"| {what} | p50 {p['p50_us']:.0f} µs, p99 {p['p99_us']:.0f} µs | |" for what, p in calls.items()),
+        f"| `timing_aware` start-up (its gain table; at a SIGHUP reload solved beside the loop) | "
+        f"{startup_timing_aware:.2f} s | |",
+        f"| estimator + predictor + SDC per {cfg.controller.period * 1e3:.0f} ms period | {per_period_us / 1e3:.2f} ms "
+        f"({100 * per_period_us / (cfg.controller.period * 1e6):.1f} % of one core) | |"])
     write("control_cost", {
-        "run_6s_six_rule_cpu_s": {"median": statistics.median(cpu), "min": min(cpu), "runs": args.runs},
-        "realtime_factor": cfg.scenario.duration / statistics.median(cpu),
-        "target_run_cpu_s": 0.2,
-        "encoder_sample (Kalman step)": percentiles(samples["encoder"]),
-        "tick (SDC + predictor)": percentiles(samples["tick"]),
-        "update six_rule (compensation + safety)": percentiles(per_update["six_rule"]),
-        "update timing_aware (latch-instant prediction + gain + safety)": percentiles(per_update["timing_aware"]),
+        "run_6s_six_rule_cpu_s": {"median": run_s, "min": min(cpu), "runs": args.runs},
+        "realtime_factor": cfg.scenario.duration / run_s,
+        "target_run_cpu_s": TARGET_RUN_S,
+        **calls,
         "timing_aware start-up (controller with its gain grid), s": startup_timing_aware,
-        "estimator+predictor+SDC per period, median us":
-            statistics.median(samples["encoder"]) * 1e6 * per_period + statistics.median(samples["tick"]) * 1e6,
-    })
+        "estimator+predictor+SDC per period, median us": per_period_us,
+    }, table)
 
 
 if __name__ == "__main__":

@@ -148,9 +148,14 @@ def main() -> None:
                              "base_min_s": min(b), "this_min_s": min(t), "ratio_of_medians": ratio,
                              "e2_relative_difference": apart, "e2": e_t, "e2_base": e_b}
     figures["kalman_step_us"] = step = filter_step_us()
-    print(f"Kalman step per sample, best of 7 x 2000: written out {step['written_out']:.1f} us, "
-          f"filterpy's KalmanFilter {step['filterpy']:.1f} us")
-    write("sim_speed", figures)
+    rows = [f"| `{s}` | {figures[s]['base_median_s']:.3f} s | {figures[s]['this_median_s']:.3f} s | "
+            f"**{figures[s]['ratio_of_medians']:.2f}×** | {figures[s]['e2_relative_difference']:.0e} |" for s in strategies]
+    table = "\n".join([
+        f"| one 6 s run of case {args.case}, seed {args.seed} | `{base}` (CPU, median of {args.runs}) | this tree | "
+        "faster by | e2 apart (relative) |", "|---|---|---|---|---|", *rows, "",
+        f"The Kalman step per sample, best of 7 × 2000: {step['written_out']:.1f} µs written out, "
+        f"{step['filterpy']:.1f} µs through filterpy's `KalmanFilter` on the same matrices."])
+    write("sim_speed", figures, table)
 
 
 if __name__ == "__main__":

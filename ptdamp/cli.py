@@ -6,6 +6,7 @@ needs when it runs, so `ptdamp run` carries no simulator, study or plotting code
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 
 from .service import cli as service_cli
@@ -23,7 +24,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
+    args.command_line = "ptdamp " + shlex.join(argv)  # what made a result, as a document records it
     try:
         return args.func(args)
     except ConfigError as exc:  # a problem of the input: a line each, never a traceback

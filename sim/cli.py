@@ -16,7 +16,7 @@ from ptdamp.service.config import load
 
 
 def cmd_study(args) -> int:
-    from . import executors, figures, study
+    from . import executors, figures, results_doc, study
     from .actuator import FAULTS
     from .closed_loop import METHODS
     from .oracle import ORACLE
@@ -33,6 +33,12 @@ def cmd_study(args) -> int:
     faults = args.faults or ["none"]
     check_choices("study", ("--plants", study.PLANTS, plants), ("--strategies", METHODS, methods),
                    ("--cases", CASES, cases), ("--faults", FAULTS, faults))
+    doc = Path(args.results_doc) if args.results_doc else results_doc.DOC
+    if args.results_block:
+        try:
+            results_doc.check(args.results_block, doc)
+        except results_doc.NoBlock as e:
+            raise SystemExit(f"ptdamp study: --results-block: {e}") from None
     variants = {}
     for path in args.tuned or []:  # each tuned file runs its own strategy beside the hand-tuned one
         tuned = load(path)
@@ -51,6 +57,9 @@ def cmd_study(args) -> int:
     out = Path(args.out)
     js, md = study.write(rows, out)
     print(f"wrote {js} and {md}")
+    if args.results_block:
+        results_doc.refresh(args.results_block, study.headline(rows), args.command_line, doc)
+        print(f"wrote the block {args.results_block!r} of {doc}")
     if not args.no_figures:
         spec_case, spec_seed, period = cfg.scenario.case, cfg.scenario.seed, periods[0] / 1e3
         runs = {m: study.run_one(cfg, study.RunSpec(m, spec_case, spec_seed, period, "nominal"), record=True)
@@ -309,6 +318,9 @@ def register(sub) -> None:
                                                      "burst,late30; default none")
     p.add_argument("--unsupervised", action="store_true",
                    help="run every method also without the supervisor, labelled METHOD unsupervised")
+    p.add_argument("--results-block", metavar="NAME",
+                   help="also write the overview and the timing faults' table into the block NAME of --results-doc")
+    p.add_argument("--results-doc", help="default: docs/results.md of this checkout")
     add_executor(p)
     p.set_defaults(func=cmd_study)
 

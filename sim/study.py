@@ -193,14 +193,26 @@ def _fmt(x: float, digits: int = 4) -> str:
     return "n/a" if math.isnan(x) else f"{x:.{digits}f}"
 
 
-def summarise(rows: list[dict]) -> str:
-    """results.md: per (period, plant, timing fault) the method x case means, paired differences
-    and gap closed."""
+def _groups(rows: list[dict]):
+    """The rows by (period, plant, timing fault), and the order the tables list those in."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["period"], r["plant"], r.get("fault", "none"))].append(r)
     order = lambda key: (key[1] != "nominal", key[0], list(PLANTS).index(key[1]) if key[1] in PLANTS else 99,
                          FAULTS.index(key[2]) if key[2] in FAULTS else 99)
+    return groups, order
+
+
+def headline(rows: list[dict]) -> str:
+    """The overview and the timing faults' table: what docs/results.md shows of a study."""
+    groups, order = _groups(rows)
+    return "\n".join(overview(groups, order)[2:] + fault_summary(groups, order))
+
+
+def summarise(rows: list[dict]) -> str:
+    """results.md: per (period, plant, timing fault) the method x case means, paired differences
+    and gap closed."""
+    groups, order = _groups(rows)
     out = ["# Offline study", "",
            "`||e||_2 = sqrt(sum (X_B - r)^2)` over 1 kHz samples of the 6 s tip-in (m); "
            "`late` is the same for t >= 2.5 s. Every method ran on the same crank timings and "

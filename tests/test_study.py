@@ -122,3 +122,23 @@ def test_the_study_command_runs_the_seeds_it_is_given_from_the_first_seed(tmp_pa
     assert sorted(r["seed"] for r in rows) == [100, 101] and {r["fault"] for r in rows} == {"burst"}
     fresh = study.run_one(Config(), study.RunSpec("open_loop", 7, 101, 0.03, "nominal", fault="burst"))
     assert [r["e2"] for r in rows if r["seed"] == 101] == [pytest.approx(fresh.e2)]
+
+
+@pytest.mark.study
+def test_the_study_writes_its_overview_into_the_block_it_is_given_and_refuses_one_missing(tmp_path):
+    """The results document gets the study's own overview line for line (that is what it prints
+    in out/study/results.md); a misspelt block is refused before any run."""
+    from ptdamp.cli import main
+
+    doc = tmp_path / "docs" / "results.md"
+    doc.parent.mkdir()
+    doc.write_text("# R\n<!-- begin study -->\nretyped\n<!-- end study -->\n")
+    args = ["study", "--cases", "7", "--seeds", "1", "--periods", "30", "--plants", "nominal", "--strategies",
+            "open_loop,none", "--no-figures", "--out", str(tmp_path), "--workers", "1", "--results-doc", str(doc)]
+    assert main(args + ["--results-block", "study"]) == 0
+    made = (tmp_path / "results.md").read_text()
+    overview = made.split("## Overview: ||e||_2 whole run, mean over cases\n\n")[1].split("\n\n")[0]
+    block = doc.read_text().split("<!-- begin study -->\n")[1]
+    assert block.startswith(overview + "\n\nmade by `ptdamp study --cases 7 ") and "retyped" not in block
+    with pytest.raises(SystemExit, match="no block 'studdy'"):
+        main(args + ["--results-block", "studdy"])
