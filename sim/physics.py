@@ -71,7 +71,7 @@ class RigPhysics:
         self._u = f0
         # the states at the next whole jumps under the force held, computed a batch at a time
         # (ExactStepper.hold): the force changes only at latches, every 30 ms or so, and a
-        # jump at a time was a sixth of a run's cost. (index of the first, states)
+        # jump at a time was a sixth of a run's cost. (the index it starts from, the states)
         self._ahead: tuple[int, np.ndarray] | None = None
         self.target = ReferenceModel(self.plant.K_B, cfg.controller.reference_frequency)
         self.target.reset(0.0, f0)
@@ -101,13 +101,15 @@ class RigPhysics:
                 self.index += n
                 self._ahead = None
                 continue
-            if self._ahead is None or self._ahead[0] != self.index + jump:
-                self._ahead = (self.index + jump, self.stepper.hold(self.x, self._u, JUMPS_AHEAD))
-            first, states = self._ahead
-            k = min((index - self.index) // jump, len(states))
-            self.x = states[k - 1]
+            if self._ahead is None:  # dropped by any step off the batch and by a new force
+                self._ahead = (self.index, self.stepper.hold(self.x, self._u, JUMPS_AHEAD))
+            start, states = self._ahead
+            taken = (self.index - start) // jump  # of the batch, before this call
+            k = min((index - self.index) // jump, len(states) - taken)
+            self.x = states[taken + k - 1]
             self.index += k * jump
-            self._ahead = (self.index + jump, states[k:]) if k < len(states) else None
+            if taken + k == len(states):
+                self._ahead = None
 
     def demand(self, t: float) -> float:
         return scenario.demand(self.cfg.scenario, t)
@@ -116,11 +118,11 @@ class RigPhysics:
         """Record the metric sample at t and return what the encoder reports: X_B with noise,
         quantised to its counts."""
         self.target.demand(t, self.demand(t))
-        i = self.n
-        self.t[i], self.y[i], self.r[i], self.u_log[i] = t, self.x[XB], self.target.at(t), self.u
+        i, x_b = self.n, float(self.x[XB])
+        self.t[i], self.y[i], self.r[i], self.u_log[i] = t, x_b, self.target.at(t), self._u
         self.n += 1
         q = self.cfg.encoder.resolution
-        meas = self.x[XB] + self.noise[i]
+        meas = x_b + self.noise[i]
         return round(meas / q) * q if q > 0 else meas
 
     def norms(self) -> tuple[float, float]:

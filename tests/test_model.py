@@ -87,6 +87,29 @@ def test_euler_model_converges_to_exact_in_one_region(plant):
     assert errs[2] < 1e-2 * abs(exact[XE] - x0[XE])
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_euler_model_batched_is_the_papers_step_by_step_recursion(plant, seed):
+    """eq. 8-9 step by step, each step in the region of the state it starts from, written from
+    the derivative (which takes the region of the state it is given): the batched run gives the
+    same states to rounding over horizons across the backlash (a tip-in from one flank to the
+    other) and longer than one batch, and it crosses where the recursion does."""
+    rng = np.random.default_rng(seed)
+    dt = 1e-3
+    model = EulerModel(plant, dt)
+    crossed = 0
+    for _ in range(20):
+        x0 = equilibrium(plant, float(rng.uniform(-4, 4)))
+        u, n = float(rng.uniform(-6, 6)), int(rng.integers(1, 150))
+        x = x0.copy()
+        for _ in range(n):
+            x = x + dt * derivative(plant, x, u)
+        got = model.run(x0, u, n)
+        assert region(got[XE] - got[XG], plant.delta) == region(x[XE] - x[XG], plant.delta)
+        np.testing.assert_allclose(got, x, rtol=1e-9, atol=1e-12)
+        crossed += region(x[XE] - x[XG], plant.delta) != region(x0[XE] - x0[XG], plant.delta)
+    assert crossed >= 3
+
+
 def test_modes_are_those_of_parameters_md(plant):
     engaged = modes(plant, 1)
     assert [round(f, 2) for f, _ in engaged] == [0.84, 4.0, 39.29]

@@ -129,10 +129,11 @@ class Controller:
     # --- inputs -----------------------------------------------------------------------
     def encoder(self, t: float, x_b: float) -> bool:
         """A valid body-position sample. Returns False for one not newer than the last."""
-        if self._s.encoder_t is not None and t <= self._s.encoder_t:
+        last = self._s.encoder_t
+        if last is not None and t <= last:
             return False
-        stale = not safety.fresh(self._s.encoder_t, t, self.settings.limits.encoder_timeout)
-        if not self.estimator.initialised or (stale and t - self._s.encoder_t > RESUME_WITHIN):
+        stale = not safety.fresh(last, t, self.settings.limits.encoder_timeout)
+        if not self.estimator.initialised or (stale and t - last > RESUME_WITHIN):
             # first sample, or back after a long dropout: the old estimate means nothing now.
             # Filter and target both start from the body at rest where it is measured
             # (F = K_B X_B); the target then follows the demand from there. Starting the

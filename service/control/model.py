@@ -132,6 +132,7 @@ def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray
 
 
 HOLD_POWERS = 100  # whole jumps batched at once by ExactStepper.hold
+PREDICT_POWERS = 64  # Euler steps batched at once by EulerModel.run: a period's are about 31
 
 
 class ExactStepper:
@@ -176,9 +177,7 @@ class ExactStepper:
             n = min(jumps - done, HOLD_POWERS)
             pw, gs = self._powers(int(reg != 0))
             xs = pw[1:n + 1] @ x + gs[1:n + 1] @ np.array([u, self._offset[reg]])
-            d = xs[:, XE] - xs[:, XG]
-            left = np.flatnonzero(np.where(d > delta, 1, np.where(d < -delta, -1, 0)) != reg)
-            k = int(left[0]) if left.size else n  # the first jump that left the region
+            k = _first_outside(xs, reg, delta)  # the first jump that left the region
             out[done:done + k] = xs[:k]
             x = xs[k - 1] if k else x
             if k < n:
@@ -192,14 +191,7 @@ class ExactStepper:
     def _powers(self, sw: int) -> tuple[np.ndarray, np.ndarray]:
         """phi^j and sum_{i<j} phi^i gam of the whole jump, j = 0 .. HOLD_POWERS, made once."""
         if sw not in self._hold_tables:
-            phi, gam = self._tables[sw][self.max_jump]
-            pw = np.empty((HOLD_POWERS + 1, N_STATES, N_STATES))
-            gs = np.empty((HOLD_POWERS + 1, N_STATES, 2))
-            pw[0], gs[0] = np.eye(N_STATES), 0.0
-            for j in range(1, HOLD_POWERS + 1):
-                pw[j] = phi @ pw[j - 1]
-                gs[j] = gs[j - 1] + pw[j - 1] @ gam
-            self._hold_tables[sw] = (pw, gs)
+            self._hold_tables[sw] = _power_tables(*self._tables[sw][self.max_jump], HOLD_POWERS)
         return self._hold_tables[sw]
 
     def advance(self, x: np.ndarray, u: float, n_steps: int) -> np.ndarray:
@@ -219,23 +211,51 @@ class ExactStepper:
 
 class EulerModel:
     """The predictor's plant model: forward Euler at dT_predict with backlash switching
-    (paper eq. 8-9), matrices precomputed per region."""
+    (paper eq. 8-9). The steps in one region are taken in one batched product with the powers
+    of the step, as ExactStepper.hold takes jumps: a period's 31 steps one by one were a tenth
+    of a closed-loop run, and they sit on the answer path of timing_aware."""
 
     def __init__(self, p: PlantParams, dt: float):
         self.p = p
         self.dt = dt
         b = input_matrix(p) * dt
-        self._phi = {sw: np.eye(N_STATES) + dt * system_matrix(p, sw) for sw in (0, 1)}
-        self._b_u = b[:, 0].copy()
-        self._b_w = {reg: b[:, 1] * backlash_offset(p, reg) for reg in REGIONS}
+        self._offset = {reg: backlash_offset(p, reg) for reg in REGIONS}
+        self._tables = {sw: _power_tables(np.eye(N_STATES) + dt * system_matrix(p, sw), b, PREDICT_POWERS)
+                        for sw in (0, 1)}
 
     def run(self, x: np.ndarray, u: float, n_steps: int) -> np.ndarray:
+        """The state after n_steps Euler steps under the force u; each step in the region of the
+        state it starts from."""
         delta = self.p.delta
-        bu = self._b_u * u
-        for _ in range(n_steps):
+        while n_steps > 0:
             reg = region(x[XE] - x[XG], delta)
-            x = self._phi[int(reg != 0)].dot(x) + bu + self._b_w[reg]
+            n = min(n_steps, PREDICT_POWERS)
+            pw, gs = self._tables[int(reg != 0)]
+            xs = pw[1:n + 1] @ x + gs[1:n + 1] @ np.array([u, self._offset[reg]])
+            # a step that starts outside the region was computed in the wrong one: keep the
+            # states up to the first that left, and go on from it
+            k = _first_outside(xs[:n - 1], reg, delta) + 1
+            x, n_steps = xs[k - 1], n_steps - k
         return x
+
+
+def _power_tables(phi: np.ndarray, gam: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """phi^j and sum_{i<j} phi^i gam, j = 0 .. n: x_j = phi^j x_0 + (sum) [u, OKG] under one
+    region and a held force."""
+    pw = np.empty((n + 1, N_STATES, N_STATES))
+    gs = np.empty((n + 1, N_STATES, gam.shape[1]))
+    pw[0], gs[0] = np.eye(N_STATES), 0.0
+    for j in range(1, n + 1):
+        pw[j] = phi @ pw[j - 1]
+        gs[j] = gs[j - 1] + pw[j - 1] @ gam
+    return pw, gs
+
+
+def _first_outside(xs: np.ndarray, reg: int, delta: float) -> int:
+    """The index of the first state of xs outside the backlash region reg; len(xs) if none."""
+    d = xs[:, XE] - xs[:, XG]
+    left = np.flatnonzero(np.where(d > delta, 1, np.where(d < -delta, -1, 0)) != reg)
+    return int(left[0]) if left.size else len(xs)
 
 
 @lru_cache(maxsize=64)

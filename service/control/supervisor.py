@@ -171,6 +171,7 @@ RULE = {r.name: r for r in RULES}
 # the rules each call's evidence is for
 JUDGED_ON = {ev: tuple(r.name for r in RULES if r.evidence == ev) for ev in dict.fromkeys(r.evidence for r in RULES)}
 AGEING = tuple(r for r in RULES if r.ageing is not None)
+SAMPLE_VERDICTS = tuple((name, RULE[name].verdict) for name in JUDGED_ON["sample"])  # judged at every sample
 
 
 def rule_bits(active: tuple[str, ...]) -> int:
@@ -297,7 +298,9 @@ class Supervisor:
 
     def sample(self, t: float, body_error: float) -> None:
         self.body_error = body_error
-        self._judge(t, JUDGED_ON["sample"])
+        # a sample's evidence ages nothing: unless a rule is watched, its verdicts decide alone
+        if self._watch or any(self._judged[name] != verdict(self, t) for name, verdict in SAMPLE_VERDICTS):
+            self._judge(t, JUDGED_ON["sample"])
 
     def limited(self, t: float, limited: bool) -> None:
         self.limits.append((t, limited))
@@ -316,10 +319,6 @@ class Supervisor:
         every rule at every encoder sample cost 28 % of a closed-loop run, for an envelope
         verdict that changes a few times a run (tests/test_supervisor.py holds the two ways to
         the same decisions)."""
-        # a sample's evidence ages nothing: unless a rule is watched, its verdicts decide alone
-        if not self._watch and changed is JUDGED_ON["sample"] and \
-                all(self._judged[n] == RULE[n].verdict(self, t) for n in changed):
-            return
         timed = tuple(r.name for r in AGEING if r.ageing(self))
         watch = bool(timed)
         for name, state in self.rules.items():
