@@ -33,7 +33,8 @@ def write(name: str, figures: dict, table: str | None = None) -> Path:
         print(table)
         command = shlex.join(["python", f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
         try:
-            print(f"written into {results_doc.refresh(f'bench/{name}', table, command)}")
+            written = results_doc.refresh_all(f"bench/{name}", table, command)
+            print("written into " + ", ".join(map(str, written)))
         except results_doc.NoBlock as e:
             print(f"not written into the results document: {e}")
     return path

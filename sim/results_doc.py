@@ -1,4 +1,5 @@
-"""The tables of docs/results.md that a command makes are written there by that command: each
+"""The tables of docs/results.md (and the few the README keeps) that a command makes are written
+there by that command: each
 sits between two marker lines, and rerunning the command replaces what is between them, so a
 number is refreshed where it is read instead of being retyped (issue 28).
 
@@ -21,6 +22,7 @@ from pathlib import Path
 BEGIN, END = "<!-- begin {} -->", "<!-- end {} -->"
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "results.md"  # in a checkout; an installed package names its own
+README = ROOT / "README.md"  # the front door keeps a few of the same tables
 
 
 class NoBlock(ValueError):
@@ -71,3 +73,17 @@ def refresh(name: str, body: str, command: str, doc: Path = DOC) -> Path:
     made = f"made by `{command}` at `{commit()}` on {machine()}"
     doc.write_text(f"{text[:i]}\n{body.strip()}\n\n{made}\n{text[j:]}")
     return doc
+
+
+def refresh_all(name: str, body: str, command: str, docs: tuple[Path, ...] = (DOC, README)) -> list[Path]:
+    """refresh() in each of `docs` that has the block `name`; NoBlock if none has it."""
+    written = []
+    for doc in docs:
+        try:
+            written.append(refresh(name, body, command, doc))
+        except NoBlock:
+            continue
+    if not written:
+        raise NoBlock(f"no block {name!r} in {', '.join(map(str, docs))}; add the lines "
+                      f"{BEGIN.format(name)!r} and {END.format(name)!r} where it goes")
+    return written

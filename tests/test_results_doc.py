@@ -23,3 +23,13 @@ def test_a_document_without_the_block_is_refused_with_the_lines_to_add(tmp_path)
     with pytest.raises(results_doc.NoBlock, match="<!-- begin t -->"):
         results_doc.refresh("t", "x", "cmd", doc)
     assert doc.read_text() == "<!-- end t -->\n<!-- begin t -->\n"
+
+
+def test_a_table_goes_into_every_document_that_has_its_block(tmp_path):
+    readme, results = tmp_path / "README.md", tmp_path / "results.md"
+    readme.write_text("<!-- begin b -->\n<!-- end b -->\n")
+    results.write_text("no block here\n")
+    assert results_doc.refresh_all("b", "| x |", "cmd", (readme, results)) == [readme]
+    assert "| x |" in readme.read_text() and results.read_text() == "no block here\n"
+    with pytest.raises(results_doc.NoBlock, match="no block 'c' in"):
+        results_doc.refresh_all("c", "| x |", "cmd", (readme, results))
