@@ -2,9 +2,9 @@
 
 Events at the same instant are ordered by a fixed rule (physics.schedule): the encoder
 samples first, then the demand, the SDC tick, a crank trigger, and last the actuator latch.
-The actuator plays the timing faults of sim/actuator.py, as the virtual rig does on the bus,
-and reports each update to the controller as the rig's ActuatorFeedback frame does: at the
-latch instant, or for a missed update when its latch window closes.
+The actuator is sim/actuator.py's, the virtual rig's on the bus, with its timing faults; it
+acts at the very instant each thing falls due, and its reports reach the controller as the
+rig's ActuatorFeedback frames do: at the latch, or for a missed update when its window closes.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from ptdamp.service.control.latches import Latch
 from ptdamp.service.control.model import PlantParams
 from ptdamp.service.control.safety import Fault
 
-from .actuator import FaultPlan
+from .actuator import Actuator, LetGo, Report
 from .oracle import ORACLE, TrueHoldLaw, true_holds
 from .physics import DT, ENCODER, DEMAND, TICK, TRIGGER, RigPhysics, schedule
 from .timing import crank_angles, engine_speeds
@@ -71,48 +71,39 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
         settings = replace(settings, supervisor=replace(settings.supervisor, enabled=False))
     design = solved(cfg.plant, settings)
     sched = schedule(cfg, events, ideal, tick_phase=tick_phase)
-    act = cfg.actuator
-    reports: list[tuple[int, int, int, float]] = []  # (grid index, event, latch kind, force)
-    late: list[tuple[int, int, float]] = []  # (grid index, event, force) of late latches to come
+    reports: list[tuple[int, int, Latch, float]] = []  # (grid index, event, latch kind, force), to come
     rig = RigPhysics(cfg, true_plant, noise_seed, int(np.count_nonzero(sched[:, 1] == ENCODER)))
     latch_delay = 0.0 if ideal else cfg.actuator.latch_delay
     # on the loop's own latch delay: the ideal timing latches at the tick itself
-    plan = FaultPlan("none" if ideal else faults, len(events), noise_seed, latch_delay, act.latch_window)
+    spec = replace(cfg.actuator, latch_delay=latch_delay, faults="none" if ideal else faults)
+    act = Actuator(spec, len(events), noise_seed, rig.u, grid=DT)
     if oracle:
         trig = sched[sched[:, 1] == TRIGGER, 0].tolist()
-        fates = [plan.fate(n) for n in range(len(trig))]
+        fates = [act.plan.fate(n) for n in range(len(trig))]
         design = replace(design, law=TrueHoldLaw(cfg.plant, settings, true_holds(
             [(i + round(latch_delay / DT), None if f.missed else i + round(f.delay / DT)) for i, f in zip(trig, fates)],
-            act.command_timeout)))
+            spec.command_timeout)))
     ctrl = Controller(design)
     # what each CrankTrigger frame carries; the ideal timing has no crank events
     crank = None if ideal else list(zip(crank_angles(events).tolist(), engine_speeds(events).tolist()))
     n_trig = 0
-    pending: list[tuple[int, Command]] = []
     commands: list[Command] = []
     x_error: list[np.ndarray] = []
-    missed_at: list[float] = []
-    updates = limited = n_late = 0
-    # the actuator lets go after command_timeout without a latch, as the rig's does: only a
-    # fault plan's run of misses is that long
-    timeout_ticks, last_latch = int(round(act.command_timeout / DT)), 0
+    limited = 0
 
-    def latch(index: int, event: int, u: float, kind: Latch) -> None:
-        nonlocal updates, n_late, last_latch
-        rig.advance_to(index)
-        rig.u = u
-        last_latch = index
-        updates += 1
-        n_late += kind == Latch.LATE
-        reports.append((index, event, kind, u))
+    def play(outcomes: list[LetGo | Report]) -> None:
+        """The actuator's outcomes on the plant, each at its own instant, and its reports in
+        the order the controller is to be told them."""
+        for o in outcomes:
+            if o.changes_force:
+                rig.advance_to(o.t)
+                rig.u = o.u
+            if isinstance(o, Report):
+                reports.append((o.t, o.event, o.latch, o.u))
         reports.sort()
 
     for index, kind in sched:
-        while late and late[0][0] <= index:  # a late latch falls between two events
-            latch(*late.pop(0), Latch.LATE)
-        if index > last_latch + timeout_ticks and rig.u != 0.0:
-            rig.advance_to(last_latch + timeout_ticks)
-            rig.u = 0.0
+        play(act.advance(index))
         while feedback and reports and reports[0][0] <= index:
             at, event, how, u = reports.pop(0)
             ctrl.actuator(at * DT, event, u, how)
@@ -130,31 +121,18 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
             angle, speed = crank[n_trig] if crank else (None, None)
             cmd = ctrl.update(round((t + latch_delay) / DT) * DT, angle, speed, event=n_trig % 256)
             ctrl.answered(n_trig % 256, t, t)  # offline the answer takes no time
-            pending.append((n_trig, cmd))
+            act.trigger(n_trig, index)
+            play(act.command(n_trig % 256, cmd.u, index))
             n_trig += 1
             limited += bool(cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED))
             if record:
                 commands.append(cmd)
-        else:  # the latch instant of the oldest open update: its fate says what happens
-            n, cmd = pending.pop(0)
-            fate = plan.fate(n)
-            trig = index - int(round(latch_delay / DT))
-            if fate.missed:  # reported when its window closes, with the force held
-                missed_at.append(index * DT)
-                reports.append((trig + int(round(act.latch_window / DT)), n % 256, Latch.MISSED, rig.u))
-                reports.sort()
-            elif fate.late(latch_delay):
-                late.append((trig + int(round(fate.delay / DT)), n % 256, cmd.u))
-                late.sort()
-            else:
-                latch(index, n % 256, cmd.u, Latch.ON_TIME)
+        else:
+            play(act.latch_instant(index))
     e2, e2_late = rig.norms()
-    # a trigger whose command never reached the actuator, the ones still waiting for a latch
-    # instant past the end of the run aside
-    missed = n_trig - updates - len(pending) - len(late)
-    result = RunResult(method, e2, e2_late, updates, missed, limited, n_late)
+    result = RunResult(method, e2, e2_late, act.tally.updates, act.tally.missed, limited, act.tally.late)
     if record:
         n = rig.n
         result.t, result.y, result.r, result.u, result.commands = rig.t[:n], rig.y[:n], rig.r[:n], rig.u_log[:n], commands
-        result.x_error, result.missed_at = np.array(x_error), missed_at
+        result.x_error, result.missed_at = np.array(x_error), [i * DT for i in act.missed_at]
     return result
