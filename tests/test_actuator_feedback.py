@@ -7,7 +7,7 @@ import pytest
 from ptdamp.service.control import strategies
 from ptdamp.service.control.controller import FEEDBACK_SILENT, Controller
 from ptdamp.service.control.design import ControllerSettings
-from ptdamp.service.control.latches import Latches
+from ptdamp.service.control.latches import Latch, Latches
 
 LATCH_DELAY, WINDOW = 0.002, 0.005  # the shipped [actuator] contract
 
@@ -79,13 +79,13 @@ def test_without_reports_an_answer_in_time_changes_nothing(ctrl):
 # --- reported by the actuator ------------------------------------------------------------------------
 def test_a_reported_miss_holds_the_reported_force(ctrl):
     answer(ctrl, 0.30, 7, 0.0003)
-    ctrl.actuator(0.305, 7, -2.5, latch=2)
+    ctrl.actuator(0.305, 7, -2.5, latch=Latch.MISSED)
     assert ctrl.applied_force(0.306) == -2.5 and ctrl.supervisor.counts["missed"] == 1
 
 
 def test_a_reported_latch_records_the_force_really_applied(ctrl):
     cmd = answer(ctrl, 0.30, 7, 0.0003)
-    ctrl.actuator(0.302, 7, cmd.u + 0.004, latch=0)  # the ECU's own rounding
+    ctrl.actuator(0.302, 7, cmd.u + 0.004, latch=Latch.ON_TIME)  # the ECU's own rounding
     assert ctrl.applied_force(0.302) == pytest.approx(cmd.u + 0.004)
 
 
@@ -93,14 +93,14 @@ def test_a_reported_late_latch_starts_at_the_report(ctrl):
     cmd = answer(ctrl, 0.30, 7, 0.0003)
     before = ctrl.applied_force(0.299)
     assert before != cmd.u
-    ctrl.actuator(0.304, 7, cmd.u, latch=1)
+    ctrl.actuator(0.304, 7, cmd.u, latch=Latch.LATE)
     assert ctrl.applied_force(0.303) == before and ctrl.applied_force(0.304) == cmd.u
     assert ctrl.supervisor.counts["late"] == 1
 
 
 def test_while_reports_come_the_answer_time_is_not_used_to_guess(ctrl):
     answer(ctrl, 0.30, 7, 0.0003)
-    ctrl.actuator(0.302, 7, -3.0, latch=0)
+    ctrl.actuator(0.302, 7, -3.0, latch=Latch.ON_TIME)
     cmd = answer(ctrl, 0.34, 8, WINDOW + 0.001)  # late by its own clock, but the ECU will say
     assert ctrl.applied_force(0.343) == cmd.u and ctrl.supervisor.counts["missed"] == 0
     # ... until the reports have been silent for FEEDBACK_SILENT
@@ -112,7 +112,7 @@ def test_while_reports_come_the_answer_time_is_not_used_to_guess(ctrl):
 
 def test_a_report_of_an_unknown_event_is_counted_but_changes_no_force(ctrl):
     cmd = answer(ctrl, 0.30, 7, 0.0003)
-    ctrl.actuator(0.305, 99, 10.0, latch=2)
+    ctrl.actuator(0.305, 99, 10.0, latch=Latch.MISSED)
     assert ctrl.applied_force(0.306) == cmd.u and ctrl.supervisor.counts["missed"] == 1
 
 
@@ -121,7 +121,7 @@ def test_after_a_reported_miss_the_next_command_is_slew_limited_against_the_held
     c = Controller.from_settings(plant, ControllerSettings(limits=Limits(slew=0.5)))
     feed(c, 0.0, 0.3)
     first = answer(c, 0.30, 7, 0.0003)
-    c.actuator(0.305, 7, first.u - 10.0, latch=2)  # the actuator held a force 10 N away
+    c.actuator(0.305, 7, first.u - 10.0, latch=Latch.MISSED)  # the actuator held a force 10 N away
     nxt = answer(c, 0.34, 8, 0.0003)
     assert abs(nxt.u - (first.u - 10.0)) <= 0.5 + 1e-9
 
@@ -135,7 +135,7 @@ def test_the_estimate_follows_the_applied_force_not_the_commanded_one(plant):
     for k, t in enumerate(np.arange(0.30, 0.60, 0.04)):
         for c in (told, untold):
             answer(c, float(t), k, 0.0003)
-        told.actuator(float(t) + WINDOW, k, -3.0, latch=2)
+        told.actuator(float(t) + WINDOW, k, -3.0, latch=Latch.MISSED)
     assert all(told.applied_force(float(t)) == -3.0 for t in np.arange(0.31, 0.6, 0.01))
     assert any(untold.applied_force(float(t)) != -3.0 for t in np.arange(0.31, 0.6, 0.01))
     assert told.predicted_state(0.7)[0] != pytest.approx(untold.predicted_state(0.7)[0], abs=1e-7)
@@ -149,9 +149,9 @@ def _miss_many(c: Controller, t0: float, n: int, latency: float = 0.0003, every:
     for k in range(n):
         cmd = answer(c, t, k % 256, latency)
         if k % every == 0:
-            c.actuator(t + WINDOW, k % 256, -3.0, latch=2)
+            c.actuator(t + WINDOW, k % 256, -3.0, latch=Latch.MISSED)
         else:
-            c.actuator(t + LATCH_DELAY, k % 256, cmd.u, latch=0)
+            c.actuator(t + LATCH_DELAY, k % 256, cmd.u, latch=Latch.ON_TIME)
         t += 0.04
         feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
     return t
@@ -209,13 +209,13 @@ def test_a_force_held_past_held_trip_gives_the_feedback_up_until_two_latches_in_
     assert c.supervisor.active() == ("held",)
     cmd = answer(c, t, 100, 0.0003)
     assert cmd.trace.degrade == 3 and cmd.u == c.demand_at(t + LATCH_DELAY)
-    c.actuator(t + LATCH_DELAY, 100, cmd.u, latch=0)
+    c.actuator(t + LATCH_DELAY, 100, cmd.u, latch=Latch.ON_TIME)
     assert "held" in c.supervisor.active()  # one latch is not enough
     t += 0.04
     feed(c, t - 0.04 + 0.001, t, x_b=-0.017)
     cmd = answer(c, t, 101, 0.0003)
     assert cmd.u == c.demand_at(t + LATCH_DELAY)
-    c.actuator(t + LATCH_DELAY, 101, cmd.u, latch=0)
+    c.actuator(t + LATCH_DELAY, 101, cmd.u, latch=Latch.ON_TIME)
     assert "held" not in c.supervisor.active() and c.supervisor.trips["held"] == 1
     t += 0.04
     feed(c, t - 0.04 + 0.001, t, x_b=-0.017)

@@ -13,6 +13,7 @@ from ptdamp.drivers.messages import (ActuatorFeedbackOut, EncoderSample, StatusO
                                      TraceCommandsOut, TraceInputOut, TraceTickOut, TraceTimingOut, TraceWeightsOut,
                                      Trigger)
 from ptdamp.service.config import Config
+from ptdamp.service.control.latches import Latch
 from ptdamp.service.monitor.state import Aggregator, DropOldest, Ring, decimate
 
 
@@ -96,7 +97,7 @@ def test_the_counters_count_what_the_rig_and_the_service_say():
     for event in range(12):
         bus.send(bus.rig, Trigger(0, 90.0, 800.0, 0.002, event))
         bus.send(bus.service, TorqueOut(1.0, 1, event))
-        bus.send(bus.rig, ActuatorFeedbackOut(1.0, event, [0, 1, 2][event % 3], 0.03))
+        bus.send(bus.rig, ActuatorFeedbackOut(1.0, event, list(Latch)[event % 3], 0.03))
     bus.send(bus.service, TorqueOut(0.0, 0, 11))
     bus.send(bus.service, SupervisorStatusOut(1, 0b11, 300, 4, 2))
     c = bus.agg.figures()["counts"]

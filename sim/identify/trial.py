@@ -15,6 +15,7 @@ from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.messages import ActuatorFeedbackOut, EncoderSample, TorqueOut, Trigger
 from ptdamp.drivers.record import Recorder
 from ptdamp.service.config import Config
+from ptdamp.service.control.latches import Latch
 from ptdamp.service.control.model import PlantParams
 
 from ..closed_loop import simulate
@@ -149,7 +150,7 @@ def offline_log(path: Path, cfg: Config, truth, seed: int = 0, late_us: float = 
     previous = 0.0
     for n, c in enumerate(res.commands):
         if feedback:
-            fb = ActuatorFeedbackOut(c.u, n % 256, 0, round(c.t - previous, 4))
+            fb = ActuatorFeedbackOut(c.u, n % 256, Latch.ON_TIME, round(c.t - previous, 4))
             out.append((T0 + c.t + late(), codec.pack(fb)))
         if triggers:
             t_trig = c.t - cfg.actuator.latch_delay
