@@ -2,29 +2,20 @@
 the controller service.
 
 It paces the shared event schedule with absolute deadlines of the monotonic clock and
-receives between events. The actuator works as the rig's does: at a crank event it sends a
-CrankTrigger, and it latches the newest valid TorqueCommand answering that trigger that has
-arrived by trigger + latch_delay; one that arrives later, but within the latch window, is
-latched on arrival; one later than that misses the update, which is counted, and the force
-is held. With no command latched for command_timeout the force falls to zero.
+receives between events. At a crank event it sends a CrankTrigger; the actuator is the offline
+loop's (sim/actuator.py, with the timing faults of `[actuator] faults`), and it sends each of
+its reports as an ActuatorFeedback frame, as an engine ECU reports the torque it applies.
 
 "Arrived" is judged as a log of the run shows it: the command's receive timestamp against the
 trigger's send stamp (docs/bus.md, "Timestamps"), never the moment this process got round to
-reading the frame. So `ptdamp report` on the rig's log counts the same missed updates.
-
-Between the service and the engine sit the timing faults of `[actuator] faults`, one seeded
-FaultPlan (sim/actuator.py) over the run's updates: an update the plan misses is not latched
-whatever the service answered (an injected miss, counted apart from the service's own), and one
-it delays latches no earlier than trigger + its delay (an injected late latch). As an engine ECU
-reports the torque it applies, the actuator sends one ActuatorFeedback frame per update: at its
-latch, or when its window closes unlatched.
+reading the frame. So `ptdamp report` on the rig's log counts the same missed updates. The
+actuator acts on the plant's grid, at the instant the loop came round to it.
 
 It measures how late it ran itself, so a result spoiled by an overloaded machine says so.
 """
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -37,7 +28,7 @@ from ptdamp.service.config import Config
 from ptdamp.service.control.latches import Latch
 from ptdamp.service.control.model import PlantParams
 
-from .actuator import Fate, FaultPlan
+from .actuator import Actuator, Report
 from .canary import CpuWatch
 
 from .physics import DT, DEMAND, ENCODER, TRIGGER, RigPhysics, schedule
@@ -70,23 +61,9 @@ class VirtualRig:
         self.plant_name = plant_name
         self.angles = crank_angles(events)
         self.speeds = engine_speeds(events)
-        self._event_by_index = {int(i): n % 256 for n, i in enumerate(np.round(events / DT).astype(int))}
-        act = cfg.actuator
-        self.faults = FaultPlan(act.faults, len(events), noise_seed, act.latch_delay, act.latch_window)
-        self._fate: dict[int, Fate] = {}  # event -> the plan's fate of its update, from its trigger on
-        self.waiting: dict[int, float] = {}  # event -> its trigger's send stamp (bus clock), not yet answered
-        self.answers: dict[int, float] = {}  # event -> commanded force that has arrived in time
-        # event -> the instant (bus clock) before which the plan holds its answer back: a late fate
-        self._due: dict[int, float] = {}
-        # event -> trigger sent, of updates the plan misses whose answer came in time: their miss
-        # is judged when the window closes, as an unanswered one's is
-        self._dropped: dict[int, float] = {}
-        # events whose latch instant came (in the schedule) before their answer, still in its window:
-        # with a latch delay under the schedule's 1 ms step, or a rig that ran late, that is common
-        self._latch_passed: set[int] = set()
-        self.last_latch = 0.0
-        self.updates = self.missed = self.late = self.timeouts = 0
-        self.injected_missed = self.injected_late = 0
+        self.actuator = Actuator(cfg.actuator, len(events), noise_seed, self.physics.u)
+        self._sent: dict[int, float] = {}  # event -> its trigger's send stamp (bus clock)
+        self._unanswered: set[int] = set()  # events not answered yet
         self.lateness: list[float] = []
         self._stalls: list[tuple[float, float]] = []  # (from, to) on the bus clock, rig > SPOILED_US late
         # (trigger sent, window end) of updates the service missed (the plan's are counted apart)
@@ -129,42 +106,24 @@ class VirtualRig:
         got = self.codec.decode(frame)
         if not isinstance(got, CommandSample):
             return
+        at = self.physics.index * DT
         if got.mode == 0:  # the controller signs off: the actuator lets go
-            self.physics.u = 0.0
+            self.actuator.off()
+            self.physics.u = self.actuator.u
             return
-        if got.event is None:  # a command that echoes no trigger (TSC1) is for the newest open update
-            got = replace(got, event=max(self.waiting, key=self.waiting.get, default=-1))
-        sent = self.waiting.pop(got.event, None)
-        if sent is None:  # answers no open update: one already answered, or closed as missed
+        event = self.actuator.answering(got.event)
+        if event is None:  # answers no open update: one already answered, or closed as missed
             if got.event in self._closed:
                 self._answered = (self._closed.pop(got.event), frame.timestamp)
             return
-        after = frame.timestamp - sent
-        self.rtt.append(after)
+        sent = self._sent[event]
+        self._unanswered.discard(event)
+        self.rtt.append(frame.timestamp - sent)
         self._answered = (sent, frame.timestamp)  # the trace that follows says when the service heard it
-        act = self.cfg.actuator
-        fate = self._fate.get(got.event, Fate(False, act.latch_delay))
-        if after > act.latch_window:
-            self._miss(got.event, sent, injected=fate.missed)  # too late: missed, the force held
-            return
-        if fate.missed:  # lost between the service and the engine: missed when the window closes
-            self._dropped[got.event] = sent
-            self._latch_passed.discard(got.event)
-            return
-        self.answers[got.event] = got.torque
-        if fate.late(act.latch_delay):  # held up on the way: latched at its instant, or on arrival if later
-            self._latch_passed.discard(got.event)
-            due = max(frame.timestamp, sent + fate.delay)
-            if due <= time.time():
-                self._latch(got.event, late=True)
-            else:
-                self._due[got.event] = due  # _settle latches it
-            return
-        late = after > act.latch_delay
-        if late:
-            self._late_windows.append((sent, frame.timestamp))
-        if late or got.event in self._latch_passed:  # its latch instant has passed: take it now
-            self._latch(got.event, late=late)
+        reports = self.actuator.command(event, got.torque, frame.timestamp, at)
+        # a late latch of the service's own (not the plan's) goes into the stall accounting
+        self._late_windows += [(sent, frame.timestamp) for r in reports if r.latch == Latch.LATE and not r.injected]
+        self._play(reports)
 
     def _on_trace(self, page) -> None:
         """Page 3 (a tick) gives the service's t_k; page 1 then page 2 follow an answer, and its
@@ -183,70 +142,39 @@ class VirtualRig:
             self.answer_split.append((sent, heard - sent, received - heard))
             self._answered = self._t_star = None
 
-    def _latch(self, event: int, late: bool = False) -> None:
-        self._latch_passed.discard(event)
-        self.physics.u = self.answers.pop(event)
-        now = self.physics.index * DT
-        held, self.last_latch = now - self.last_latch, now
-        self.updates += 1
-        self.late += late
-        self._due.pop(event, None)
-        fate = self._fate.get(event)
-        if late and fate is not None and fate.late(self.cfg.actuator.latch_delay):
-            self.injected_late += 1  # late by the plan's delay, whenever the answer came
-        self._feedback(event, Latch.LATE if late else Latch.ON_TIME, held)
-
-    def _miss(self, event: int, sent: float, injected: bool = False) -> None:
-        """The update of `event` is missed, its force held: the plan's miss if `injected`, else
-        the service's (its window goes into the stall and cause accounting)."""
-        self.missed += 1
-        if injected:
-            self.injected_missed += 1
-        else:
-            self._missed_windows.append((sent, sent + self.cfg.actuator.latch_window))
-        self._feedback(event, Latch.MISSED, self.physics.index * DT - self.last_latch)
-
-    def _feedback(self, event: int, latch: int, held_for: float) -> None:
-        """The actuator's report of one update: the force it applies from now (the latched one,
-        or the held one after a miss) and how long the force before it was held, on the rig's
-        0.1 ms grid (the physics' time; HeldFor pins at 0.655 s)."""
-        if self.codec.produces("actuator_feedback"):
-            self.port.send(self.codec.pack(ActuatorFeedbackOut(self.physics.u, event, latch, max(held_for, 0.0))))
+    def _play(self, outcomes) -> None:
+        """What the actuator did, played now: its force on the plant, its reports on the bus.
+        A miss of the service's own (not the plan's) goes into the stall and cause accounting."""
+        self.physics.u = self.actuator.u
+        window = self.cfg.actuator.latch_window
+        for r in outcomes:
+            if not isinstance(r, Report):
+                continue
+            if r.latch == Latch.MISSED:
+                if r.event in self._unanswered:
+                    self._unanswered.discard(r.event)
+                    self._closed[r.event] = self._sent[r.event]
+                if not r.injected:
+                    sent = self._sent[r.event]
+                    self._missed_windows.append((sent, sent + window))
+            if self.codec.produces("actuator_feedback"):
+                # HeldFor on the rig's 0.1 ms grid, the plant's time (it pins at 0.655 s)
+                self.port.send(self.codec.pack(ActuatorFeedbackOut(r.u, r.event, r.latch, r.held_for)))
 
     def _settle(self, until: float | None = None) -> None:
-        """Take in every frame received so far, then close the latch windows that had closed by
-        then (all of them with `until` = inf): their updates are missed."""
+        """Take in every frame received so far, then let the actuator's time pass to then (all
+        of it with `until` = inf). The loop passes here at every event of the schedule, the
+        encoder's at least (every 1 ms at [encoder] rate = 1 kHz), and the waits between events
+        end on the frames they receive: a late latch is taken at the first pass after its
+        instant, at most about one encoder period after it (more only when the rig itself runs
+        late, which its lateness records)."""
         now = time.time() if until is None else until
         while (frame := self.port.recv(0.0)) is not None:
             self._on_frame(frame)
-        # answers the plan held back whose instant has come. The loop passes here at every event
-        # of the schedule, the encoder's at least (every 1 ms at [encoder] rate = 1 kHz), and the
-        # waits between events end on the frames they receive: a late latch is taken at the
-        # first pass after its instant, at most about one encoder period after it (more only
-        # when the rig itself runs late, which its lateness records)
-        for event, due in list(self._due.items()):
-            if now >= due:
-                self._latch(event, late=True)
-        window = self.cfg.actuator.latch_window
-        for event, sent in list(self.waiting.items()):
-            if now > sent + window:
-                del self.waiting[event]
-                self._closed[event] = sent
-                self._latch_passed.discard(event)
-                self._miss(event, sent, injected=self._fate[event].missed)
-        for event, sent in list(self._dropped.items()):
-            if now > sent + window:
-                del self._dropped[event]
-                self._miss(event, sent, injected=True)
-
-    def _command_timeout(self, now_rig: float) -> None:
-        if now_rig - self.last_latch > self.cfg.actuator.command_timeout and self.physics.u != 0.0:
-            self.physics.u = 0.0  # no command for too long: the actuator lets go
-            self.timeouts += 1
+        self._play(self.actuator.advance(now, at=self.physics.index * DT))
 
     def run(self) -> RigReport:
         act = self.cfg.actuator
-        latch_ticks = int(round(act.latch_delay / DT))
         t0 = time.monotonic()
         self.t0_wall = time.time() - (time.monotonic() - t0)  # the rig's t = 0 on the bus clock
         n_trig = 0
@@ -264,7 +192,6 @@ class VirtualRig:
                 self._stalls.append((self.t0_wall + t, self.t0_wall + t + late))
             self.physics.advance_to(index)
             self._settle()
-            self._command_timeout(t)
             if kind == ENCODER:
                 self._send(EncoderSample(t, self.physics.encoder(t)))
             elif kind == DEMAND:
@@ -273,15 +200,12 @@ class VirtualRig:
             elif kind == TRIGGER:
                 event = n_trig % 256
                 self._send(Trigger(t, float(self.angles[n_trig]), float(self.speeds[n_trig]), act.latch_delay, event))
-                self.waiting[event] = self.port.last_send_at
-                self._fate[event] = self.faults.fate(n_trig)
+                self._sent[event] = self.port.last_send_at
+                self._unanswered.add(event)
+                self.actuator.trigger(n_trig, self.port.last_send_at)
                 n_trig += 1
-            else:  # the latch instant of the trigger latch_ticks ago
-                event = self._event_by_index[index - latch_ticks]
-                if event in self.answers and event not in self._due:
-                    self._latch(event)
-                elif event in self.waiting and not self._fate[event].late(act.latch_delay):
-                    self._latch_passed.add(event)  # its answer, still in its window, is taken on arrival
+            else:  # the latch instant of the oldest trigger whose instant had not come
+                self._play(self.actuator.latch_instant(t))
         # drain the last answers' window, then judge
         end = time.monotonic() + act.latch_window
         while (left := end - time.monotonic()) > 0:
@@ -311,22 +235,23 @@ class VirtualRig:
                      "max": float(np.max(rtt)), "n": len(self.rtt)}
         # an answer later than the window misses; so does one that never came
         by_window = {w: int(np.sum(rtt > w * 1e3)) + (n_trig - len(self.rtt)) for w in (1, 2, 5)}
+        tally = self.actuator.tally
         return RigReport(answer_rtt_us=rtt_stats, missed_at_window=by_window, case=sc.case, seed=sc.seed, plant=self.plant_name, e2=e2, e2_late=e2_late,
-                         updates=self.updates, missed=self.missed, late_latches=self.late, rejected=rejected,
-                         faults=self.cfg.actuator.faults, injected_missed=self.injected_missed,
-                         injected_late=self.injected_late,
+                         updates=tally.updates, missed=tally.missed, late_latches=tally.late, rejected=rejected,
+                         faults=self.cfg.actuator.faults, injected_missed=tally.injected_missed,
+                         injected_late=tally.injected_late,
                          missed_in_stalls=_overlapping(self._missed_windows, stalls),
                          late_in_stalls=_overlapping(self._late_windows, stalls),
                          service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
                                       f"{service_cpu.priority}" if service_cpu else ""),
                          missed_by_cause=self.miss_causes(),
-                         zero_force_timeouts=self.timeouts, lateness_us=lateness, spoiled=spoiled,
+                         zero_force_timeouts=tally.let_go, lateness_us=lateness, spoiled=spoiled,
                          controller_tick_phase=self.tick_phase())
 
     def miss_causes(self) -> dict[str, int]:
         split = {sent: (way, back) for sent, way, back in self.answer_split}
         causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0,
-                  "injected by the fault plan": self.injected_missed}
+                  "injected by the fault plan": self.actuator.tally.injected_missed}
         for sent, _ in self._missed_windows:
             if sent not in split:
                 causes["no answer at all"] += 1

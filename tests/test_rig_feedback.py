@@ -117,7 +117,7 @@ def test_miss30_misses_the_plans_updates_whatever_the_answer_and_reports_each_up
     rig, rep, peer, u0 = run_rig("miss30")
     reports = check_one_report_per_update_and_the_forces(rig, rep, peer, u0)
     n = len(peer.triggers)
-    planned = [k for k in range(n) if rig.faults.fate(k).missed]
+    planned = [k for k in range(n) if rig.actuator.plan.fate(k).missed]
     assert len(planned) >= 3, planned  # the seed's plan misses some of this run's updates
     assert rep.injected_missed == len(planned) and rep.missed >= rep.injected_missed, rep.line()
     assert rep.missed_by_cause["injected by the fault plan"] == len(planned)
@@ -135,7 +135,7 @@ def test_late30_latches_the_plans_updates_late_at_the_answers_force():
     reports = check_one_report_per_update_and_the_forces(rig, rep, peer, u0)
     n = len(peer.triggers)
     delay = rig.cfg.actuator.latch_delay
-    planned = [k for k in range(n) if rig.faults.fate(k).late(delay)]
+    planned = [k for k in range(n) if rig.actuator.plan.fate(k).late(delay)]
     assert len(planned) >= 3, planned
     by_event = {r.event: r for r in reports}
     for k in planned:  # late by the plan, unless the answer missed its window anyway
@@ -151,4 +151,4 @@ def test_without_faults_nothing_is_injected_and_every_update_is_still_reported()
     rig, rep, peer, u0 = run_rig("none")
     check_one_report_per_update_and_the_forces(rig, rep, peer, u0)
     assert rep.injected_missed == rep.injected_late == 0
-    assert not np.any(rig.faults.missed) and "faults" not in rep.line()
+    assert not np.any(rig.actuator.plan.missed) and "faults" not in rep.line()
