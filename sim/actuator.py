@@ -98,6 +98,7 @@ class LetGo:
 
 @dataclass
 class Tally:
+    """The counts a rig report and a study row give."""
     updates: int = 0  # latched, on time or late
     late: int = 0
     missed: int = 0  # counted once decided: a missed fate at its latch instant, else when its window closes
@@ -148,7 +149,7 @@ class Actuator:
         self.u = u0  # the force it holds
         self.last_latch = 0  # on the actuator's clock; HeldFor counts from the start before the first
         self.tally = Tally()
-        self.missed_at: list[float] = []  # the latch instants of the updates it missed
+        self.missed_at: list[float] = []  # the latch instants of the updates it missed (sim/miss_estimate.py)
         self._open: dict[int, _Update] = {}  # by n, in trigger order
         self._latching: deque[int] = deque()  # updates whose latch instant has not come
 
@@ -157,21 +158,25 @@ class Actuator:
         self._open[n] = _Update(n, t, self.plan.fate(n))
         self._latching.append(n)
 
-    def answering(self, event: int | None) -> int | None:
-        """The event of the open update a command answers: the one it echoes, or for a command
-        that echoes none (TSC1) the newest; None if no open update waits for that answer."""
-        waiting = [upd.event for upd in self._open.values() if not upd.answered]
+    def _waiting(self, event: int | None) -> _Update | None:
+        """The open update a command answers: the one it echoes, or for a command that echoes
+        none (TSC1) the newest; None if no open update waits for that answer."""
+        waiting = [upd for upd in self._open.values() if not upd.answered]
         if event is None:
             return waiting[-1] if waiting else None
-        return event if event in waiting else None
+        return next((upd for upd in waiting if upd.event == event), None)
+
+    def answering(self, event: int | None) -> int | None:
+        """The event of the update a command echoing `event` would answer (see _waiting)."""
+        upd = self._waiting(event)
+        return None if upd is None else upd.event
 
     def command(self, event: int | None, u: float, t: float, at: float | None = None) -> list[Report]:
         """A command of force u arrived at t: latched now if its latch instant has passed,
         missed if later than the window, lost or held back as the plan says."""
-        event = self.answering(event)
-        if event is None:
+        upd = self._waiting(event)
+        if upd is None:
             return []
-        upd = next(upd for upd in self._open.values() if upd.event == event and not upd.answered)
         upd.answered = True
         now = t if at is None else at
         after = t - upd.sent

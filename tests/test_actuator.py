@@ -119,6 +119,16 @@ def test_an_answer_after_the_latch_instant_but_inside_the_window_is_latched_on_a
     assert r.t == TRIG + 0.0443 and r.held_for == pytest.approx(0.0403)
 
 
+def test_an_answer_on_time_by_its_stamp_but_read_after_the_latch_instant_is_latched_on_time():
+    """The rig's loop may come to the latch instant before it has read an answer whose stamp is
+    in time: taken on arrival, and on time."""
+    act = actuator()
+    act.trigger(0, TRIG + 3e-5)  # the trigger's send stamp, a little after the rig's instant
+    assert act.latch_instant(TRIG + DELAY) == []
+    (r,) = act.command(0, 4.0, TRIG + DELAY, at=TRIG + DELAY + 1e-4)
+    assert (r.t, r.latch, r.u) == (TRIG + DELAY + 1e-4, Latch.ON_TIME, 4.0)
+
+
 def test_an_answer_past_the_window_misses_the_update_and_the_force_before_it_holds():
     act = actuator()
     on_time(act, 0, 5.0)
@@ -153,7 +163,8 @@ def test_the_plans_miss_drops_an_answer_in_time_and_holds_the_previous_force():
     assert act.tally.missed == act.tally.injected_missed == 1  # decided at its latch instant
     assert act.missed_at == [t + DELAY]
     (r,) = act.advance(t + WINDOW, at=t + WINDOW + 2e-4)
-    assert r == Report(t + WINDOW + 2e-4, n % 256, Latch.MISSED, float(n - 1), pytest.approx(0.04 - DELAY + WINDOW + 2e-4), True)
+    held = pytest.approx(0.04 - DELAY + WINDOW + 2e-4)
+    assert r == Report(t + WINDOW + 2e-4, n % 256, Latch.MISSED, float(n - 1), held, True)
     assert act.u == float(n - 1)
 
 
