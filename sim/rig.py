@@ -244,32 +244,35 @@ class VirtualRig:
                          late_in_stalls=_overlapping(self._late_windows, stalls),
                          service_cpu=(f"CPU {service_cpu.cpu}, max {1e6 * service_cpu.max_late_s:.0f} us late, "
                                       f"{service_cpu.priority}" if service_cpu else ""),
-                         missed_by_cause=self.miss_causes(),
+                         missed_by_cause=miss_causes(self.answer_split, self._missed_windows, tally.injected_missed),
                          zero_force_timeouts=tally.let_go, lateness_us=lateness, spoiled=spoiled,
-                         controller_tick_phase=self.tick_phase())
+                         controller_tick_phase=tick_phase(self._tick_times, self.t0_wall, self.cfg.controller.period))
 
-    def miss_causes(self) -> dict[str, int]:
-        split = {sent: (way, back) for sent, way, back in self.answer_split}
-        causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0,
-                  "injected by the fault plan": self.actuator.tally.injected_missed}
-        for sent, _ in self._missed_windows:
-            if sent not in split:
-                causes["no answer at all"] += 1
-            elif split[sent][0] > SPOILED_US * 1e-6:
-                causes["trigger late to the service"] += 1
-            else:
-                causes["service answered late"] += 1
-        return causes
 
-    def tick_phase(self) -> float:
-        """The service's tick phase against the rig's t = 0, from the t_k it publishes (trace
-        page 3; rig and service share the host's clock). A circular mean, as ticks near a
-        period boundary wrap."""
-        h = self.cfg.controller.period
-        if not self._tick_times:
-            return 0.0
-        t0_us = int(round(self.t0_wall * 1e6)) % 2**32
-        since = ((np.array(self._tick_times, dtype=np.int64) - t0_us) % 2**32) * 1e-6
-        angles = 2 * np.pi * (since % h) / h
-        mean = np.angle(np.mean(np.exp(1j * angles)))
-        return float((mean % (2 * np.pi)) / (2 * np.pi) * h)
+def miss_causes(answer_split: list[tuple[float, float, float]], missed_windows: list[tuple[float, float]],
+                injected: int) -> dict[str, int]:
+    """Where the time of each of the service's own misses went, from the answer's trace."""
+    split = {sent: (way, back) for sent, way, back in answer_split}
+    causes = {"trigger late to the service": 0, "service answered late": 0, "no answer at all": 0,
+              "injected by the fault plan": injected}
+    for sent, _ in missed_windows:
+        if sent not in split:
+            causes["no answer at all"] += 1
+        elif split[sent][0] > SPOILED_US * 1e-6:
+            causes["trigger late to the service"] += 1
+        else:
+            causes["service answered late"] += 1
+    return causes
+
+
+def tick_phase(tick_times: list[int], t0_wall: float, h: float) -> float:
+    """The service's tick phase against the rig's t = 0, from the t_k it publishes (trace
+    page 3; rig and service share the host's clock). A circular mean, as ticks near a
+    period boundary wrap."""
+    if not tick_times:
+        return 0.0
+    t0_us = int(round(t0_wall * 1e6)) % 2**32
+    since = ((np.array(tick_times, dtype=np.int64) - t0_us) % 2**32) * 1e-6
+    angles = 2 * np.pi * (since % h) / h
+    mean = np.angle(np.mean(np.exp(1j * angles)))
+    return float((mean % (2 * np.pi)) / (2 * np.pi) * h)
