@@ -4,8 +4,11 @@ time (AnswerSplit), for the STATUS line and the journal.
 """
 from __future__ import annotations
 
+import logging
 from array import array
 from dataclasses import dataclass
+
+log = logging.getLogger("ptdamp.daemon")
 
 
 class LatencyRing:
@@ -84,3 +87,13 @@ class Counts:
     reloads: int = 0
     reloads_refused: int = 0
     internal_errors: int = 0
+def guarded(counts: Counts, fn, *args) -> None:
+    """A bug met by one frame or one tick is logged and counted; the loop, its fallback and its
+    record go on (the first ten in full, then every hundredth)."""
+    try:
+        fn(*args)
+    except Exception:
+        counts.internal_errors += 1
+        n = counts.internal_errors
+        if n <= 10 or n % 100 == 0:
+            log.exception("internal error #%d in %s", n, fn.__name__)

@@ -42,7 +42,7 @@ from .config import Config, ConfigError
 from .control.controller import Controller
 from .control.design import Command, TickResult, Trace
 from .control.safety import Mode
-from .counts import AnswerSplit, Counts, LatencyRing
+from .counts import AnswerSplit, Counts, LatencyRing, guarded
 from .notify import Notifier
 from .reload import Reloads
 from .telemetry import Telemetry
@@ -51,18 +51,6 @@ from .tracer import ANSWER_PAGES, TICK_PAGES, Tracer
 log = logging.getLogger("ptdamp.daemon")
 
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
-
-
-def guarded(counts: Counts, fn, *args) -> None:
-    """A bug met by one frame or one tick is logged and counted; the loop, its fallback and its
-    record go on (the first ten in full, then every hundredth)."""
-    try:
-        fn(*args)
-    except Exception:
-        counts.internal_errors += 1
-        n = counts.internal_errors
-        if n <= 10 or n % 100 == 0:
-            log.exception("internal error #%d in %s", n, fn.__name__)
 
 
 class Daemon:
@@ -77,7 +65,7 @@ class Daemon:
         self.codec, self.port = checked.codec, port
         self.notifier = notifier or Notifier()
         self.counts = Counts()
-        self.telemetry, self.tracer = Telemetry(self.codec, port, self.counts), Tracer(self.codec)
+        self.telemetry, self.tracer = Telemetry(self.codec, port, self.counts), Tracer(self.codec, self.counts)
         self._stop = False
         self.reloads = Reloads(self.counts, self.notifier)
         self._ready = False

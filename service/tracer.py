@@ -1,22 +1,24 @@
 """The trace pages of each computation (docs/bus.md, ControllerTrace), held until the loop has
 a quiet moment: a trigger never waits behind another answer's trace, and the trace keeps the
-order of computation (service/daemon.py)."""
+order of computation (service/daemon.py). They are held as values and packed when they are
+sent: four encodes a computation, which beside an answer or a tick would delay the triggers
+queued behind it (docs/operation.md, "The answer path")."""
 from __future__ import annotations
 
 from ptdamp.drivers.codec import Codec
-from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.messages import TraceCommandsOut, TraceInputOut, TraceTickOut, TraceTimingOut, TraceWeightsOut
 
 from .control.design import Trace
+from .counts import Counts, guarded
 
 TICK_PAGES, ANSWER_PAGES = (0, 1, 3, 4), (0, 1, 2, 4)
 
 
 class Tracer:
-    def __init__(self, codec: Codec):
-        self.codec = codec
+    def __init__(self, codec: Codec, counts: Counts):
+        self.codec, self.counts = codec, counts
         self.enabled = codec.produces("trace")  # a production bus may have no room for it
-        self._outbox: list[Frame] = []
+        self._outbox: list[tuple] = []  # the pages of each computation, in the order computed
 
     def page(self, tr: Trace, u_cmd: float, pages, taken_in: int, answer_delay: float | None = None) -> None:
         """`taken_in`: frames the controller had taken in; `answer_delay`: from the trigger to the
@@ -25,9 +27,15 @@ class Tracer:
             return
         page = (TraceCommandsOut(tr.u_k, tr.u_k1, u_cmd), TraceTimingOut(tr.t_star, tr.r), TraceWeightsOut(tr.weights),
                 TraceTickOut(tr.t_k, tr.hold), TraceInputOut(taken_in, answer_delay))
-        self._outbox.extend(self.codec.pack(page[n]) for n in pages)
+        self._outbox.append(tuple(page[n] for n in pages))
 
     def flush(self, port) -> None:
-        for frame in self._outbox:
-            port.send(frame)
-        self._outbox.clear()
+        """A computation whose page does not pack (a value not finite) is an internal error, as
+        its answer's or tick's would be; the others go out."""
+        outbox, self._outbox = self._outbox, []
+        for pages in outbox:
+            guarded(self.counts, self._send, port, pages)
+
+    def _send(self, port, pages: tuple) -> None:
+        for page in pages:
+            port.send(self.codec.pack(page))
