@@ -8,11 +8,11 @@ TorqueCommand; the trace follows the command, never before it.
 
 Answer first, learn after: when the loop wakes it drains every frame already queued,
 answering triggers on the spot and only queueing the rest (encoder samples, demand, the
-actuator's reports); the Kalman steps and the trace frames, the slow part, run once the
-socket is empty, and the queue is taken in in the order it was received. So a trigger never
-waits behind a filter step or another answer's trace, and its answer is computed on the
-inputs as they stood before its batch: an estimate at most a sample or two old on a punctual
-loop. Each trace says how far the input had been taken in and how long the answer took
+actuator's reports), undecoded; their decodes, the Kalman steps and the trace frames, the slow
+part, run once the socket is empty, and the queue is taken in in the order it was received.
+So a trigger never waits behind a filter step, another frame's decode or another answer's
+trace, and its answer is computed on the inputs as they stood before its batch: an estimate at
+most a sample or two old on a punctual loop. Each trace says how far the input had been taken in and how long the answer took
 (page 4), so a log of the frames received is enough to compute every command again
 (sim/replay.py). A tick drains the socket too before it learns:
 one the loop was late for is decided on the frames that came in meanwhile, in the order of
@@ -34,7 +34,8 @@ import time
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Rejection, TorqueOut, Trigger
+from ptdamp.drivers.codec import each
+from ptdamp.drivers.messages import Rejection, TorqueOut, Trigger
 
 from . import inputs, realtime
 from .checks import Checked
@@ -51,6 +52,10 @@ from .tracer import ANSWER_PAGES, TICK_PAGES, Tracer
 log = logging.getLogger("ptdamp.daemon")
 
 STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
+
+
+def _rejected(r: Rejection) -> None:
+    log.debug("rejected %s: %s %s", r.message, r.reason.value, r.detail)
 
 
 class Daemon:
@@ -74,8 +79,8 @@ class Daemon:
         self.latency = LatencyRing()
         self.offset = self.wall() - self.mono()  # maps the monotonic clock onto the bus clock
         self.split = AnswerSplit(0.0, 0.0)  # its limits come with the configuration, its counts stay
-        # validated, not yet given to the controller: samples, demand, the actuator's reports
-        self._inputs: list[EncoderSample | DemandSample | ActuatorReport] = []
+        # received, not yet decoded nor given to the controller: samples, demand, the actuator's reports
+        self._inputs: list[Frame] = []
         # while a tick takes in the frames of a late loop: its t_k, and the triggers stamped after
         # it, which wait for it (tick)
         self._due: float | None = None
@@ -114,12 +119,15 @@ class Daemon:
 
     # --- frames ---------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> None:
+        """A trigger (and what its fields read) is decoded as it comes; every other frame waits
+        undecoded for the learn, so a trigger behind it is answered sooner."""
         self._received += 1
-        sample = self.codec.decode(frame)
-        if sample is None:
+        if not self.codec.feeds(frame, "crank_trigger"):
+            self._inputs.append(frame)
             return
+        sample = self.codec.decode(frame)
         if isinstance(sample, Rejection):
-            log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
+            _rejected(sample)
         elif isinstance(sample, Trigger):
             held = self.wall()
             if self._due is not None and sample.t > self._due:
@@ -128,8 +136,6 @@ class Daemon:
             if self._inputs and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
                 self._take_in()  # after a stall of the loop: newer samples wait behind it
             self.answer(sample, held)
-        else:
-            self._inputs.append(sample)
 
     def answer(self, trig: Trigger, held: float | None = None) -> Command:
         """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches.
@@ -160,9 +166,13 @@ class Daemon:
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
         depends on that order alone, not on when the loop found time for it."""
-        for item in self._inputs:
-            if not inputs.take_in(self.controller, item):
-                self.counts.out_of_order += 1
+        for frame in self._inputs:
+            for item in each(self.codec.decode(frame)):
+                if isinstance(item, inputs.QUEUED):
+                    if not inputs.take_in(self.controller, item):
+                        self.counts.out_of_order += 1
+                elif isinstance(item, Rejection):
+                    _rejected(item)
         self._inputs.clear()
         self._taken_in = self._received
 
