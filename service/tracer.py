@@ -2,7 +2,7 @@
 a quiet moment: a trigger never waits behind another answer's trace, and the trace keeps the
 order of computation (service/daemon.py). They are held as values and packed when they are
 sent: four encodes a computation, which beside an answer or a tick would delay the triggers
-queued behind it (docs/operation.md, "The answer path")."""
+queued behind it (docs/results.md, "The answer path, step by step")."""
 from __future__ import annotations
 
 from ptdamp.drivers.codec import Codec
