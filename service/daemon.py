@@ -33,25 +33,23 @@ import signal
 import time
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.codec import each
+from ptdamp.drivers.frame import Frame
 from ptdamp.drivers.messages import Rejection, TorqueOut, Trigger
 
-from . import inputs, realtime
+from . import inputs, realtime, reload
 from .checks import Checked
-from .config import Config, ConfigError
+from .config import Config
 from .control.controller import Controller
 from .control.design import Command, TickResult, Trace
 from .control.safety import Mode
-from .counts import AnswerSplit, Counts, LatencyRing, guarded
-from .notify import Notifier
+from .counts import Counts, guarded
+from .notify import Manager, Notifier
 from .reload import Reloads
 from .telemetry import Telemetry
 from .tracer import ANSWER_PAGES, TICK_PAGES, Tracer
 
 log = logging.getLogger("ptdamp.daemon")
-
-STATUS_NOTIFY_EVERY = 1.0  # s between STATUS= lines when nothing changes
 
 
 def _rejected(r: Rejection) -> None:
@@ -69,16 +67,14 @@ class Daemon:
         self.inherited = inherited  # the policy it was started under (realtime.leave_inherited)
         self.codec, self.port = checked.codec, port
         self.notifier = notifier or Notifier()
+        self.manager = Manager(self.notifier, mono)
         self.counts = Counts()
         self.telemetry, self.tracer = Telemetry(self.codec, port, self.counts), Tracer(self.codec, self.counts)
         self._stop = False
         self.reloads = Reloads(self.counts, self.notifier)
-        self._ready = False
         self._last_event = 0
         self._last_hold = 0.0  # the predicted hold of the latest command, for the tick trace
-        self.latency = LatencyRing()
         self.offset = self.wall() - self.mono()  # maps the monotonic clock onto the bus clock
-        self.split = AnswerSplit(0.0, 0.0)  # its limits come with the configuration, its counts stay
         # received, not yet decoded nor given to the controller: samples, demand, the actuator's reports
         self._inputs: list[Frame] = []
         # while a tick takes in the frames of a late loop: its t_k, and the triggers stamped after
@@ -92,17 +88,14 @@ class Daemon:
 
     # --- configuration ------------------------------------------------------------------
     def _configured(self, cfg: Config) -> None:
-        self.split.late_after, self.split.missed_after = cfg.actuator.latch_delay, cfg.actuator.latch_window
+        self.telemetry.configured(cfg.actuator)
         logging.getLogger("ptdamp").setLevel(cfg.service.log_level)
         self.cfg = cfg
 
     def _apply(self, checked: Checked) -> str:
         """Switch to a checked configuration (checks.check has built all that can fail), carrying
         the running state over: the estimate, the SDC state, the target, the command history."""
-        if checked.cfg.bus != self.cfg.bus or checked.cfg.roles != self.cfg.roles:
-            which = "[bus]" if checked.cfg.bus != self.cfg.bus else "[roles]"
-            raise ConfigError(f"{checked.cfg.path}: {which} differs from the running configuration; a bus change "
-                              f"needs a restart (systemctl restart ptdamp), not a reload")
+        reload.same_bus(checked.cfg, self.cfg)
         old_k = self.controller.design.sdc.k.ravel()[0]
         self.controller = Controller(checked.design, self.controller.state())
         self._configured(checked.cfg)
@@ -112,10 +105,6 @@ class Daemon:
 
     def request_stop(self, *_):
         self._stop = True
-
-    def reload_step(self) -> None:
-        """At a period boundary: a reload's check started, or its result applied (reload.py)."""
-        self.reloads.step(self.cfg.path, self._apply, self._ready, self._status_line)
 
     # --- frames ---------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> None:
@@ -149,11 +138,8 @@ class Daemon:
         if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
             self.counts.commands += 1
             sent = self.port.last_send_at
-            self.latency.add(sent - trig.t)  # the stamps a log of the run holds
             inputs.answered(self.controller, self.codec, trig, sent - trig.t, sent)
-            missed = self.split.add(trig.t, self.port.recv_began + self.offset, held, sent)
-            if missed:
-                self.telemetry.answer_missed(trig.event, sent - trig.t, missed, sum(self.split.missed.values()))
+            self.telemetry.answered(trig.event, trig.t, self.port.recv_began + self.offset, held, sent)
         self._last_hold = cmd.trace.hold
         self.tracer.page(cmd.trace, cmd.u, ANSWER_PAGES, self._taken_in, None if sent is None else sent - trig.t)
         return cmd
@@ -196,12 +182,8 @@ class Daemon:
             self._due = None
         try:
             self.learn()
-            # frames lost on the way: the consumed messages' alive-counter gaps, and on SocketCAN
-            # the kernel's drops. A dropped frame of a consumed message is a gap as well, so the
-            # larger of the two counts, never their sum; elsewhere the drops take in every other
-            # ID on the channel and are shown in the status line only (docs/bus.md)
-            dropped, gaps = self.port.take_dropped(), self.codec.take_lost()
-            self.controller.lost(t_k, max(gaps, dropped) if self.port.drops_are_consumed else gaps)
+            dropped = self.port.take_dropped()  # taken every tick: the status line counts them all
+            inputs.lost(self.controller, self.codec, t_k, dropped if self.port.drops_are_consumed else 0)
             self.telemetry.supervision_changes(self.controller)
             inputs.fixed_demand(self.controller, self.codec, t_k)
             res = self.controller.tick(t_k)
@@ -223,7 +205,8 @@ class Daemon:
         return self.telemetry.line(self.wall(), self.controller, self.cfg.controller.strategy)
 
     # --- the loop -------------------------------------------------------------------------
-    def run(self) -> int:
+    def start(self) -> None:
+        """Real-time policy, signals, the bus, the heap frozen: what the loop runs under."""
         svc = self.cfg.service
         for line in realtime.apply(svc.realtime_priority, svc.cpu, svc.lock_memory, self.inherited):
             log.info("real-time: %s", line)
@@ -234,11 +217,12 @@ class Daemon:
             log.info("bus %s:%s open", self.cfg.bus.interface, self.cfg.bus.channel)
         if svc.freeze_gc:
             log.info("real-time: %s", realtime.freeze_gc())
-        watchdog = self.notifier.watchdog_interval()
+        self.manager.start()
+
+    def run(self) -> int:
+        self.start()
         offset = self.offset = self.wall() - self.mono()
         next_deadline = self.mono() + self.cfg.controller.period
-        last_watchdog = last_status = self.mono()
-        last_mode = None
         while not self._stop:
             now = self.mono()
             if now >= next_deadline:
@@ -248,28 +232,19 @@ class Daemon:
                     self.counts.overruns += skipped
                     next_deadline += skipped * h
                     log.warning("deadline overrun: %d period(s) skipped", skipped)
-                guarded(self.counts, self.tick, next_deadline + offset)
+                t_k = next_deadline + offset
+                guarded(self.counts, self.tick, t_k)
                 next_deadline += h
-                self.reload_step()
-                if watchdog and now - last_watchdog >= watchdog:
-                    self.notifier.send("WATCHDOG=1")
-                    last_watchdog = now
-                mode = self.controller.mode(next_deadline + offset - self.cfg.controller.period)
-                if mode != last_mode or now - last_status >= STATUS_NOTIFY_EVERY:
-                    if mode != last_mode:
-                        log.info("mode %s", mode.name.lower())
-                    self.notifier.send(self._status_line())
-                    last_mode, last_status = mode, now
+                # at a period boundary: a reload's check started, or its result applied (reload.py)
+                self.reloads.step(self.cfg.path, self._apply, self.manager.ready, self._status_line)
+                self.manager.period(now, self.controller.mode(t_k), self._status_line)
                 continue
             frame = self.port.recv(next_deadline - now)
             if frame is not None:  # and what else is queued: answers first
                 guarded(self.counts, self.on_frame, frame)
                 self.drain()
             guarded(self.counts, self.learn)
-            if not self._ready and self.controller.mode(self.wall()) is Mode.ACTIVE:
-                self._ready = True
-                log.info("ready: bus open and encoder frames valid")
-                self.notifier.send("READY=1", self._status_line())
+            self.manager.ready_if(lambda: self.controller.mode(self.wall()) is Mode.ACTIVE, self._status_line)
         return self.shutdown()
 
     def shutdown(self) -> int:
@@ -277,10 +252,6 @@ class Daemon:
         self.learn()
         cmd = self.controller.off(self.wall())
         sent = self.port.send(self.codec.pack(TorqueOut(cmd.u, int(Mode.OFF), self._last_event)))
-        log.info("stopping: final off command %s; %s", "sent" if sent else "NOT sent", self._status_line()[7:])
-        log.info("answer latency: %s; late answers: %s; frames received %d, sent %d", self.latency.summary(),
-                 self.split.summary(), self.port.stats.received, self.port.stats.sent)
-        if self.notifier.dropped:
-            log.warning("%d sd_notify messages dropped (the manager read too slowly)", self.notifier.dropped)
+        self.telemetry.stopped(sent, self._status_line(), self.notifier.dropped)
         self.port.close()
         return 0

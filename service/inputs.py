@@ -36,6 +36,15 @@ def answered(controller: Controller, codec, trig: Trigger, delay: float, sent: f
     controller.answered(trig.event, trig.t, sent if carried is None else trig.t + carried)
 
 
+def lost(controller: Controller, codec, t_k: float, dropped: int = 0) -> None:
+    """Before a tick, the frames lost on the way: the consumed messages' alive-counter gaps, and
+    `dropped`, the kernel's drops where every one is of a consumed message (SocketCAN's filter;
+    elsewhere they take in every other ID on the channel and the status line shows them). A
+    dropped frame of a consumed message is a gap as well, so the larger of the two counts, never
+    their sum (docs/bus.md). A replay has the gaps alone."""
+    controller.lost(t_k, max(codec.take_lost(), dropped))
+
+
 def fixed_demand(controller: Controller, codec, t_k: float) -> None:
     """A rig with no demand frame ([roles.driver_demand] fixed): the demand is told at each tick,
     before it, so it never times out and a replay tells it at the same instants."""

@@ -1,11 +1,15 @@
-"""The systemd notify protocol: datagrams to $NOTIFY_SOCKET (no libsystemd needed).
+"""The systemd notify protocol: datagrams to $NOTIFY_SOCKET (no libsystemd needed), and what
+the loop tells the manager through it (Manager).
 
 Without $NOTIFY_SOCKET (run by hand, in tests that do not ask) every call is a no-op.
 """
 from __future__ import annotations
 
+import logging
 import os
 import socket
+
+log = logging.getLogger("ptdamp.daemon")
 
 
 class Notifier:
@@ -42,3 +46,42 @@ class Notifier:
         if not usec or (pid and pid != str(os.getpid())):
             return None
         return int(usec) / 2e6
+
+
+STATUS_EVERY = 1.0  # s between STATUS= lines when nothing changes
+
+
+class Manager:
+    """What the service manager hears from the loop, and when: READY=1 once the bus is open and
+    the encoder valid, WATCHDOG=1 at half its interval, a STATUS= line (the telemetry's) when
+    the mode changes and at least once a second. A period boundary is where the loop is alive
+    and punctual, so that is where the watchdog is fed."""
+
+    def __init__(self, notifier: Notifier, mono):
+        self.notifier, self.mono = notifier, mono
+        self.ready = False
+        self._watchdog: float | None = None
+        self._watchdog_fed = self._status_sent = 0.0
+        self._mode = None
+
+    def start(self) -> None:
+        """When the loop starts: the watchdog's interval, and the clocks of both from now."""
+        self._watchdog = self.notifier.watchdog_interval()
+        self._watchdog_fed = self._status_sent = self.mono()
+
+    def period(self, now: float, mode, status_line) -> None:
+        if self._watchdog and now - self._watchdog_fed >= self._watchdog:
+            self.notifier.send("WATCHDOG=1")
+            self._watchdog_fed = now
+        if mode != self._mode or now - self._status_sent >= STATUS_EVERY:
+            if mode != self._mode:
+                log.info("mode %s", mode.name.lower())
+            self.notifier.send(status_line())
+            self._mode, self._status_sent = mode, now
+
+    def ready_if(self, active, status_line) -> None:
+        """`active()`: whether the controller is active now, asked only until it first is."""
+        if not self.ready and active():
+            self.ready = True
+            log.info("ready: bus open and encoder frames valid")
+            self.notifier.send("READY=1", status_line())

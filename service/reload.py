@@ -19,7 +19,7 @@ import time
 
 from . import checks
 from .checks import Checked
-from .config import ConfigError
+from .config import Config, ConfigError
 
 log = logging.getLogger("ptdamp.daemon")
 
@@ -58,6 +58,15 @@ class BackgroundCheck:
         if isinstance(self._outcome, BaseException):
             raise self._outcome
         return self._outcome
+
+
+def same_bus(new: Config, running: Config) -> None:
+    """A reload redesigns the controller; the bus and its mapping stay as the port was opened
+    (the daemon never builds a port), so a file that changes them is refused."""
+    if new.bus != running.bus or new.roles != running.roles:
+        which = "[bus]" if new.bus != running.bus else "[roles]"
+        raise ConfigError(f"{new.path}: {which} differs from the running configuration; a bus change "
+                          f"needs a restart (systemctl restart ptdamp), not a reload")
 
 
 class Reloads:

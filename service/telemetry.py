@@ -1,6 +1,7 @@
 """What the service tells the rig and the manager about itself: ControllerStatus and
-SupervisorStatus on the bus, the STATUS= line for systemd, and the supervisor's rules as they
-trip and clear, in the journal (docs/operation.md, "Reading the status").
+SupervisorStatus on the bus, the STATUS= line for systemd, the supervisor's rules as they trip
+and clear and the answers past the latch window, in the journal, and the answers' latencies at
+the stop (docs/operation.md, "Reading the status").
 
 The daemon owns the loop and hands in the instant, the controller of the moment and the port
 it sends on; this only counts and encodes.
@@ -16,7 +17,7 @@ from .control.controller import Controller
 from .control.design import Command
 from .control.safety import Fault
 from .control.supervisor import rule_bits
-from .counts import Counts
+from .counts import AnswerSplit, Counts, LatencyRing
 
 log = logging.getLogger("ptdamp.daemon")
 
@@ -26,6 +27,8 @@ SUPERVISOR_STATUS_EVERY = 1.0  # s between SupervisorStatus frames (its GenMsgCy
 class Telemetry:
     def __init__(self, codec: Codec, port, counts: Counts):
         self.codec, self.port, self.counts = codec, port, counts
+        self.latency = LatencyRing()
+        self.split = AnswerSplit(0.0, 0.0)  # its limits come with the configuration, its counts stay
         # ptdamp's own frames the rig's bus carries (a production bus may have no room for them)
         self.sends = {r: codec.produces(r) for r in ("status", "supervisor_status")}
         self._limited = Fault.NONE  # clamp and slew-limit bits of the commands since the last status
@@ -41,13 +44,30 @@ class Telemetry:
     def commanded(self, cmd: Command) -> None:
         self._limited |= cmd.faults & (Fault.CLAMPED | Fault.SLEW_LIMITED)
 
-    @staticmethod
-    def answer_missed(event: int, latency: float, parts: dict[str, float], n: int) -> None:
-        """An answer past the latch window, with where its time went (counts.AnswerSplit): the
-        first ten of a run in the journal, then every hundredth (`n`: the misses so far)."""
-        if n <= 10 or n % 100 == 0:
+    def configured(self, actuator) -> None:
+        """The latch delay and window of the configuration (a reload's too): the split's limits."""
+        self.split.late_after, self.split.missed_after = actuator.latch_delay, actuator.latch_window
+
+    def answered(self, event: int, arrived: float, turned: float, held: float, sent: float) -> None:
+        """An answer sent (counts.AnswerSplit has the four instants). One past the latch window
+        goes to the journal with where its time went: the first ten of a run, then every
+        hundredth."""
+        self.latency.add(sent - arrived)  # the stamps a log of the run holds
+        parts = self.split.add(arrived, turned, held, sent)
+        n = sum(self.split.missed.values())
+        if parts and (n <= 10 or n % 100 == 0):
             log.warning("answer to event %d past the latch window (%.1f ms after its trigger): %s", event,
-                        1e3 * latency, ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in parts.items()))
+                        1e3 * (sent - arrived), ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in parts.items()))
+
+    def stopped(self, off_sent: bool, status_line: str, notify_dropped: int) -> None:
+        """The journal's last word on a run: the final off command, the status, the answers'
+        latencies and where the late ones lost their time, the frames both ways."""
+        s = self.port.stats
+        log.info("stopping: final off command %s; %s", "sent" if off_sent else "NOT sent", status_line[7:])
+        log.info("answer latency: %s; late answers: %s; frames received %d, sent %d", self.latency.summary(),
+                 self.split.summary(), s.received, s.sent)
+        if notify_dropped:
+            log.warning("%d sd_notify messages dropped (the manager read too slowly)", notify_dropped)
 
     def supervision_changes(self, controller: Controller) -> None:
         """Each rule the supervisor trips or clears goes to the journal, once."""

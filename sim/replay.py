@@ -175,7 +175,7 @@ def replay(log: str, cfg: Config) -> Replay:
         fed.take_in(step.taken_in)
         if step.tick is not None:
             t_k, u_k, u_k1 = step.tick
-            controller.lost(t_k, codec.take_lost())
+            inputs.lost(controller, codec, t_k)
             inputs.fixed_demand(controller, codec, t_k)
             res = controller.tick(t_k)
             out.ticks += 1

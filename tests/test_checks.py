@@ -87,7 +87,7 @@ def _reload(daemon: Daemon) -> None:
 def finish_reload(daemon: Daemon) -> None:
     """The reload's end, its check waited for (the loop does it at the first period boundary
     after the check is done)."""
-    daemon.reloads.finish(daemon._apply, daemon._ready, daemon._status_line)
+    daemon.reloads.finish(daemon._apply, daemon.manager.ready, daemon._status_line)
 
 
 def _cli(*args) -> subprocess.CompletedProcess:
