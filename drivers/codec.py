@@ -128,7 +128,6 @@ class _Rx:
     ranges: list[tuple[str, float, float]]
     build: Callable[[float, dict], Any]
     counter: CounterCheck
-    roles: set[str]  # the roles whose values it carries (a source message: the role it feeds)
 
     def __post_init__(self) -> None:  # read on every frame received: bound once here
         self.length, self.intact, self.counter_of = self.msg.length, self.protection.intact, self.protection.counter
@@ -235,16 +234,13 @@ class Codec:
         ranges = [(s.name, s.minimum, s.maximum) for s in b.message.signals
                   if s.name not in b.protection.signals and s.minimum is not None and
                   (used is None or s.name in used or not self.mapping.mapped)]
-        role = b.role.name if b.role else b.name.split(".")[0]
         if key in table:  # two roles on one frame (mapping.py refused clashing fields)
             first = table[key]
             one, two = first.build, build
             first.build = lambda t, s: (*each(one(t, s)), *each(two(t, s)))
             first.ranges += [r for r in ranges if r not in first.ranges]
-            first.roles.add(role)
             return
-        table[key] = _Rx(b.message, b.message.name, b.protection, ranges, build,
-                         CounterCheck(b.protection.modulus or 16), {role})
+        table[key] = _Rx(b.message, b.message.name, b.protection, ranges, build, CounterCheck(b.protection.modulus or 16))
 
     def _builder(self, b: Binding) -> Callable[[float, dict], Any]:
         role = b.role
@@ -350,22 +346,14 @@ class Codec:
         return s.minimum, s.maximum
 
     # --- receiving --------------------------------------------------------------------------
-    def _rx_of(self, frame: Frame) -> _Rx | None:
-        if frame.is_extended_id:
-            fid = frame.arbitration_id
-            return self._rx_ext.get(fid) or (self._rx_pgn.get(pgn_of(fid)) if self._rx_pgn else None)
-        return self._rx.get(frame.arbitration_id)
-
-    def feeds(self, frame: Frame, role: str) -> bool:
-        """Whether a frame carries values of `role`, its own or a source's (EEC1's engine speed
-        for a crank frame): the daemon decodes these as they come and lets the others wait."""
-        rx = self._rx_of(frame)
-        return rx is not None and role in rx.roles
-
     def decode(self, frame: Frame):
         """A typed sample (a tuple of them for a frame two roles share), a Rejection (counted),
         or None for an ID not consumed here (or a source message, whose value is kept)."""
-        rx = self._rx_of(frame)
+        if frame.is_extended_id:
+            fid = frame.arbitration_id
+            rx = self._rx_ext.get(fid) or (self._rx_pgn.get(pgn_of(fid)) if self._rx_pgn else None)
+        else:
+            rx = self._rx.get(frame.arbitration_id)
         if rx is None:
             return None
         data, t = frame.data, frame.timestamp

@@ -8,11 +8,11 @@ TorqueCommand; the trace follows the command, never before it.
 
 Answer first, learn after: when the loop wakes it drains every frame already queued,
 answering triggers on the spot and only queueing the rest (encoder samples, demand, the
-actuator's reports), undecoded; their decodes, the Kalman steps and the trace frames, the slow
-part, run once the socket is empty, and the queue is taken in in the order it was received.
-So a trigger never waits behind a filter step, another frame's decode or another answer's
-trace, and its answer is computed on the inputs as they stood before its batch: an estimate at
-most a sample or two old on a punctual loop. Each trace says how far the input had been taken in and how long the answer took
+actuator's reports); the Kalman steps and the trace frames, the slow part, run once the
+socket is empty, and the queue is taken in in the order it was received. So a trigger never
+waits behind a filter step or another answer's trace, and its answer is computed on the
+inputs as they stood before its batch: an estimate at most a sample or two old on a punctual
+loop. Each trace says how far the input had been taken in and how long the answer took
 (page 4), so a log of the frames received is enough to compute every command again
 (sim/replay.py). A tick drains the socket too before it learns:
 one the loop was late for is decided on the frames that came in meanwhile, in the order of
@@ -33,9 +33,8 @@ import signal
 import time
 
 from ptdamp.drivers.bus import BusPort
-from ptdamp.drivers.codec import each
 from ptdamp.drivers.frame import Frame
-from ptdamp.drivers.messages import Rejection, TorqueOut, Trigger
+from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Rejection, TorqueOut, Trigger
 
 from . import inputs, realtime, reload
 from .checks import Checked
@@ -50,10 +49,6 @@ from .telemetry import Telemetry
 from .tracer import ANSWER_PAGES, TICK_PAGES, Tracer
 
 log = logging.getLogger("ptdamp.daemon")
-
-
-def _rejected(r: Rejection) -> None:
-    log.debug("rejected %s: %s %s", r.message, r.reason.value, r.detail)
 
 
 class Daemon:
@@ -75,8 +70,8 @@ class Daemon:
         self._last_event = 0
         self._last_hold = 0.0  # the predicted hold of the latest command, for the tick trace
         self.offset = self.wall() - self.mono()  # maps the monotonic clock onto the bus clock
-        # received, not yet decoded nor given to the controller: samples, demand, the actuator's reports
-        self._inputs: list[Frame] = []
+        # validated, not yet given to the controller: samples, demand, the actuator's reports
+        self._inputs: list[EncoderSample | DemandSample | ActuatorReport] = []
         # while a tick takes in the frames of a late loop: its t_k, and the triggers stamped after
         # it, which wait for it (tick)
         self._due: float | None = None
@@ -108,15 +103,12 @@ class Daemon:
 
     # --- frames ---------------------------------------------------------------------------
     def on_frame(self, frame: Frame) -> None:
-        """A trigger (and what its fields read) is decoded as it comes; every other frame waits
-        undecoded for the learn, so a trigger behind it is answered sooner."""
         self._received += 1
-        if not self.codec.feeds(frame, "crank_trigger"):
-            self._inputs.append(frame)
-            return
         sample = self.codec.decode(frame)
+        if sample is None:
+            return
         if isinstance(sample, Rejection):
-            _rejected(sample)
+            log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
         elif isinstance(sample, Trigger):
             held = self.wall()
             if self._due is not None and sample.t > self._due:
@@ -125,6 +117,8 @@ class Daemon:
             if self._inputs and self.controller.mode(sample.t + sample.latch_delay) is not Mode.ACTIVE:
                 self._take_in()  # after a stall of the loop: newer samples wait behind it
             self.answer(sample, held)
+        else:
+            self._inputs.append(sample)
 
     def answer(self, trig: Trigger, held: float | None = None) -> Command:
         """Exactly one TorqueCommand per trigger, computed for the instant the actuator latches.
@@ -152,13 +146,9 @@ class Daemon:
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
         depends on that order alone, not on when the loop found time for it."""
-        for frame in self._inputs:
-            for item in each(self.codec.decode(frame)):
-                if isinstance(item, inputs.QUEUED):
-                    if not inputs.take_in(self.controller, item):
-                        self.counts.out_of_order += 1
-                elif isinstance(item, Rejection):
-                    _rejected(item)
+        for item in self._inputs:
+            if not inputs.take_in(self.controller, item):
+                self.counts.out_of_order += 1
         self._inputs.clear()
         self._taken_in = self._received
 
@@ -199,6 +189,7 @@ class Daemon:
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self.telemetry.status(t_k, self.controller)
         self.telemetry.supervisor_status(t_k, self.controller)
+        self.tracer.flush(self.port)  # in the tick's time, not in the next learn a trigger may wait behind
         return res
 
     def _status_line(self) -> str:

@@ -39,10 +39,9 @@ class ReportsAtOnce(Daemon):
 
     def on_frame(self, frame):
         super().on_frame(frame)
-        if self._inputs and self.codec.feeds(self._inputs[-1], "actuator_feedback"):
-            r = self.codec.decode(self._inputs.pop())  # queued undecoded: decoded here, at once
-            if isinstance(r, ActuatorReport):
-                self.controller.actuator(r.t, r.event, r.torque, r.latch)
+        if self._inputs and isinstance(self._inputs[-1], ActuatorReport):
+            r = self._inputs.pop()
+            self.controller.actuator(r.t, r.event, r.torque, r.latch)
 
 
 def run_in_process(tmp_path, seed: int, daemon_class=Daemon, strategy: str = "six_rule"):
