@@ -51,8 +51,8 @@ _CRC8H2F = _crc8_table(0x2F)
 def profile2_crc(payload: bytes, data_id: int) -> int:
     """AUTOSAR E2E profile 2's CRC-8 (polynomial 0x2F, start and final XOR 0xFF) over bytes 2..n
     and the data ID: cantools' compute_profile2_crc, one table look-up a byte. cantools runs
-    crccheck's bit loop in Python, about 17 µs a frame against 1.5 µs here, and the answer path
-    checks one and seals one (tests/test_protection.py keeps the two equal)."""
+    crccheck's bit loop in Python, the larger part of a frame's decode or pack, and the answer
+    path checks one and seals one (tests/test_protection.py keeps the two equal)."""
     crc = 0xFF
     for byte in payload[1:]:
         crc = _CRC8H2F[crc ^ byte]
