@@ -283,9 +283,10 @@ class BusPort:
             code = getattr(cause, "errno", None)
             self.stats.send_failed(errno.errorcode.get(code, type(exc).__name__) if code else type(exc).__name__)
             self.stats.last_error = f"send: {exc}"
-            # python-can's operation error with any other errno (ENOBUFS: a full transmit queue)
+            # python-can's operation error with any other errno (ENOBUFS: a full transmit queue),
+            # or its timeout (a socket not writable within it: a loaded machine's udp_multicast),
             # loses this frame only; anything else, or a gone interface, closes the port
-            if not isinstance(exc, can.CanOperationError) or code in GONE:
+            if not isinstance(exc, (can.CanOperationError, can.CanTimeoutError)) or code in GONE:
                 self._down(f"send: {exc}")
             return False
         self.stats.sent += 1

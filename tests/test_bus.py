@@ -21,14 +21,16 @@ class FlakyBus(can.BusABC):
         super().__init__(channel=channel, **kw)
         FlakyBus.opened += 1
 
-    full = False  # the transmit queue is full (ENOBUFS), the interface still there
+    full = ""  # why sends fail with the interface still there: "ENOBUFS" (a full queue) or "timeout"
     broken_shutdown = False
 
     def send(self, msg, timeout=None):
         if FlakyBus.gone:
             raise can.CanOperationError("interface vanished") from OSError(19, "No such device")
-        if FlakyBus.full:
+        if FlakyBus.full == "ENOBUFS":
             raise can.CanOperationError("Transmit buffer full") from OSError(105, "No buffer space available")
+        if FlakyBus.full == "timeout":  # python-can's udp_multicast: the socket not writable in time
+            raise can.CanTimeoutError()
 
     def shutdown(self):
         super().shutdown()
@@ -43,7 +45,7 @@ class FlakyBus(can.BusABC):
 
 @pytest.fixture
 def flaky(monkeypatch):
-    FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, False, False
+    FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, "", False
 
     def fake_open(interface, channel, filters=None, port=0, echo=False, receive_buffer=None):
         if FlakyBus.gone:
@@ -76,17 +78,18 @@ def test_send_errors_are_counted_and_the_interface_reopened_with_backoff(flaky):
     assert port.up and port.stats.reopens == 1 and port.stats.down_since is None
 
 
-def test_a_full_transmit_queue_is_counted_but_does_not_take_the_port_down(flaky):
-    """ENOBUFS means frames are lost now, not that the interface is gone: reopening would only
-    add an outage, so the port stays up and the loop goes on."""
+@pytest.mark.parametrize("cause", ["ENOBUFS", "timeout"])
+def test_a_full_transmit_queue_is_counted_but_does_not_take_the_port_down(flaky, cause):
+    """ENOBUFS, or a send that timed out, means frames are lost now, not that the interface is
+    gone: reopening would only add an outage, so the port stays up and the loop goes on."""
     port, clock = flaky
     port.open()
-    FlakyBus.full = True
+    FlakyBus.full = cause
     assert not any(port.send(Frame(0x140, bytes(8))) for _ in range(5))
     assert port.stats.send_errors == 5 and port.up and FlakyBus.opened == 1
-    assert port.stats.send_failures == {"ENOBUFS": 5}
-    assert "Transmit buffer full" in port.stats.last_error
-    FlakyBus.full = False
+    assert port.stats.send_failures == {"ENOBUFS": 5} if cause == "ENOBUFS" else {"CanTimeoutError": 5}
+    assert "Transmit buffer full" in port.stats.last_error or cause == "timeout"
+    FlakyBus.full = ""
     assert port.send(Frame(0x140, bytes(8))) and port.stats.reopens == 0
 
 
