@@ -75,8 +75,10 @@ class Worker:
 
 def filter_step_us(rounds: int = 7, steps: int = 2000) -> dict:
     """Best-of-`rounds` cost of one predict + update at the encoder's 1 ms, in us: the
-    estimator's own and filterpy's on its cached matrices."""
+    estimator's own, filterpy's KalmanFilter on its cached matrices, and filterpy's functional
+    predict/update on the same matrices (the form its authors give for a fixed model)."""
     from filterpy.kalman import KalmanFilter
+    from filterpy.kalman import predict as fp_predict, update as fp_update
     from ptdamp.service.config import Config
     from ptdamp.service.control.estimator import SwitchedKalman
     from ptdamp.service.control.model import input_matrix, noise_matrix, system_matrix, zoh
@@ -92,8 +94,16 @@ def filter_step_us(rounds: int = 7, steps: int = 2000) -> dict:
     kf.H, kf.R, kf.inv = np.eye(1, 6, 0), np.array([[noise.encoder]]), np.reciprocal
     kf.x, kf.P = ours.x.copy(), ours.P.copy()
     u, z = np.array([-3.0, 0.0]), np.array([-0.02])
+    fx, fP = ours.x.copy(), ours.P.copy()
+
+    def functional():
+        nonlocal fx, fP
+        fx, fP = fp_predict(fx, fP, F=phi, Q=q, u=u, B=gam)
+        fx, fP = fp_update(fx, fP, z, kf.R, H=kf.H)
+
     steps_of = {"written_out": lambda: ours.step(next(clock) * 1e-3, -0.02, -3.0),
-                "filterpy": lambda: (kf.predict(u=u, B=gam, F=phi, Q=q), kf.update(z))}
+                "filterpy": lambda: (kf.predict(u=u, B=gam, F=phi, Q=q), kf.update(z)),
+                "filterpy_functional": functional}
     best = dict.fromkeys(steps_of, float("inf"))
     for _ in range(rounds):
         for name, fn in steps_of.items():
@@ -154,7 +164,8 @@ def main() -> None:
         f"| one 6 s run of case {args.case}, seed {args.seed} | `{base}` (CPU, median of {args.runs}) | this tree | "
         "faster by | e2 apart (relative) |", "|---|---|---|---|---|", *rows, "",
         f"The Kalman step per sample, best of 7 × 2000: {step['written_out']:.1f} µs written out, "
-        f"{step['filterpy']:.1f} µs through filterpy's `KalmanFilter` on the same matrices."])
+        f"{step['filterpy']:.1f} µs through filterpy's `KalmanFilter` on the same matrices, "
+        f"{step['filterpy_functional']:.1f} µs through its functional `predict`/`update` on them."])
     write("sim_speed", figures, table)
 
 
