@@ -73,8 +73,13 @@ def main() -> None:
         print(f"{name:>16}: p50 {row['p50_us']:7.1f} us, p99 {row['p99_us']:7.1f} us")
     for what, row in waited.items():
         print(f"  waited behind {what}: {row['answers']} of {len(answers)} answers, mean {row['mean_us']:.0f} us")
+    rows = [f"| {name} | {row['p50_us']:.0f} / {row['p99_us']:.0f} µs |" for name, row in table.items()]
+    busy = [f"{what} in {row['answers']} ({row['mean_us']:.0f} µs on average)" for what, row in waited.items()]
+    doc = "\n".join([f"| step of one answer ({len(answers)} answers of six_rule, {args.runs} runs, {args.interface}) "
+                      "| p50 / p99 |", "|---|---|", *rows, "",
+                      "What a trigger waited behind in the socket, when it waited: " + (", ".join(busy) or "nothing") + "."])
     write(f"answer_trace_{args.interface}", {"interface": args.interface, "answers": len(answers), "steps": table,
-                                             "loop_busy_with": waited})
+                                             "loop_busy_with": waited}, doc)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,10 @@ priority, in alternating runs of one bench run, so the machine's state is shared
 is what the controller's work and the service's own plumbing add to what the bus and the
 interpreter cost anyway.
 
-    python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0] [--monitor]
+    python bench/echo_floor.py [--pairs 3] [--interface udp_multicast|socketcan] [--channel vcan0] [--monitor] [--base REV]
+
+With --base, each round also runs an older commit's service (bench/_baseline.py) against the
+same rig and echo: the before and after of a change to the answer path in one bench run.
 
 With --monitor, each round also runs the service with `ptdamp monitor` beside it on the same bus
 and one page reading its updates, the monitor kept off the service's CPU as on a rig PC whose
@@ -24,6 +27,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from _baseline import described, package_of, short  # noqa: E402
 from _report import write  # noqa: E402
 from monitor_load import pages_on  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
@@ -52,18 +56,25 @@ def main() -> None:
     ap.add_argument("--interface", default="udp_multicast")
     ap.add_argument("--channel", default=None)
     ap.add_argument("--monitor", action="store_true", help="also the service with `ptdamp monitor` beside it")
+    ap.add_argument("--base", help="also an older commit's service, e.g. b4bd2df")
     args = ap.parse_args()
     cfg = Config()
-    runs = {"echo": [], "service": [], **({"service_with_monitor": []} if args.monitor else {})}
+    runs = {"echo": [], "service": [], **({"service_base": []} if args.base else {}),
+            **({"service_with_monitor": []} if args.monitor else {})}
     with tempfile.TemporaryDirectory() as tmp:
+        # the older service from outside both trees (-P: not the working folder's bare ptdamp/)
+        older = ["env", f"PYTHONPATH={package_of(short(args.base), Path(tmp))}", sys.executable, "-P"] \
+            if args.base else None
         for i in range(args.pairs):
             for kind in runs:
                 with watched(kind, cfg, Path(tmp), args.interface, args.channel) as port:
                     rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
-                                            peer=kind.split("_")[0], port=port)
+                                            peer=kind.split("_")[0], port=port,
+                                            interpreter=older if kind == "service_base" else None)
                 print(f"pair {i + 1}, {kind}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
                 runs[kind].append(rep)
     floor, service = summary(runs["echo"]), summary(runs["service"])
+    older = {"service_base": summary(runs["service_base"]), "base": short(args.base)} if args.base else {}
     beside = {}
     if args.monitor:
         with_monitor = summary(runs["service_with_monitor"])
@@ -75,8 +86,22 @@ def main() -> None:
         "priority": runs["service"][0].priority, "service_cpu_watch": runs["service"][0].service_cpu,
         "echo": floor, "service": service,
         "ratio_p50": service["p50_us"] / floor["p50_us"], "ratio_p99": service["p99_us"] / floor["p99_us"],
-        "goal": "ratio <= 1.2 at p50, <= 1.5 at p99", **beside,
-    })
+        "goal": "ratio <= 1.2 at p50, <= 1.5 at p99", **beside, **older,
+    }, table(floor, {"this tree": service, **({f"`{older['base']}`": older["service_base"]} if older else {}),
+                     **({"this tree, the monitor beside it": beside["service_with_monitor"]} if beside else {})},
+             args.pairs))
+
+
+def table(floor: dict, services: dict[str, dict], pairs: int) -> str:
+    """The echo and each service's round trip, and the service's over the echo's."""
+    head = described()
+    rows = [f"| the bare echo | {floor['p50_us']:.0f} / {floor['p99_us']:.0f} µs | | {floor['spoiled_runs']} of {pairs} |"]
+    for name, s in services.items():
+        name = f"the service, {name}" + (f" (`{head}`)" if name == "this tree" else "")
+        rows.append(f"| {name} | {s['p50_us']:.0f} / {s['p99_us']:.0f} µs | **{s['p50_us'] / floor['p50_us']:.2f}× / "
+                    f"{s['p99_us'] / floor['p99_us']:.2f}×** | {s['spoiled_runs']} of {pairs} |")
+    return "\n".join(["| six_rule's trigger to command (median of the runs' p50 / p99) | round trip | "
+                      "over the echo (goal 1.2× / 1.5×) | runs the rig called SPOILED |", "|---|---|---|---|", *rows])
 
 
 @contextmanager

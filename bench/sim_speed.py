@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import ROOT, package_of, short  # noqa: E402
+from _baseline import ROOT, described, package_of, short  # noqa: E402
 from _report import write  # noqa: E402
 
 WORKER = r"""
@@ -121,8 +121,7 @@ def main() -> None:
     args = ap.parse_args()
     strategies = args.strategies.split(",")
     base = short(args.base)
-    head = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], check=True,
-                          capture_output=True, text=True).stdout.strip()
+    head = described()
     with tempfile.TemporaryDirectory(prefix="sim_speed_") as tmp:
         workers = {}
         try:
