@@ -100,7 +100,8 @@ def simulate(cfg: Config, method: str, events: np.ndarray, true_plant: PlantPara
                 rig.u = o.u
             if isinstance(o, Report):
                 reports.append((o.t, o.event, o.latch, o.u))
-        reports.sort()
+        if outcomes:
+            reports.sort()
 
     for index, kind in sched.tolist():
         play(act.advance(index))

@@ -7,11 +7,12 @@ what the bus and the real clock do to the controller.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
 
-from ptdamp.service.config import Config
+from ptdamp.service.config import Config, ScenarioSpec
 from ptdamp.service.control.model import XB, ExactStepper, PlantParams, equilibrium
 from ptdamp.service.control.reference import ReferenceModel
 
@@ -73,10 +74,8 @@ class RigPhysics:
         # (ExactStepper.hold): the force changes only at latches, every 30 ms or so, and a
         # jump at a time was a sixth of a run's cost. (the index it starts from, the states)
         self._ahead: tuple[int, np.ndarray] | None = None
-        self.target = ReferenceModel(self.plant.K_B, cfg.controller.reference_frequency)
-        self.target.reset(0.0, f0)
         self.index = 0
-        self.t, self.y, self.r, self.u_log = (np.empty(n_samples) for _ in range(4))
+        self.t, self.y, self.u_log = (np.empty(n_samples) for _ in range(3))
         self.n = 0
 
     @property
@@ -117,14 +116,37 @@ class RigPhysics:
     def encoder(self, t: float) -> float:
         """Record the metric sample at t and return what the encoder reports: X_B with noise,
         quantised to its counts."""
-        self.target.demand(t, self.demand(t))
         i, x_b = self.n, float(self.x[XB])
-        self.t[i], self.y[i], self.r[i], self.u_log[i] = t, x_b, self.target.at(t), self._u
+        self.t[i], self.y[i], self.u_log[i] = t, x_b, self._u
         self.n += 1
         q = self.cfg.encoder.resolution
         meas = x_b + self.noise[i]
         return round(meas / q) * q if q > 0 else meas
 
+    @property
+    def r(self) -> np.ndarray:
+        """The metric's target at each sample taken (read-only)."""
+        return target_track(self.cfg.scenario, self.plant.K_B, self.cfg.controller.reference_frequency,
+                            self.t[:self.n].tobytes())
+
     def norms(self) -> tuple[float, float]:
-        n = self.n
-        return error_norms(self.t[:n], self.y[:n], self.r[:n])
+        return error_norms(self.t[:self.n], self.y[:self.n], self.r)
+
+
+@functools.lru_cache(maxsize=16)
+def target_track(spec: ScenarioSpec, k_b: float, frequency: float, times: bytes) -> np.ndarray:
+    """The target r at each sample instant, the demand sampled there as the controller's
+    reference takes it.
+
+    It is the scenario's alone, the same for every run of a study on one plant, so a worker
+    computes it once instead of in every run (it was a sixth of a run's cost, sample by sample).
+    """
+    target = ReferenceModel(k_b, frequency)
+    target.reset(0.0, scenario.demand(spec, 0.0))
+    track = []
+    for t in np.frombuffer(times).tolist():
+        target.demand(t, scenario.demand(spec, t))
+        track.append(target.at(t))
+    out = np.array(track)
+    out.flags.writeable = False
+    return out

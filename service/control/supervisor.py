@@ -299,8 +299,15 @@ class Supervisor:
     def sample(self, t: float, body_error: float) -> None:
         self.body_error = body_error
         # a sample's evidence ages nothing: unless a rule is watched, its verdicts decide alone
-        if self._watch or any(self._judged[name] != verdict(self, t) for name, verdict in SAMPLE_VERDICTS):
+        # (a loop, not any() over a generator: this runs at every sample of every run)
+        if self._watch:
             self._judge(t, JUDGED_ON["sample"])
+            return
+        judged = self._judged
+        for name, verdict in SAMPLE_VERDICTS:
+            if judged[name] != verdict(self, t):
+                self._judge(t, JUDGED_ON["sample"])
+                return
 
     def limited(self, t: float, limited: bool) -> None:
         self.limits.append((t, limited))
