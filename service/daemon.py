@@ -9,8 +9,9 @@ TorqueCommand; the trace follows the command, never before it.
 Answer first, learn after: when the loop wakes it drains every frame already queued,
 answering triggers on the spot and only queueing the rest (encoder samples, demand, the
 actuator's reports); the Kalman steps and the trace frames, the slow part, run once the
-socket is empty, and the queue is taken in in the order it was received. So a trigger never
-waits behind a filter step or another answer's trace, and its answer is computed on the
+socket is empty, and the queue is taken in in the order it was received. A trigger that comes
+in while the trace goes out is answered between two of its pages. So a trigger waits behind
+at most the filter steps of one batch or one trace page, and its answer is computed on the
 inputs as they stood before its batch: an estimate at most a sample or two old on a punctual
 loop. Each trace says how far the input had been taken in and how long the answer took
 (page 4), so a log of the frames received is enough to compute every command again
@@ -138,10 +139,11 @@ class Daemon:
         self.tracer.page(cmd.trace, cmd.u, ANSWER_PAGES, self._taken_in, None if sent is None else sent - trig.t)
         return cmd
 
-    def learn(self) -> None:
-        """The slow part, when nothing waits to be answered: the filter steps, then the trace."""
+    def learn(self, answering: bool = False) -> None:
+        """The slow part, when nothing waits to be answered: the filter steps, then the trace;
+        `answering`: a trigger that comes in meanwhile is answered between two trace pages."""
         self._take_in()
-        self.tracer.flush(self.port)
+        self.tracer.flush(self.port, self.drain if answering else None)
 
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
@@ -189,7 +191,8 @@ class Daemon:
         if self.counts.ticks % self.cfg.service.status_every == 0:
             self.telemetry.status(t_k, self.controller)
         self.telemetry.supervisor_status(t_k, self.controller)
-        self.tracer.flush(self.port)  # in the tick's time, not in the next learn a trigger may wait behind
+        # in the tick's time, not in the next learn; the tick decided, a trigger is answered between pages
+        self.tracer.flush(self.port, self.drain)
         return res
 
     def _status_line(self) -> str:
@@ -234,7 +237,7 @@ class Daemon:
             if frame is not None:  # and what else is queued: answers first
                 guarded(self.counts, self.on_frame, frame)
                 self.drain()
-            guarded(self.counts, self.learn)
+            guarded(self.counts, self.learn, True)
             self.manager.ready_if(lambda: self.controller.mode(self.wall()) is Mode.ACTIVE, self._status_line)
         return self.shutdown()
 

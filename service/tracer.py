@@ -5,6 +5,8 @@ sent: four encodes a computation, which beside an answer or a tick would delay t
 queued behind it (docs/results.md, "The answer path, step by step")."""
 from __future__ import annotations
 
+from typing import Callable
+
 from ptdamp.drivers.codec import Codec
 from ptdamp.drivers.messages import TraceCommandsOut, TraceInputOut, TraceTickOut, TraceTimingOut, TraceWeightsOut
 
@@ -29,13 +31,18 @@ class Tracer:
                 TraceTickOut(tr.t_k, tr.hold), TraceInputOut(taken_in, answer_delay))
         self._outbox.append(tuple(page[n] for n in pages))
 
-    def flush(self, port) -> None:
-        """A computation whose page does not pack (a value not finite) is an internal error, as
-        its answer's or tick's would be; the others go out."""
-        outbox, self._outbox = self._outbox, []
-        for pages in outbox:
-            guarded(self.counts, self._send, port, pages)
+    def flush(self, port, between: Callable[[], None] | None = None) -> None:
+        """Every page held, `between` called after each (the daemon's drain, so that a trigger
+        that comes in meanwhile waits for one page's send, not for a computation's four), and
+        the pages of what it answered sent too. A computation whose page does not pack (a value
+        not finite) is an internal error, as its answer's or tick's would be; the others go out."""
+        while self._outbox:
+            outbox, self._outbox = self._outbox, []
+            for pages in outbox:
+                guarded(self.counts, self._send, port, pages, between)
 
-    def _send(self, port, pages: tuple) -> None:
+    def _send(self, port, pages: tuple, between: Callable[[], None] | None) -> None:
         for page in pages:
             port.send(self.codec.pack(page))
+            if between is not None:
+                between()
