@@ -23,9 +23,10 @@ from can.io.logger import MESSAGE_WRITERS
 from .frame import Frame
 
 LIVE = ".log"
-# s: the longest a frame waits in the writer's buffer, the port's waits allowing. Half the
-# issue's bound of 0.1 s, so the data sync that follows each flush has the other half
-FLUSH_EVERY = 0.05
+# s: the longest a frame waits in the writer's buffer, the port's waits allowing. A quarter of
+# the 0.1 s a power cut may lose, so the data sync that follows each flush has 75 ms: the
+# slowest sync bench/crash_loss.py saw on a loaded VM's disk took 62 ms (docs/operation.md)
+FLUSH_EVERY = 0.025
 # why a format python-can writes makes no live record, in the words the refusal gives
 NOT_LIVE = {
     ".blf": "BLF writes its start time only at close and its frames in compressed blocks of 128 KiB, "
