@@ -29,10 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from _baseline import described, package_of, short  # noqa: E402
 from _report import write  # noqa: E402
-from monitor_load import pages_on  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
 from ptdamp.sim import demo  # noqa: E402
-from ptdamp.sim.monitor_process import MonitorProcess  # noqa: E402
+from ptdamp.sim.monitor_process import MonitorProcess, pages_on  # noqa: E402
 
 
 def summary(reports) -> dict:

@@ -14,17 +14,14 @@ page received, and whether the monitor's frame count kept rising to the end.
 Only loopback is used: the pages connect to 127.0.0.1, the bus is udp_multicast on this host.
 """
 import argparse
-import asyncio
 import random
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
@@ -37,7 +34,7 @@ from ptdamp.drivers.bus import BusPort  # noqa: E402
 from ptdamp.drivers.frame import Frame  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
 from ptdamp.sim.demo import RIG_PRIORITY, free_udp_port  # noqa: E402
-from ptdamp.sim.monitor_process import MonitorProcess  # noqa: E402
+from ptdamp.sim.monitor_process import MonitorProcess, pages_on  # noqa: E402
 from ptdamp.sim.service_process import ServiceProcess  # noqa: E402
 
 GARBAGE_PER_S = 200
@@ -65,62 +62,6 @@ def garbage(cfg: Config, stop: threading.Event, sent: list[int]) -> None:
         sent[0] += 1
         time.sleep(1.0 / GARBAGE_PER_S)
     port.close()
-
-
-async def page(url: str, kind: str, stop: asyncio.Event, seen: dict) -> None:
-    import aiohttp
-
-    seen.update(messages=0, bytes=0, dropped_told=0, reconnects=-1)
-    async with aiohttp.ClientSession() as session:
-        while not stop.is_set():
-            async with session.ws_connect(url + "ws", heartbeat=None) as ws:
-                began = time.monotonic()
-                if kind == "slow":  # a browser's queue, not Linux's autotuned 32 MB one on loopback
-                    ws._response.connection.transport.get_extra_info("socket").setsockopt(
-                        socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 16)
-                while not stop.is_set():
-                    try:
-                        msg = await asyncio.wait_for(ws.receive(), 1.0)
-                    except asyncio.TimeoutError:
-                        continue
-                    if msg.type != aiohttp.WSMsgType.TEXT:
-                        break
-                    seen["messages"] += 1
-                    seen["bytes"] += len(msg.data)
-                    if msg.data.startswith('{"kind": "dropped"'):
-                        seen["dropped_told"] += 1
-                    if kind == "slow":  # a page behind a slow link: an update each half second
-                        await asyncio.sleep(0.5)
-                    if kind == "churn" and time.monotonic() - began > 3.0:
-                        ws._response.connection.transport.abort()  # gone mid-stream, no closing handshake
-                        break
-            seen["reconnects"] += 1  # the churning page's own doing; any other's, the monitor's
-
-
-PAGES = ["reader"] * 8 + ["slow", "churn"]
-
-
-@contextmanager
-def pages_on(url: str, kinds=PAGES):
-    """Pages on the monitor, in a thread of their own until the block ends; what each one saw."""
-    seen = [{} for _ in kinds]
-    stop = threading.Event()
-
-    async def run() -> None:
-        done = asyncio.Event()
-        tasks = [asyncio.create_task(page(url, k, done, s)) for k, s in zip(kinds, seen)]
-        while not stop.is_set():
-            await asyncio.sleep(0.1)
-        done.set()
-        await asyncio.gather(*tasks, return_exceptions=True)
-
-    thread = threading.Thread(target=asyncio.run, args=(run(),))
-    thread.start()
-    try:
-        yield {f"{k} {i}": s for i, (k, s) in enumerate(zip(kinds, seen))}
-    finally:
-        stop.set()
-        thread.join()
 
 
 def main() -> None:

@@ -70,7 +70,7 @@ def test_a_start_before_the_first_demand_acts_on_the_force_that_holds_the_body(c
     """Started at rest on target, with a trigger before the first demand frame (the service's
     bus opened between two of them), every command is the force that holds the body where it
     is, and nothing rings: acting on 0 N for that update kicked the loop to -4.8 N two updates
-    later and left it ringing +-0.02 N a second on (tests/test_daemon.py, 2026-12-18)."""
+    later and left it ringing +-0.02 N a second on (seen in tests/test_daemon.py)."""
     ctrl.encoder(0.0, -0.02)
     assert ctrl.demand_at(0.003) == pytest.approx(-3.0)  # F = K_B X_B
     assert ctrl.faults(0.003) & Fault.DEMAND_TIMEOUT  # it is still not a demand heard

@@ -54,7 +54,7 @@ def assert_active_unless_the_peer_stalled(peer, t0, timeout=0.02):
     """Every command and every ControllerStatus after t0 is `active`, except within 0.1 s after
     the peer itself left a gap of more than the encoder timeout between valid frames (then
     fallback is the right answer). The status frames once had no such excuse: on a frozen CI
-    host (2026-12-17, every e2e run there spoiled) one failed `Mode == 1 and RejectedCrc == 0`
+    host (every e2e run there spoiled) one failed `Mode == 1 and RejectedCrc == 0`
     in a run whose commands this check passed (which half, its log did not say)."""
     stalls = peer.stalls(t0, timeout * 0.9)
     excused = lambda t: any(a < t <= b + 0.1 for a, b in stalls)

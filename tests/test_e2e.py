@@ -18,9 +18,8 @@ SPOILED_IN_A_ROW = [0]  # the rig's spoiled (or frozen) runs since its last good
 def frozen(rep) -> bool:
     """The rig kept its rules, but the machine's stalls (the rig's own, or the watch's on the
     service's CPU) cost the run an update: its result is no longer the offline run's twin.
-    Clean-clone CI runs on 2026-12-17 failed on two: at 11:45 with 2 updates missed, both
-    inside stalls (one answer 15.6 ms after its trigger); at 12:25 with 1 missed inside a
-    stall, the service late with none of its answers, and `||e||_2` 0.128 against 0.076
+    Two clean-clone CI runs on one host failed on it: one with 2 updates missed, both inside
+    stalls (one answer 15.6 ms after its trigger); one with 1 missed inside a stall, the service late with none of its answers, and `||e||_2` 0.128 against 0.076
     offline (+69 %: one update missed in the tip-in). Neither rig was spoiled."""
     return rep.missed_in_stalls > 0
 
@@ -33,8 +32,8 @@ def run_pair(tmp_path: Path, strategy: str, plant: str, tag: str = "", cfg: Conf
     and under 4 ms in others), and a run it froze says nothing about the controller. With four
     such runs in a row there is no result to judge: the test is skipped with the machine's
     numbers, never passed. Once the machine has spoiled four runs in a row, the next test tries
-    once until a run comes back good: on a host frozen for the whole module (CI at 09:40 on
-    2026-12-17, all five tests skipped), the retries of the later tests cost CI two minutes and
+    once until a run comes back good: on a host frozen for the whole module (a CI run had all
+    five tests skipped), the retries of the later tests cost CI two minutes and
     found nothing."""
     cfg = cfg or Config()
     lines = []
@@ -177,7 +176,7 @@ def test_the_report_counts_the_rigs_misses_and_no_log_puts_an_answer_before_its_
     The default 5 ms window is rarely missed here; a 0.2 ms one, below the median round trip on
     udp_multicast with the rig at real-time priority, misses many of the updates, so the counts
     are also compared where they are not both 0. (The window was 0.3 ms, about the median round
-    trip when it was set, p50 270-310 us; on an idle machine on 2026-12-18 the service answered
+    trip when it was set, p50 270-310 us; on an idle machine the service answered
     150 of 151 triggers between 0.15 and 0.3 ms, only 5 missed it, and the test could not judge
     the counts. Only 1 of its answers came within 0.15 ms, so a shorter window adds misses.)
     Both logs, the rig's and the service's own, are causal: a sent frame is stamped before it

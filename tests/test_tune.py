@@ -130,9 +130,9 @@ def test_tuning_on_faults_holds_every_cell_to_open_loop_on_the_training_and_the_
 
     job = _job(strategy="none", knobs=("q_xb",), maxfev=2, faults=("none", "miss30"))
     # an SDC far too stiff, unsupervised: 50x open loop under miss30 in case 7 (5.6 and 7.2 m on
-    # seeds 0 and 100). A stiff timing_aware was the bad candidate until 2026-12-21, at the edge
-    # of running away: on the same commit (08fabe4), its validation run was above open loop in
-    # the CI of 2026-12-18 and at 0.57x of it in a fresh install on 2026-12-21
+    # seeds 0 and 100). A stiff timing_aware was the bad candidate before, at the edge of
+    # running away: on one commit (08fabe4), its validation run was above open loop in one CI run
+    # and at 0.57x of it in a fresh install
     cfg = tune.with_values(from_dict({"supervisor": {"enabled": False}}), {"q_xb": 1e10})
     with executors.executor(workers=2) as pool:
         res = tune.tune(cfg, job, pool, log=lambda line: None)

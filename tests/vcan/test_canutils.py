@@ -421,7 +421,7 @@ def test_vcan0_down_and_up_mid_run_is_counted_survived_and_recovered(tmp_path):
     assert len(answers) == len(set(answers)), "a trigger answered twice"
     assert final.internal_errors == 0, final.line
     # Back to active takes encoder frames fresher than the encoder timeout after the outage. A
-    # rig that runs later than that keeps the service in fallback, rightly (CI on 2026-12-21:
+    # rig that runs later than that keeps the service in fallback, rightly (a CI guest had
     # the rig 40 ms late at p50 and 2.6 s at most, no "mode active" after the reopen).
     if "active" not in modes[1]:
         unjudged([rep], f"the service never went active again after the reopen: modes logged {modes[1]}")

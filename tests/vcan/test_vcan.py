@@ -61,7 +61,7 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     cfg = Config()
     cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
     # The 10 % below was set in guests where a system call cost about 5.5 us
-    # (docs/operation.md). On an AMD EPYC host (2026-12-17) it cost 13.2-16.8 us (system_call_us), the bare
+    # (docs/operation.md). On an AMD EPYC host it cost 13.2-16.8 us (system_call_us), the bare
     # echo answered 27 % of the triggers after the 2 ms latch delay (1.6 % before; `tests/vcan/
     # run.sh bench/echo_floor.py --interface socketcan --channel vcan0`), the service's round
     # trip was p50 1.5-2.6 ms, and single runs scattered +1 % to +91 % around offline. The
@@ -77,7 +77,7 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
     # stalled is one the machine froze (seen in CI: rig lateness p50 653 us against 150 us,
     # 16 of 16 misses inside its own stalls): it is run again, up to four runs per result. So is
     # one with more than 2 late latches inside those stalls: the stalled rig applies the force
-    # when it runs again, so the run's timing is the machine's (CI, 2026-12-21: a run with 2
+    # when it runs again, so the run's timing is the machine's (a CI run with 2
     # misses, both in stalls, and 33 late latches, 0.0939 against 0.0639 offline).
     while len(pairs) < 2:
         rep = demo.run_over_bus(cfg, "six_rule", plant, tmp_path / f"run{len(pairs)}.log", tmp_path,
@@ -94,7 +94,7 @@ def test_service_and_rig_on_vcan0(tmp_path, plant, system_call_us):
         # One guest CPU runs rig, service and kernel: a late answer may miss now and then, and a
         # miss while the rig itself stalled is the machine's (as tests/test_e2e.py counts them).
         # The limit is the guest's floor, not the service's: at the rig's priority the service
-        # missed 0-2 per run outside the rig's stalls (16 runs; 0 in 4 runs on 2026-12-14), and
+        # missed 0-2 per run outside the rig's stalls (16 runs; 0 in 4 runs on an idle host), and
         # the bare python-can echo in its place, doing no work at all, missed 1 of 451 outside
         # them (`tests/vcan/run.sh bench/echo_floor.py --interface socketcan --channel vcan0`).
         assert rep.missed - rep.missed_in_stalls <= 2, rep.line()
@@ -115,7 +115,7 @@ def test_every_command_on_vcan0_is_the_cores_for_what_the_service_received(tmp_p
 
     It judges every command the service sent (its log's count), not one per trigger the rig
     sent: a guest frozen a second behind stops the service with the last triggers still in the
-    kernel's queue (CI on 2026-12-21: 139 commands for 151 triggers, the rig 1.0 s late at p99),
+    kernel's queue (a CI guest: 139 commands for 151 triggers, the rig 1.0 s late at p99),
     and what the service never received it cannot answer."""
     from dataclasses import replace
 
@@ -145,12 +145,12 @@ def test_logs_on_vcan0_are_stamped_by_the_kernel_and_keep_cause_before_effect(tm
 
     # at the rig's priority, as in test_service_and_rig_on_vcan0: at its default 40 below the rig
     # on the guest's one CPU, the service with its record on answered at p50 11-13 ms in 14 of 16
-    # runs on an AMD EPYC host (2026-12-17), 149 of 151 updates missed, on this code and on that of 2026-12-15
+    # runs on an AMD EPYC host, 149 of 151 updates missed, on this code and on older code
     cfg = Config()
     cfg = replace(cfg, service=replace(cfg.service, realtime_priority=demo.RIG_PRIORITY))
     # A run with more than 2 misses inside the rig's own stalls (the rule of
     # test_service_and_rig_on_vcan0) is run again, up to three runs. On an AMD EPYC host
-    # (2026-12-17), one such run's service log lacked 10 of the 151 triggers (cause not found)
+    # one such run's service log lacked 10 of the 151 triggers (cause not found)
     frozen = []
     while True:
         rig_log, service_log = tmp_path / f"rig{len(frozen)}.log", tmp_path / f"service{len(frozen)}.log"
