@@ -32,9 +32,22 @@ def write(name: str, figures: dict, table: str | None = None) -> Path:
     if table is not None:
         print(table)
         command = shlex.join(["python", f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
-        try:
-            written = results_doc.refresh_all(f"bench/{name}", table, command)
-            print("written into " + ", ".join(map(str, written)))
-        except results_doc.NoBlock as e:
-            print(f"not written into the results document: {e}")
+        path.write_text(json.dumps({**figures, "table": table, "command": command}, indent=1))
+        into_docs(name, table, command)
     return path
+
+
+def into_docs(name: str, table: str, command: str) -> None:
+    try:
+        written = results_doc.refresh_all(f"bench/{name}", table, command)
+        print("written into " + ", ".join(map(str, written)))
+    except results_doc.NoBlock as e:
+        print(f"not written into the results document: {e}")
+    except OSError as e:  # the vcan guest mounts the checkout read-only, bench/results writable
+        print(f"not written into the results document ({e.strerror}): on the host, "
+              f"`python bench/_report.py {name}` writes it from bench/results/{name}.json")
+
+
+if __name__ == "__main__":  # a table a bench saved where it could not write the documents
+    saved = json.loads((RESULTS / f"{sys.argv[1]}.json").read_text())
+    into_docs(sys.argv[1], saved["table"], saved["command"])
