@@ -18,6 +18,7 @@ import pytest
 
 from ptdamp.drivers.codec import Codec
 from ptdamp.service.config import Config
+from ptdamp.service.monitor.server import KEEP_FRAMES_PER_S
 from ptdamp.sim.monitor_process import MonitorProcess, pages_on
 
 VCAN = "vcan0"
@@ -27,10 +28,12 @@ pytestmark = [
                        reason="no vcan0 here: run tests/vcan/run.sh (User-Mode Linux) or create one"),
     pytest.mark.skipif(shutil.which("cangen") is None, reason="can-utils (cangen) is not installed: apt-get install can-utils"),
 ]
-KEPT_S = 4.0  # the monitor's window: what it keeps by design is full after this
+# What it keeps by design: every frame of the last 60 s, for a stretch to record (Monitor.keep),
+# up to this many. A burst at cangen's full speed fills that first.
+KEPT_FRAMES = int(60.0 * KEEP_FRAMES_PER_S)
 WATCH_S = 20.0  # then its memory is watched for this long, under about 1.5 k garbage frames a second
-# A leak of 70 bytes a garbage frame would grow it by 2 MB over WATCH_S; what is kept is bounded
-# by KEPT_S, so past the window growth is the allocator's alone.
+# A leak of 70 bytes a garbage frame would grow it by 2 MB over WATCH_S; what it keeps is full,
+# so growth past that is the allocator's alone.
 GROWTH_KB = 2048
 
 
@@ -44,13 +47,20 @@ def rss_kb(pid: int) -> int:
 def test_the_monitor_keeps_going_under_cangen_garbage_and_its_memory_stays_flat(tmp_path):
     cfg = Config()
     cfg = replace(cfg, bus=replace(cfg.bus, interface="socketcan", channel=VCAN))
-    mon = MonitorProcess(tmp_path, cfg, seconds=KEPT_S)
+    mon = MonitorProcess(tmp_path, cfg, seconds=4.0)
     encoder = f"{Codec().frame_id('body_position'):03X}"
-    garbage = [subprocess.Popen(["cangen", VCAN, "-g", "1", "-I", "r", "-L", "r", "-D", "r"]),
-               subprocess.Popen(["cangen", VCAN, "-g", "2", "-I", encoder, "-L", "r", "-D", "r"])]
+    garbage = []
     try:
         with pages_on(mon.url, ["reader"] * 3 + ["slow", "churn"]) as seen:
-            time.sleep(KEPT_S + 4.0)
+            for _ in range(6):  # -i: go on past a full queue (ENOBUFS), which drops that frame
+                subprocess.run(["cangen", VCAN, "-g", "0", "-i", "-I", "r", "-L", "r", "-D", "r",
+                                "-n", str(KEPT_FRAMES // 2)], check=True)
+                if mon.state()["counts"]["frames"] > KEPT_FRAMES:
+                    break
+            assert mon.state()["counts"]["frames"] > KEPT_FRAMES, "the burst did not fill what the monitor keeps"
+            garbage = [subprocess.Popen(["cangen", VCAN, "-g", "1", "-I", "r", "-L", "r", "-D", "r"]),
+                       subprocess.Popen(["cangen", VCAN, "-g", "2", "-I", encoder, "-L", "r", "-D", "r"])]
+            time.sleep(4.0)
             first, before = rss_kb(mon.pid), mon.state()
             rss = []
             for _ in range(int(WATCH_S)):
