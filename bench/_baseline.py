@@ -34,8 +34,3 @@ def short(rev: str) -> str:
     return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
                           text=True).stdout.strip()
 
-
-def described() -> str:
-    """This tree's commit as a table names it, `-dirty` when it has uncommitted changes."""
-    return subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], check=True,
-                          capture_output=True, text=True).stdout.strip()

@@ -27,11 +27,12 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from _baseline import described, package_of, short  # noqa: E402
+from _baseline import package_of, short  # noqa: E402
 from _report import write  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
 from ptdamp.sim import demo  # noqa: E402
 from ptdamp.sim.monitor_process import MonitorProcess, pages_on  # noqa: E402
+from ptdamp.sim.results_doc import commit  # noqa: E402
 
 
 def summary(reports) -> dict:
@@ -93,7 +94,7 @@ def main() -> None:
 
 def table(floor: dict, services: dict[str, dict], pairs: int) -> str:
     """The echo and each service's round trip, and the service's over the echo's."""
-    head = described()
+    head = commit()
     rows = [f"| the bare echo | {floor['p50_us']:.0f} / {floor['p99_us']:.0f} µs | | {floor['spoiled_runs']} of {pairs} |"]
     for name, s in services.items():
         name = f"the service, {name}" + (f" (`{head}`)" if name == "this tree" else "")

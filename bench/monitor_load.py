@@ -9,11 +9,17 @@ seconds: the monitor's resident memory and CPU, the frames it counted. At the en
 share of one core in both phases, the slope of its memory after --warmup, what each kind of
 page received, and whether the monitor's frame count kept rising to the end.
 
-    python bench/monitor_load.py [--minutes 10] [--sample 10] [--baseline 30] [--warmup 120]
+    python bench/monitor_load.py [--minutes 10] [--sample 10] [--baseline 30] [--warmup 120] [--tracemalloc]
+
+With --tracemalloc the monitor runs under it (bench/_traced.py, as the soak runs the service), and
+its heap at the end of the warm-up is compared with its heap at the end: where its resident
+memory's growth comes from, if it is the interpreter's objects at all. Its CPU is then not the
+monitor's alone.
 
 Only loopback is used: the pages connect to 127.0.0.1, the bus is udp_multicast on this host.
 """
 import argparse
+import os
 import random
 import shutil
 import signal
@@ -29,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from _report import write  # noqa: E402
 from daemon_load import proc_stat  # noqa: E402
-from soak import slope_kb_per_hour  # noqa: E402
+from soak import TRACED, growth, slope_kb_per_hour  # noqa: E402
 from ptdamp.drivers.bus import BusPort  # noqa: E402
 from ptdamp.drivers.frame import Frame  # noqa: E402
 from ptdamp.service.config import Config  # noqa: E402
@@ -70,6 +76,7 @@ def main() -> None:
     ap.add_argument("--sample", type=float, default=10.0, help="seconds between samples")
     ap.add_argument("--baseline", type=float, default=30.0, help="seconds with no page and no garbage first")
     ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the memory fit")
+    ap.add_argument("--tracemalloc", action="store_true", help="the monitor under tracemalloc: its heap's growth")
     args = ap.parse_args()
     signal.signal(signal.SIGTERM, lambda *_: sys.exit("stopped"))  # its children are stopped on the way out
     tmp = Path(tempfile.mkdtemp())
@@ -81,12 +88,16 @@ def main() -> None:
     slog = open(tmp / "sim.log", "w+")
     sim = subprocess.Popen([*chrt, sys.executable, "-m", "ptdamp.cli", "sim", "--config", str(daemon.config),
                             "--repeat"], stdout=slog, stderr=subprocess.STDOUT, cwd=ROOT)
-    mon = MonitorProcess(tmp, cfg, seconds=20.0)
+    traced = [sys.executable, "-X", "tracemalloc=1", TRACED, str(tmp / "monitor")] if args.tracemalloc else None
+    mon = MonitorProcess(tmp, cfg, seconds=20.0, interpreter=traced)
     t0 = time.monotonic()
-    samples = []
+    samples, snapped = [], []
 
     def sample_until(end: float) -> None:
         while (now := time.monotonic()) < end:
+            if traced and not snapped and now - t0 >= args.warmup:
+                os.kill(mon.pid, signal.SIGUSR1)  # the heap at the end of the warm-up
+                snapped.append(now - t0)
             cpu, rss = proc_stat(mon.pid)
             st = mon.state()
             samples.append((now - t0, cpu, rss, st["counts"]["frames"], st["monitor"]["pages"],
@@ -104,6 +115,9 @@ def main() -> None:
             sender.start()
             sample_until(t0 + 60 * args.minutes)
         final = mon.state()
+        if traced:
+            os.kill(mon.pid, signal.SIGUSR1)  # and at the end
+            time.sleep(3.0)  # written between the monitor's bytecodes
     finally:
         stop_garbage.set()
         if sender.is_alive():
@@ -136,6 +150,7 @@ def main() -> None:
         "kernel_dropped": final["monitor"]["kernel_dropped"],
         "updates_dropped_for_pages": final["monitor"]["dropped_for_pages"],
         "pages": seen, "monitor_exit_code": code,
+        **({"tracemalloc_growth_after_warmup": growth(tmp / "monitor")} if traced else {}),
         "samples_t_cpu_rss_frames_pages_dropped": [(round(t), round(c, 2), r, f, p, d)
                                                    for t, c, r, f, p, d in samples],
         "logs": str(tmp),

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import ROOT, described, package_of, short  # noqa: E402
+from _baseline import ROOT, package_of, short  # noqa: E402
 from _report import write  # noqa: E402
+from ptdamp.sim.results_doc import commit  # noqa: E402
 
 WORKER = r"""
 import json, sys, time
@@ -121,7 +122,7 @@ def main() -> None:
     args = ap.parse_args()
     strategies = args.strategies.split(",")
     base = short(args.base)
-    head = described()
+    head = commit()
     with tempfile.TemporaryDirectory(prefix="sim_speed_") as tmp:
         workers = {}
         try:

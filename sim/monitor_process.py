@@ -25,13 +25,15 @@ CHROMIUM_FLAGS = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-
 
 
 class MonitorProcess:
-    def __init__(self, workdir: Path, cfg: Config, seconds: float = 8.0):
+    def __init__(self, workdir: Path, cfg: Config, seconds: float = 8.0, interpreter: list[str] | None = None):
+        """`interpreter` runs `-m ptdamp.cli` (default: this Python), e.g. a bench's tracemalloc wrapper."""
         self.workdir = Path(workdir)
         self.config = self.workdir / "monitor.toml"
         self.config.write_text(to_toml(cfg))
         self.err_path = self.workdir / "monitor.err"
         with open(self.err_path, "w") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "ptdamp.cli", "monitor", "--config", str(self.config),
+            self.proc = subprocess.Popen([*(interpreter or [sys.executable]), "-m", "ptdamp.cli", "monitor",
+                                          "--config", str(self.config),
                                           "--listen", "127.0.0.1:0", "--seconds", str(seconds),
                                           "--record-dir", str(self.workdir)],
                                          stdout=subprocess.PIPE, stderr=err, text=True)

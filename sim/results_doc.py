@@ -39,7 +39,8 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return f"{model}, {len(os.sched_getaffinity(0))} cores"
+    n = len(os.sched_getaffinity(0))
+    return f"{model}, {n} core{'s' * (n != 1)}"
 
 
 def commit() -> str:
@@ -65,22 +66,27 @@ def check(name: str, doc: Path = DOC) -> tuple[int, int]:
     return i + len(begin), j
 
 
-def refresh(name: str, body: str, command: str, doc: Path = DOC) -> Path:
+def provenance(command: str) -> str:
+    return f"made by `{command}` at `{commit()}` on {machine()}"
+
+
+def refresh(name: str, body: str, command: str, doc: Path = DOC, made: str | None = None) -> Path:
     """Put `body` in the block `name` of `doc`, with the command that made it, the commit and
-    the machine under it."""
+    the machine under it (`made`, where a caller writing several documents took it once)."""
     i, j = check(name, doc)
     text = doc.read_text()
-    made = f"made by `{command}` at `{commit()}` on {machine()}"
+    made = made or provenance(command)
     doc.write_text(f"{text[:i]}\n{body.strip()}\n\n{made}\n{text[j:]}")
     return doc
 
 
 def refresh_all(name: str, body: str, command: str, docs: tuple[Path, ...] = (DOC, README)) -> list[Path]:
-    """refresh() in each of `docs` that has the block `name`; NoBlock if none has it."""
-    written = []
+    """refresh() in each of `docs` that has the block `name`; NoBlock if none has it. The commit
+    is taken before the first is written, which would make the others' checkout dirty."""
+    written, made = [], provenance(command)
     for doc in docs:
         try:
-            written.append(refresh(name, body, command, doc))
+            written.append(refresh(name, body, command, doc, made))
         except NoBlock:
             continue
     if not written:
