@@ -25,14 +25,14 @@ def write(name: str, figures: dict, table: str | None = None) -> Path:
     RESULTS.mkdir(exist_ok=True)
     figures = {"when": time.strftime("%Y-%m-%dT%H:%M:%S"), "machine": platform.node(),
                "python": platform.python_version(), **figures}
+    command = shlex.join(["python", f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
     path = RESULTS / f"{name}.json"
-    path.write_text(json.dumps(figures, indent=1))
+    # the table and its command kept too, for bench/_report.py NAME where the documents were read-only
+    path.write_text(json.dumps({**figures, **({"table": table, "command": command} if table else {})}, indent=1))
     print(json.dumps(figures, indent=1))
     print(f"written to {path}")
     if table is not None:
         print(table)
-        command = shlex.join(["python", f"bench/{Path(sys.argv[0]).name}", *sys.argv[1:]])
-        path.write_text(json.dumps({**figures, "table": table, "command": command}, indent=1))
         into_docs(name, table, command)
     return path
 

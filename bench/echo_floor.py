@@ -63,14 +63,14 @@ def main() -> None:
             **({"service_with_monitor": []} if args.monitor else {})}
     with tempfile.TemporaryDirectory() as tmp:
         # the older service from outside both trees (-P: not the working folder's bare ptdamp/)
-        older = ["env", f"PYTHONPATH={package_of(short(args.base), Path(tmp))}", sys.executable, "-P"] \
+        base_python = ["env", f"PYTHONPATH={package_of(short(args.base), Path(tmp))}", sys.executable, "-P"] \
             if args.base else None
         for i in range(args.pairs):
             for kind in runs:
                 with watched(kind, cfg, Path(tmp), args.interface, args.channel) as port:
                     rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
                                             peer=kind.split("_")[0], port=port,
-                                            interpreter=older if kind == "service_base" else None)
+                                            interpreter=base_python if kind == "service_base" else None)
                 print(f"pair {i + 1}, {kind}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
                 runs[kind].append(rep)
     floor, service = summary(runs["echo"]), summary(runs["service"])

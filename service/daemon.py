@@ -144,6 +144,8 @@ class Daemon:
         `answering`: a trigger that comes in meanwhile is answered between two trace pages."""
         self._take_in()
         self.tracer.flush(self.port, self.drain if answering else None)
+        if self._inputs:  # what came in while the trace went out, not left for the next wake-up
+            self._take_in()
 
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
