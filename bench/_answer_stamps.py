@@ -3,7 +3,7 @@
     python bench/_answer_stamps.py OUT.json -m ptdamp.cli run --config FILE
 
 Wraps, in this process only, the steps of the daemon's answer (the frame's receive, its decode,
-the controller's update, the pack, the send, what follows the send) and the loop's other work
+the controller's answer (its update up to the command), the pack, the send, what follows the send) and the loop's other work
 (the filter's steps, the trace's sends, the ticks, the other frames' decodes), each stamped on
 the bus clock, and writes them to OUT.json when the service exits. No hook in the service: a
 wrapper costs about a microsecond a call, small beside the steps it times.
@@ -82,7 +82,7 @@ def main() -> None:
             current.setdefault("decoded", time.time())
         return got
     Codec.decode = decode
-    inputs.command_for = stamped(inputs.command_for, "computed")
+    inputs.answer_for = stamped(inputs.answer_for, "computed")
     Codec.pack = stamped(Codec.pack, "packed")
     original_send = BusPort.send
 

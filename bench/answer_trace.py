@@ -10,7 +10,7 @@ answer (µs, p50 and p99 over the runs' answers):
   (the filter's steps, the trace's sends, a tick, another frame's decode);
 - "to the loop": from its arrival, or from when the loop turned to the bus if later, to its
   frame in the daemon's hands (the wake-up, python-can's receive, the port's filtering);
-- "decode", "update" (the controller's, the predictor in it), "pack", "send" (python-can's send);
+- "decode", "update" (the controller's answer: its update up to the command), "pack", "send" (python-can's send);
 - "after the send": what the loop does for that answer once it is on its way (the controller
   told of the send, the answer split, the trace pages), which the next frame waits behind.
 

@@ -35,6 +35,18 @@ SO_MEMINFO = 55  # <asm-generic/socket.h>
 SK_MEMINFO_DROPS = 8  # <linux/sock_diag.h>: sk_drops' place in SO_MEMINFO's array of u32
 # errnos of a send that mean the interface is gone or down, not that this frame was lost
 GONE = (errno.ENXIO, errno.ENODEV, errno.ENETDOWN)
+# how long a send waits for a socket that is not writable at once (a full transmit queue, a loaded
+# machine's udp_multicast) before the frame is counted as lost
+SEND_WAIT = 0.005  # s
+
+
+def _lost_only(exc: Exception) -> bool:
+    """A failed send that loses this frame only: python-can's operation error with any errno but
+    a gone interface's (ENOBUFS: a full transmit queue), or its timeout (a socket not writable in
+    time). Anything else, or a gone interface, closes the port."""
+    if isinstance(exc, can.CanTimeoutError):
+        return True
+    return isinstance(exc, can.CanOperationError) and getattr(exc.__cause__, "errno", None) not in GONE
 
 
 def socket_drops(sock: socket.socket) -> int | None:
@@ -277,16 +289,18 @@ class BusPort:
         self._own_ids.add(frame.arbitration_id)
         before = self.last_send_at = on_grid(time.time())
         try:
-            self._bus.send(msg, timeout=0.005)
+            try:  # at once, as a bare python-can echo sends: a wait for the socket costs a system call first
+                self._bus.send(msg, timeout=0.0)
+            except (OSError, can.CanError) as exc:
+                if not _lost_only(exc):
+                    raise
+                self._bus.send(msg, timeout=SEND_WAIT)  # not writable just now: wait for it, a little
         except (OSError, can.CanError) as exc:
             cause = exc.__cause__ if isinstance(exc, can.CanOperationError) else exc
             code = getattr(cause, "errno", None)
             self.stats.send_failed(errno.errorcode.get(code, type(exc).__name__) if code else type(exc).__name__)
             self.stats.last_error = f"send: {exc}"
-            # python-can's operation error with any other errno (ENOBUFS: a full transmit queue),
-            # or its timeout (a socket not writable within it: a loaded machine's udp_multicast),
-            # loses this frame only; anything else, or a gone interface, closes the port
-            if not isinstance(exc, (can.CanOperationError, can.CanTimeoutError)) or code in GONE:
+            if not _lost_only(exc):
                 self._down(f"send: {exc}")
             return False
         self.stats.sent += 1

@@ -127,10 +127,14 @@ class Daemon:
         held = self.wall() if held is None else held
         self.counts.triggers += 1
         self._last_event = trig.event
-        cmd = inputs.command_for(self.controller, trig)
-        self.telemetry.commanded(cmd)
+        answer = inputs.answer_for(self.controller, trig)
+        try:
+            went = self.port.send(self.codec.pack(TorqueOut(answer.u, int(answer.mode), trig.event)))
+        finally:  # the rest of the update once its frame is on its way, or has failed
+            cmd = self.controller.settle(answer, trig.event)
+            self.telemetry.commanded(cmd)
         sent = None
-        if self.port.send(self.codec.pack(TorqueOut(cmd.u, int(cmd.mode), trig.event))):
+        if went:
             self.counts.commands += 1
             sent = self.port.last_send_at
             inputs.answered(self.controller, self.codec, trig, sent - trig.t, sent)
@@ -146,6 +150,7 @@ class Daemon:
         self.tracer.flush(self.port, self.drain if answering else None)
         if self._inputs:  # what came in while the trace went out, not left for the next wake-up
             self._take_in()
+        self.controller.prepare()  # what the next answer reads, ready before its trigger comes
 
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
@@ -195,6 +200,7 @@ class Daemon:
         self.telemetry.supervisor_status(t_k, self.controller)
         # in the tick's time, not in the next learn; the tick decided, a trigger is answered between pages
         self.tracer.flush(self.port, self.drain)
+        self.controller.prepare()
         return res
 
     def _status_line(self) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from ptdamp.drivers.messages import ActuatorReport, DemandSample, EncoderSample, Trigger
 
+from .control.answer import Answer
 from .control.controller import Controller
 from .control.design import Command
 
@@ -23,9 +24,15 @@ def take_in(controller: Controller, item: EncoderSample | DemandSample | Actuato
     return True
 
 
+def answer_for(controller: Controller, trig: Trigger) -> Answer:
+    """The command for a trigger's update, computed for the instant the actuator latches it:
+    the daemon sends it, then settles it (control/answer.py)."""
+    return controller.answer(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed)
+
+
 def command_for(controller: Controller, trig: Trigger) -> Command:
-    """The command for a trigger's update, computed for the instant the actuator latches it."""
-    return controller.update(trig.t + trig.latch_delay, trig.crank_angle, trig.engine_speed, trig.event)
+    """The same command, settled at once: a replay of the log computes what the service sent."""
+    return controller.settle(answer_for(controller, trig), trig.event)
 
 
 def answered(controller: Controller, codec, trig: Trigger, delay: float, sent: float) -> None:

@@ -15,7 +15,6 @@ not a bound on every controller: the per-hold gain is optimal for the H2 cost, n
 from __future__ import annotations
 
 import functools
-from dataclasses import replace
 
 import numpy as np
 
@@ -55,7 +54,7 @@ class TrueHoldLaw(strategies.HeldStateFeedback):
         self.holds = holds  # planned latch instant (physics.DT steps) -> its true hold (s)
 
     def command(self, at: strategies.AtUpdate) -> float:
-        return super().command(replace(at, hold=self.holds.get(int(round(at.t / DT)), at.hold)))
+        return super().command(at._replace(hold=self.holds.get(int(round(at.t / DT)), at.hold)))
 
 
 def true_holds(latches: list[tuple[int, int | None]], command_timeout: float) -> dict[int, float]:

@@ -240,7 +240,7 @@ def test_a_starved_service_backs_off_the_held_input_law_not_its_own(plant, strat
     held = c.design.held.law.command(x, force, r, dr, cmd.trace.hold, c.holds.spread, 1.0)
     tick = c._s.tick
     own = c._law.command(strategies.AtUpdate(t + LATCH_DELAY, tick.u_k, tick.u_k1, cmd.trace.s, cmd.trace.v,
-                                             cmd.trace.hold, force, (r, dr), c.holds.spread,
+                                             cmd.trace.hold, force, lambda: (r, dr), c.holds.spread,
                                              c.supervisor.miss_share(), lambda: x))
     gentle = c.settings.supervisor.gentle_gain
     assert cmd.trace.degrade == 2 and cmd.u == pytest.approx(force + gentle * (held - force))

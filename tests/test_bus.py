@@ -22,6 +22,7 @@ class FlakyBus(can.BusABC):
         FlakyBus.opened += 1
 
     full = ""  # why sends fail with the interface still there: "ENOBUFS" (a full queue) or "timeout"
+    waited: list = []  # the timeout of each send that went out
     broken_shutdown = False
 
     def send(self, msg, timeout=None):
@@ -31,6 +32,9 @@ class FlakyBus(can.BusABC):
             raise can.CanOperationError("Transmit buffer full") from OSError(105, "No buffer space available")
         if FlakyBus.full == "timeout":  # python-can's udp_multicast: the socket not writable in time
             raise can.CanTimeoutError()
+        if FlakyBus.full == "busy" and not timeout:  # writable only after a wait
+            raise can.CanOperationError("failed to send via socket") from BlockingIOError(11, "Resource unavailable")
+        FlakyBus.waited.append(timeout)
 
     def shutdown(self):
         super().shutdown()
@@ -46,6 +50,7 @@ class FlakyBus(can.BusABC):
 @pytest.fixture
 def flaky(monkeypatch):
     FlakyBus.gone, FlakyBus.opened, FlakyBus.full, FlakyBus.broken_shutdown = False, 0, "", False
+    FlakyBus.waited = []
 
     def fake_open(interface, channel, filters=None, port=0, echo=False, receive_buffer=None):
         if FlakyBus.gone:
@@ -91,6 +96,17 @@ def test_a_full_transmit_queue_is_counted_but_does_not_take_the_port_down(flaky,
     assert "Transmit buffer full" in port.stats.last_error or cause == "timeout"
     FlakyBus.full = ""
     assert port.send(Frame(0x140, bytes(8))) and port.stats.reopens == 0
+
+
+def test_a_send_goes_out_at_once_and_waits_for_the_socket_only_when_it_is_not_writable(flaky):
+    """The answer path's send does not wait for the socket first (that costs a system call a
+    bare echo does not make); a socket not writable at once still gets its SEND_WAIT."""
+    port, clock = flaky
+    port.open()
+    assert port.send(Frame(0x140, bytes(8))) and FlakyBus.waited == [0.0]
+    FlakyBus.full = "busy"
+    assert port.send(Frame(0x140, bytes(8))) and FlakyBus.waited == [0.0, busmod.SEND_WAIT]
+    assert port.stats.send_errors == 0 and port.stats.sent == 2
 
 
 def test_a_port_whose_bus_fails_to_close_still_goes_down_and_comes_back(flaky):

@@ -250,3 +250,52 @@ def test_a_design_error_survives_the_trip_back_from_a_study_worker():
     back = pickle.loads(pickle.dumps(DesignError("[weights] q_xb", "the SDC does not solve")))
     assert (back.fields, back.reason, str(back)) == ("[weights] q_xb", "the SDC does not solve",
                                                       "[weights] q_xb: the SDC does not solve")
+
+
+@pytest.mark.parametrize("strategy", ["six_rule", "timing_aware"])
+def test_an_answer_prepared_early_is_the_answer_prepared_late(monkeypatch, strategy):
+    """The daemon prepares an answer's plan whenever its loop is idle, the offline loop only
+    when an update asks: a change of the state that did not discard the plan would show here as
+    another command (a plan made before every call, against one made at each update), and a
+    plan kept across a call would differ from the plan of the state after it. Under missed updates (miss10), so that the supervisor's rules change the
+    law and its degraded mode on the way. (Removing the discard from encoder, tick or actuator
+    fails it; in these runs the other calls happen not to change what a plan holds.)"""
+    from ptdamp.service.config import Config
+    from ptdamp.sim.closed_loop import simulate
+    from ptdamp.sim.timing import crank_events
+
+    cfg = Config()
+    events = crank_events(3, cfg.scenario.duration, 0)
+
+    def commands():
+        sent = []
+        answer = Controller.answer
+
+        def recorded(self, *args):
+            got = answer(self, *args)
+            sent.append((got.t, got.u, got.mode, got.plan.degrade))
+            return got
+        monkeypatch.setattr(Controller, "answer", recorded)
+        result = simulate(cfg, strategy, events, faults="miss10")
+        monkeypatch.setattr(Controller, "answer", answer)
+        return sent, result
+
+    late, late_run = commands()
+    for name in ("encoder", "demand", "answered", "actuator", "lost", "tick", "settle"):
+        def eager(self, *args, _call=getattr(Controller, name), _name=name, **kwargs):
+            self.prepare()  # made before the call: the call is to discard it if it changes the state
+            out = _call(self, *args, **kwargs)
+            kept = self._plan
+            if kept is not None and kept != self.prepare():
+                stale.append(_name)
+            return out
+        monkeypatch.setattr(Controller, name, eager)
+    stale = []
+    early, early_run = commands()
+    assert not stale, f"a plan kept across {sorted(set(stale))} though they changed what it holds"
+    assert late_run.missed >= 10 and len(early) == len(late) > 120
+    assert any(degrade for *_, degrade in late)  # the supervisor stepped in on the way
+    assert [(t, m, d) for t, _, m, d in early] == [(t, m, d) for t, _, m, d in late]
+    # the same computations on the same numbers: equal but for numpy's last bit, which moves
+    # with the arrays' addresses (its dot products take another path on other alignments)
+    assert np.allclose([u for _, u, *_ in early], [u for _, u, *_ in late], rtol=1e-12, atol=0.0)

@@ -152,7 +152,7 @@ def test_the_excitation_stops_for_good_when_the_body_leaves_its_envelope():
     from ptdamp.service.control.strategies import AtUpdate
 
     law = ExciteLaw(ExcitationSettings(settle=0.0, envelope=0.05, fade=0.2))
-    at = lambda t, xb: AtUpdate(t, 0.0, 0.0, 0.0, 0.0, 0.03, 1.5, (0.0, 0.0), 0.0, 0.0,
+    at = lambda t, xb: AtUpdate(t, 0.0, 0.0, 0.0, 0.0, 0.03, 1.5, lambda: (0.0, 0.0), 0.0, 0.0,
                                 lambda: np.array([xb, 0, 0, 0, 0, 0]))
     u = [law.command(at(t, 0.0)) - 1.5 for t in np.arange(0.0, 3.0, 0.03)]
     assert max(map(abs, u)) > 3.0

@@ -6,12 +6,14 @@ two run the same code and a number in a study table is a number of the shipped c
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import compensation, safety, strategies
+from .answer import Answer, Plan
 from .design import Command, ControllerDesign, ControllerSettings, TickResult, Trace
 from .estimator import SwitchedKalman
 from .latches import Latch
@@ -22,9 +24,9 @@ from .reference import ReferenceModel
 from .safety import Fault, Mode
 from .sdc import SDCState
 from .supervisor import Supervisor, faults as rule_faults
+from .timing_aware import HoldPredictor
 
 FALLBACK = strategies.FeedForward()  # the law while feedback is not allowed (safety.feedback_allowed)
-from .timing_aware import HoldPredictor
 
 # After an encoder dropout up to this long, the model carries the estimate across the gap and
 # the SDC keeps its state; after a longer one both start afresh. Restarting both after a short
@@ -95,6 +97,7 @@ class Controller:
         self.supervisor = Supervisor(self.settings.supervisor)
         self._law, self._spec = design.law, strategies.spec(design.settings.strategy)
         self._s = ControllerState()
+        self._plan: Plan | None = None  # prepare(); None once an input, a tick or a settle changed the state
         if state is not None:
             self._restore(state)
 
@@ -129,6 +132,7 @@ class Controller:
     # --- inputs -----------------------------------------------------------------------
     def encoder(self, t: float, x_b: float) -> bool:
         """A valid body-position sample. Returns False for one not newer than the last."""
+        self._plan = None
         last = self._s.encoder_t
         if last is not None and t <= last:
             return False
@@ -157,6 +161,7 @@ class Controller:
         return True
 
     def demand(self, t: float, force: float) -> None:
+        self._plan = None
         self._s.demand_t, self._s.demand = t, force
         self.reference.demand(t, force)
 
@@ -192,6 +197,7 @@ class Controller:
     def answered(self, event: int, t_trigger: float, t_sent: float) -> None:
         """The answer to the trigger received at t_trigger went out at t_sent: without actuator
         reports, all the controller knows of the update."""
+        self._plan = None
         self.supervisor.answered(t_sent, t_sent - t_trigger)
         verdict = self._s.outcomes.answered(event, t_trigger, t_sent, self.settings.supervisor.latch_window)
         if verdict is not None:
@@ -202,6 +208,7 @@ class Controller:
     def actuator(self, t: float, event: int, u: float, latch: Latch) -> None:
         """The actuator's report at t of the update of trigger `event`: the force it applies and
         how it took that update."""
+        self._plan = None
         planned = self._s.outcomes.reported(t, event, u, latch)
         if planned is not None and latch == Latch.MISSED:
             self._missed(planned, u)
@@ -214,6 +221,7 @@ class Controller:
 
     def lost(self, t: float, frames: int) -> None:
         """Frames lost on the way in (alive-counter gaps, the kernel's drops) since the last call."""
+        self._plan = None
         self.supervisor.lost(t, frames)
 
     # --- the period -------------------------------------------------------------------
@@ -224,6 +232,7 @@ class Controller:
         deadline late has learnt samples taken after t_k (the daemon drains its socket first);
         deciding on the latest of them would feed the SDC a body position from up to a period
         ahead of its time."""
+        self._plan = None
         h = self.settings.period
         u_ff = self.demand_at(t_k)
         r = self.reference.at(t_k)
@@ -245,38 +254,63 @@ class Controller:
         """The command for an actuator update that latches at t (t* = t - t_k). The trigger's
         crank angle (deg) and engine speed (rpm), when given, say how long it will be held; its
         Event names the update in the actuator's report of it."""
-        h = self.settings.period
-        mode = self.mode(t)
-        tick = self._s.tick
-        t_k = tick.t_k if tick else t
-        s = min(max((t - t_k) / h, 0.0), 1.0)
-        v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
-        weights = compensation.rule_weights(s, v)
-        hold = self.holds.predict(crank_angle, engine_speed)
-        degrade = self.supervisor.degrade()
-        self.holds.observe(t, hold)
-        feedback = safety.feedback_allowed(mode, self._s.tick_valid)
+        return self.settle(self.answer(t, crank_angle, engine_speed), event)
+
+    def answer(self, t: float, crank_angle: float | None = None, engine_speed: float | None = None) -> Answer:
+        """An update's command and no more: what has to be known before it is sent. The daemon
+        sends it, then settles it; update() is the two in one, so the offline loop and a replay
+        compute what the service sent, in the same order."""
+        p = self._plan or self.prepare()
+        mode = safety.mode(p.encoder_t, t, self.settings.limits)
+        s = 0.0 if p.tick is None else min(max((t - p.tick.t_k) / self.settings.period, 0.0), 1.0)
+        demand = self.demand_at(t)
+        law = p.law if mode is Mode.ACTIVE and p.tick_valid else FALLBACK  # safety.feedback_allowed
+        hold = spread = math.nan
+        if law.timed:
+            hold = self.holds.predict(crank_angle, engine_speed)
+            self.holds.observe(t, hold)
+            spread = self.holds.spread
+        u_comp = law.command(strategies.AtUpdate(t, p.u_k, p.u_k1, s, p.v, hold, demand,
+                                                 lambda: self.reference.state(t), spread, p.miss_share,
+                                                 lambda: self.predicted_state(t)))
+        if law is not FALLBACK and self._spec.feedback:  # a law without feedback (the excitation keeps its own envelope)
+            u_comp = self.supervisor.allow(p.degrade, u_comp, demand)
+        u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
+        return Answer(t, u, mode, s, hold, u_comp, limited, crank_angle, engine_speed, p)
+
+    def settle(self, a: Answer, event: int | None = None) -> Command:
+        """The rest of an update once its command is on its way: the hold of a law that did not
+        read it predicted and observed, the supervisor told of the limit, the command booked for
+        its outcome (Event `event`), its trace."""
+        p, t, hold = a.plan, a.t, a.hold
+        if math.isnan(hold):
+            hold = self.holds.predict(a.crank_angle, a.engine_speed)
+            self.holds.observe(t, hold)
+        self.supervisor.limited(t, bool(a.limited))
+        self._s.last_u = a.u
+        self._s.outcomes.sent(t, a.u, event)
+        self._plan = None
+        tick = p.tick
+        t_k = t if tick is None else tick.t_k
+        trace = Trace(t_k, t - t_k, a.s, p.v, compensation.rule_weights(a.s, p.v),
+                      a.u_comp if tick is None else tick.u_k, a.u_comp if tick is None else tick.u_k1, a.u_comp,
+                      self.reference.at(t), hold, p.degrade)
+        return Command(t, a.u, a.mode, self.faults(t) | a.limited, trace)
+
+    def prepare(self) -> Plan:
+        """What an answer needs of the state, worked out once per change of it. The daemon calls
+        this when the loop has nothing to do, so that a trigger finds it ready."""
+        tick, sup = self._s.tick, self.supervisor
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's
         # estimate, which integrates the forces really held, takes over (supervisor.py)
-        # (and stays the law that a gentler mode on top of it backs off)
-        law = self._law
-        if self.supervisor.plans_for_misses() and self._spec.feedback:  # open loop stays open
-            law = self.design.held
-        at = strategies.AtUpdate(t, tick.u_k if tick else 0.0, tick.u_k1 if tick else 0.0, s, v, hold,
-                                 self.demand_at(t), self.reference.state(t), self.holds.spread,
-                                 self.supervisor.miss_share(), lambda: self.predicted_state(t))
-        u_comp = (law if feedback else FALLBACK).command(at)
-        if feedback and self._spec.feedback:  # a law without feedback (the excitation keeps its own envelope)
-            u_comp = self.supervisor.allow(degrade, u_comp, self.demand_at(t))
-        u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
-        self.supervisor.limited(t, bool(limited))
-        self._s.last_u = u
-        self._s.outcomes.sent(t, u, event)
-        trace = Trace(t_k, t - t_k, s, v, weights,
-                      tick.u_k if tick else u_comp, tick.u_k1 if tick else u_comp, u_comp,
-                      self.reference.at(t), hold, degrade)
-        return Command(t, u, mode, self.faults(t) | limited, trace)
+        # (and stays the law that a gentler mode on top of it backs off); open loop stays open
+        law = self.design.held if sup.plans_for_misses() and self._spec.feedback else self._law
+        v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
+        self._plan = Plan(self._s.encoder_t, tick, 0.0 if tick is None else tick.u_k,
+                          0.0 if tick is None else tick.u_k1, self._s.tick_valid, v, law, sup.degrade(),
+                          sup.miss_share())
+        return self._plan
 
     def off(self, t: float) -> Command:
         """The last word before the service stops: zero force, mode off."""

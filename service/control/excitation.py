@@ -95,6 +95,8 @@ class Excitation:
 class ExciteLaw:
     """demand + excitation(t - start) x fade; the start is the first update plus `settle`."""
 
+    timed = False
+
     def __init__(self, s: ExcitationSettings):
         self.s = s
         self.signal = Excitation(s)

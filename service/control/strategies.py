@@ -10,7 +10,7 @@ state feedback for the hold the crank trigger announces (timing_aware.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, NamedTuple, Protocol
 
 import numpy as np
 
@@ -20,23 +20,31 @@ from .model import PlantParams
 from .timing_aware import TimingAwareLaw
 
 
-@dataclass(frozen=True)
-class AtUpdate:
-    """What a law may use at an update, and nothing more: the controller hands this, not itself."""
+class AtUpdate(NamedTuple):
+    """What a law may use at an update, and nothing more: the controller hands this, not itself.
+    It is made on the answer path, before the command is sent (a tuple: a third of a frozen
+    dataclass's cost), and what only some laws read is computed when they ask."""
     t: float  # the latch instant
     u_k: float  # the SDC's u(k) and u(k+1) of the last tick
     u_k1: float
     s: float  # t*/h, the position of the latch in the period
     v: float  # |body speed| / v_max
-    hold: float  # the hold the crank trigger announces for this command (s)
+    # the hold the crank trigger announces for this command (s), and how far off the hold
+    # predictions have been (HoldPredictor.spread): for a `timed` law; NaN for the others, whose
+    # hold is predicted after the send (Controller.settle)
+    hold: float
     demand: float  # the feed-forward F at t
-    reference: tuple[float, float]  # r and dr/dt at t
-    hold_spread: float  # how far off the hold predictions have been (HoldPredictor.spread)
+    reference: Callable[[], tuple[float, float]]  # r and dr/dt at t, for a law that asks
+    hold_spread: float
     miss_share: float  # the share of the recent updates missed (Supervisor.miss_share)
     predicted_state: Callable[[], np.ndarray]  # the filter's state predicted to t, for a law that asks
 
 
 class Law(Protocol):
+    # whether it reads the hold and its spread: the controller then predicts and observes the
+    # hold before the command (and so before the send), not after it
+    timed: bool
+
     def command(self, at: AtUpdate) -> float:
         """The command for a latch at `at.t`, before the safety limits."""
 
@@ -44,12 +52,16 @@ class Law(Protocol):
 class FeedForward:
     """The demand alone: what every strategy falls back to, and all that `open_loop` does."""
 
+    timed = False
+
     def command(self, at: AtUpdate) -> float:
         return at.demand
 
 
 class Blend:
     """f(u(k), u(k+1), s, v) of compensation.py."""
+
+    timed = False
 
     def __init__(self, blend: compensation.Strategy):
         self.blend = blend
@@ -63,11 +75,13 @@ class HeldStateFeedback:
     instant and the gain planned for how far off the hold predictions have been and for the
     share of the recent updates that were missed."""
 
+    timed = True
+
     def __init__(self, plant: PlantParams, settings: Any):  # design.ControllerSettings
         self.law = TimingAwareLaw(plant, settings.weights, settings.timing)
 
     def command(self, at: AtUpdate) -> float:
-        r, dr = at.reference
+        r, dr = at.reference()
         return self.law.command(at.predicted_state(), at.demand, r, dr, at.hold, at.hold_spread, at.miss_share)
 
 
