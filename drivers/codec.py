@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import operator
+import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from .bitfields import Layout
 from .dbc import DbcError, pin_range
 from .frame import Frame
 from .mapping import Binding, Mapping, MappingError, data_id, pgn_of  # noqa: F401  (data_id: the contract's)
@@ -129,8 +131,24 @@ class _Rx:
     build: Callable[[float, dict], Any]
     counter: CounterCheck
 
+    # the content read at the signals' bit positions (bitfields.py), for a role whose fields are
+    # its signals as they are: (layout, typed, ranges by position, the integer fields' positions)
+    fast: tuple | None = None
+
     def __post_init__(self) -> None:  # read on every frame received: bound once here
         self.length, self.intact, self.counter_of = self.msg.length, self.protection.intact, self.protection.counter
+
+    def read(self, t: float, data: bytes):
+        """The typed sample from a payload that passed its checks, or None where a value is
+        outside its DBC range (decode's cantools path then rejects it, with the detail)."""
+        layout, typed, ranges, ints, n = self.fast
+        values = layout.read(data)
+        for i, lo, hi in ranges:
+            if not lo <= values[i] <= hi:
+                return None
+        for i in ints:
+            values[i] = int(values[i])
+        return typed(t, *values[:n])
 
 
 def _defaults(msg, carried) -> dict:
@@ -173,6 +191,35 @@ class _Tx:
             self.saturate = saturate
         else:  # field names -> the signals that carry them
             self.saturate = tuple(self.rename[f] for f in saturate if f in self.rename)
+        self.fast = self._fast_layout()
+
+    def _fast_layout(self):
+        """What place() needs, for a role message whose fields are its signals as they are and
+        whose range is never saturated (the torque command): else None."""
+        if not self.rename or not self.identity or self.saturate or not self.b.role or self.b.role.own:
+            return None
+        names = (*self.rename.values(), *self.protection.prepare({}, 0), *self.fixed)
+        layout = Layout.of(self.msg, tuple(dict.fromkeys(names)))
+        if layout is None or len(layout.fields) != len(names):
+            return None
+        n = len(self.rename)
+        # a signal without a DBC range: any finite value (an infinite one has no raw value)
+        ranges = tuple(self.ranges.get(sig, (-sys.float_info.max, sys.float_info.max)) for sig in self.rename.values())
+        return layout, n, ranges, tuple(self.fixed.values())
+
+    def place(self, values: tuple) -> bytes | None:
+        """The payload for a role's field values (in the binding's order), with the next counter
+        and unsealed; None where a value is outside its DBC range or its bits (the cantools path
+        then says which), the counter then untouched."""
+        layout, n, ranges, fixed = self.fast
+        for v, (lo, hi) in zip(values, ranges):
+            if not lo <= v <= hi:  # a NaN fails it too
+                return None
+        counter = self.counter
+        payload = layout.place((*values, *self.protection.prepare({}, counter).values(), *fixed), self.msg.length)
+        if payload is not None:
+            self.counter = (counter + 1) % self.modulus
+        return payload
 
     def signals_of(self, fields: dict) -> dict:
         """The message's signals for a role's fields (ptdamp's own frames: they are the signals)."""
@@ -239,8 +286,25 @@ class Codec:
             one, two = first.build, build
             first.build = lambda t, s: (*each(one(t, s)), *each(two(t, s)))
             first.ranges += [r for r in ranges if r not in first.ranges]
+            first.fast = None
             return
-        table[key] = _Rx(b.message, b.message.name, b.protection, ranges, build, CounterCheck(b.protection.modulus or 16))
+        table[key] = _Rx(b.message, b.message.name, b.protection, ranges, build, CounterCheck(b.protection.modulus or 16),
+                         self._fast_read(b, ranges))
+
+    @staticmethod
+    def _fast_read(b: Binding, ranges: list) -> tuple | None:
+        """_Rx.read's plan, for a role whose fields are its signals as they are: else None."""
+        role = b.role
+        if role is None or role.own or len(b.fields) != len(role.fields) or \
+                not all(fm.identity and fm.value is None and fm.source is None for fm in b.fields.values()):
+            return None
+        names = [b.fields[f.name].signal for f in role.fields]
+        order = list(dict.fromkeys([*names, *(name for name, _, _ in ranges)]))
+        layout = Layout.of(b.message, tuple(order))
+        if layout is None or len(set(names)) != len(names):
+            return None
+        ints = tuple(i for i, f in enumerate(role.fields) if b.fields[f.name].integer)
+        return layout, role.typed, tuple((order.index(n), lo, hi) for n, lo, hi in ranges), ints, len(names)
 
     def _builder(self, b: Binding) -> Callable[[float, dict], Any]:
         role = b.role
@@ -373,6 +437,11 @@ class Codec:
                 self._lost_untaken += gap
             if not accepted:
                 return self._reject(t, rx, Reason.COUNTER, f"counter {counter}")
+        if rx.fast is not None:  # at the bit positions; a value out of range takes cantools' path to its rejection
+            got = rx.read(t, data)
+            if got is not None:
+                self._now = t
+                return got
         try:
             signals = rx.msg.decode(data, decode_choices=False)
         except Exception as exc:  # a mux page the DBC does not know, and the like
@@ -440,7 +509,12 @@ class Codec:
         """The frame for a typed outgoing message (OUTGOING), with its counter and checksum."""
         role, fields, saturate = OUTGOING[type(message)]
         tx = self._tx[role]
-        return self._encode(tx, tx.signals_of(fields(message)), tx.saturate)
+        values = fields(message)
+        if tx.fast is not None:  # at the bit positions; a value out of range takes cantools' path to its error
+            payload = tx.place(tuple(values[k] for k in tx.rename))
+            if payload is not None:
+                return Frame(tx.frame_id, tx.protection.seal(payload, tx.frame_id), 0.0, tx.extended)
+        return self._encode(tx, tx.signals_of(values), tx.saturate)
 
     def frames(self, message) -> list[Frame]:
         """The frames that carry a typed message the rig sends: those of its fields' sources
