@@ -6,6 +6,7 @@ v = min(|dX_B| / v_max, 1). The six-rule method is the paper's Tsukamoto inferen
 """
 from __future__ import annotations
 
+from operator import mul
 from typing import Callable
 
 Strategy = Callable[[float, float, float, float], float]
@@ -39,7 +40,7 @@ def _tsukamoto(weights: tuple[float, ...], outputs: tuple[float, ...], a: float)
     total = sum(weights)
     if total <= 0.0:
         return a
-    return sum(w * u for w, u in zip(weights, outputs)) / total
+    return sum(map(mul, weights, outputs)) / total  # the products added in order, as a loop would
 
 
 def six_rule(u_k: float, u_k1: float, s: float, v: float) -> float:
