@@ -38,7 +38,7 @@ def main() -> None:
         simulate(cfg, "six_rule", ev)
         cpu.append(time.process_time() - t)
 
-    samples = {"encoder": [], "tick": [], "update": []}
+    samples = {"encoder": [], "tick": [], "update": [], "answer": []}  # answer: update's half before the send
     originals = {name: getattr(Controller, name) for name in samples}
 
     def timed(name):
@@ -56,10 +56,12 @@ def main() -> None:
     for seed in range(3):
         simulate(cfg, "six_rule", crank_events(3, cfg.scenario.duration, seed))
     per_update = {"six_rule": samples["update"]}
-    samples["update"] = []
+    per_answer = {"six_rule": samples["answer"]}
+    samples["update"], samples["answer"] = [], []
     for seed in range(3):
         simulate(cfg, "timing_aware", crank_events(3, cfg.scenario.duration, seed))
     per_update["timing_aware"] = samples.pop("update")
+    per_answer["timing_aware"] = samples.pop("answer")
     for name, fn in originals.items():
         setattr(Controller, name, fn)
     timing_aware.gain_table.cache_clear()  # the runs above solved it: time a solve, not the cache
@@ -73,8 +75,10 @@ def main() -> None:
     calls = {"encoder sample (Kalman step)": percentiles(samples["encoder"]),
              "tick (SDC + 31-step predictor)": percentiles(samples["tick"]),
              "update six_rule (compensation + safety + trace)": percentiles(per_update["six_rule"]),
+             "of which before the send (Controller.answer), six_rule": percentiles(per_answer["six_rule"]),
              "update timing_aware (latch-instant prediction + interpolated gain + safety)":
-                 percentiles(per_update["timing_aware"])}
+                 percentiles(per_update["timing_aware"]),
+             "of which before the send (Controller.answer), timing_aware": percentiles(per_answer["timing_aware"])}
     table = "\n".join([
         "| what | measured | target |", "|---|---|---|",
         f"| one 6 s closed-loop `six_rule` run (CPU, median of {args.runs}) | {run_s:.3f} s "

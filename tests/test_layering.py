@@ -48,7 +48,7 @@ def test_imports_are_resolved_relative_and_from_packages(tmp_path):
 
 def test_control_core_imports_only_numerics():
     allowed = {"numpy", "scipy", "__future__", "dataclasses", "enum", "functools",
-               "math", "typing", "bisect", "collections"}
+               "math", "operator", "typing", "bisect", "collections"}  # none owns a bus, clock, thread or file
     core = "ptdamp.service.control"
     for f in (ROOT / "service" / "control").glob("*.py"):
         outside = {n for n in _imports(f) if n != core and not n.startswith(core + ".")}
