@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import can
 
 from .frame import Frame, on_grid
-from .open_bus import matches, open_bus
+from .open_bus import open_bus, passes
 from .record import Recorder
 
 log = logging.getLogger("ptdamp.bus")
@@ -127,6 +127,7 @@ class BusPort:
             filters = [*filters, *({"can_id": i, "can_mask": 0x1FFFFFFF if i > 0x7FF else 0x7FF, "extended": i > 0x7FF}
                                    for i in tx_ids)]
         self.filters = filters
+        self._passes = passes(filters)
         self.clock = clock
         self.recv_began = 0.0  # on `clock`: when the last recv() call began
         self.stats = PortStats()
@@ -259,7 +260,7 @@ class BusPort:
             if msg is None:
                 return None
             own = msg.arbitration_id in self._own_ids
-            if not (own or self.interface == "socketcan" or matches(msg, self.filters)):
+            if not (own or self.interface == "socketcan" or self._passes(msg)):
                 continue  # filtered here, not in python-can: see open_bus
             if own and self.echo:  # the kernel's echo of a frame we sent: its record
                 # (python-can's is_rx cannot tell: every frame made on this host, a peer's too,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import errno
 import os
+from typing import Callable
 
 import can
 
@@ -63,6 +64,16 @@ def matches(msg: can.Message, filters: list[dict] | None) -> bool:
         return True
     return any((msg.arbitration_id & f["can_mask"]) == (f["can_id"] & f["can_mask"])
                and f.get("extended", msg.is_extended_id) == msg.is_extended_id for f in filters)
+
+
+def passes(filters: list[dict] | None) -> Callable[[can.Message], bool]:
+    """matches() with `filters` bound: for filters that each name one ID (a full mask and its
+    extended flag, as the codec's do), a set look-up; the port asks it of every frame."""
+    full = {False: 0x7FF, True: 0x1FFFFFFF}
+    if filters and all(isinstance(f.get("extended"), bool) and f["can_mask"] == full[f["extended"]] for f in filters):
+        ids = frozenset((f["can_id"] & f["can_mask"], f["extended"]) for f in filters)
+        return lambda msg: (msg.arbitration_id, msg.is_extended_id) in ids
+    return lambda msg: matches(msg, filters)
 
 
 def link_down(channel: str) -> bool:

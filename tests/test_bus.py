@@ -522,6 +522,25 @@ def test_the_filter_rule_is_python_cans():
     assert openmod.matches(can.Message(arbitration_id=0x7FF, is_extended_id=True), None)
 
 
+@pytest.mark.parametrize("filters", [
+    [{"can_id": 0x110, "can_mask": 0x7FF, "extended": False}, {"can_id": 0x120, "can_mask": 0x7FF, "extended": False},
+     {"can_id": 0x18FEF100, "can_mask": 0x1FFFFFFF, "extended": True}],  # each names one ID: a set look-up
+    [{"can_id": 0x110, "can_mask": 0x7F0, "extended": False}],  # a range
+    [{"can_id": 0x110, "can_mask": 0x7FF}],  # no extended flag: either kind
+    [{"can_id": 0x0CF00400, "can_mask": 0x03FFFF00, "extended": True}, {"can_id": 0x110, "can_mask": 0x7FF, "extended": False}],
+    None,
+])
+def test_the_ports_filter_test_is_the_filter_rule(filters):
+    """What BusPort.recv asks of every frame (passes), against matches() over every standard ID
+    and a spread of extended ones, in both kinds."""
+    test = openmod.passes(filters)
+    ids = [*range(0x800), *range(0x18FEF000, 0x18FEF200), *range(0x0CF00000, 0x1FFFFFFF, 0x10001)]
+    for fid in ids:
+        for ext in (False, True) if fid < 0x800 else (True,):
+            msg = can.Message(arbitration_id=fid, is_extended_id=ext)
+            assert test(msg) == openmod.matches(msg, filters), (hex(fid), ext)
+
+
 def test_only_a_kernel_filtered_port_not_echoing_its_own_frames_drops_only_frames_it_consumes(tmp_path):
     assert BusPort("socketcan", "vcan0", []).drops_are_consumed
     assert not BusPort("socketcan", "vcan0", [], record=str(tmp_path / "r.log")).drops_are_consumed
