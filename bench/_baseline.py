@@ -8,10 +8,14 @@ tree's root, `python -c` would import that tree's bare ptdamp/ folder instead.
 """
 from __future__ import annotations
 
+import json
 import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+BENCH = Path(__file__).resolve().parent
 PACKAGE_DIRS = ("service", "drivers", "sim", "configs")  # pyproject.toml's package-dir, inside ptdamp/
 
 
@@ -34,3 +38,25 @@ def short(rev: str) -> str:
     return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], check=True, capture_output=True,
                           text=True).stdout.strip()
 
+
+
+def start(module: str, call: str, tree: Path | None) -> subprocess.Popen:
+    """`module.call` (a bench module of this folder and an expression on it, "measure()") in a
+    fresh process, on this checkout's ptdamp (`tree` None) or on the folder package_of made; the
+    process prints its result as JSON (outcome)."""
+    code = ("import sys, json; sys.path[:0] = %r; sys.path.insert(0, %r); import %s as bench; "
+            "print(json.dumps(bench.%s))" % ([str(tree)] if tree else [], str(BENCH), module, call))
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd="/")
+
+
+def outcome(proc: subprocess.Popen, what: str) -> Any:
+    out, err = proc.communicate()
+    if proc.returncode != 0:
+        raise SystemExit(f"{what} failed:\n{err}")
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def run_in(module: str, call: str, tree: Path | None) -> Any:
+    """start() and its outcome, one process at a time."""
+    return outcome(start(module, call, tree), f"the measurement in {tree or 'this checkout'}")

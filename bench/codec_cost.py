@@ -13,16 +13,14 @@ counter, ranges, the typed sample), and its encode of a torque command. The base
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import package_of  # noqa: E402
+from _baseline import package_of, run_in  # noqa: E402
 from _report import write  # noqa: E402
 
 FRAMES = 4096  # a multiple of every alive counter's modulus: the list repeats without a counter error
@@ -70,17 +68,6 @@ def best(work) -> float:
     return min(times)
 
 
-def run(path: Path | None) -> dict:
-    """One process's figures: this checkout's (None) or the tree at `path`."""
-    env_path = [str(path)] if path else []
-    code = ("import sys, json; sys.path[:0] = %r; sys.path.insert(0, %r); import codec_cost; "
-            "print(json.dumps(codec_cost.measure()))" % (env_path, str(Path(__file__).resolve().parent)))
-    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
-    if got.returncode != 0:
-        raise SystemExit(f"the measurement failed in {path or 'this checkout'}:\n{got.stderr}")
-    return json.loads(got.stdout.strip().splitlines()[-1])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", default="58ac93a")
@@ -90,7 +77,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = package_of(args.baseline, Path(tmp))
         for _ in range(args.rounds):
-            rounds.append((run(None), run(base)))
+            rounds.append((run_in("codec_cost", "measure()", None), run_in("codec_cost", "measure()", base)))
     figures: dict = {"baseline": args.baseline, "rounds": args.rounds, "frames": FRAMES}
     ops = list(rounds[0][0]["contract"])
     for bus in rounds[0][0]:

@@ -16,14 +16,12 @@ on other alignments), and one tree allocates them elsewhere than another.
 from __future__ import annotations
 
 import argparse
-import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import package_of, short  # noqa: E402
+from _baseline import outcome, package_of, short, start  # noqa: E402
 from _report import write  # noqa: E402
 
 CASES = ((1, "nominal"), (3, "nominal"), (7, "all_three"))
@@ -49,21 +47,6 @@ def fingerprint() -> list[list]:
     return out
 
 
-def run(path: Path | None) -> subprocess.Popen:
-    env_path = [str(path)] if path else []
-    code = ("import sys, json; sys.path[:0] = %r; sys.path.insert(0, %r); import offline_fingerprint as f; "
-            "print(json.dumps(f.fingerprint()))" % (env_path, str(Path(__file__).resolve().parent)))
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd="/")
-
-
-def result(proc: subprocess.Popen, what: str) -> list[list]:
-    out, err = proc.communicate()
-    if proc.returncode != 0:
-        raise SystemExit(f"the fingerprint of {what} failed:\n{err}")
-    return json.loads(out.strip().splitlines()[-1])
-
-
 def compare(a: list[list], b: list[list]) -> dict:
     assert [r[:4] for r in a] == [r[:4] for r in b], "the two trees ran different runs"
     worst = max(abs(x[i] - y[i]) / abs(x[i]) for x, y in zip(a, b) for i in (4, 5))
@@ -77,8 +60,9 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         base = package_of(args.base, Path(tmp))
-        procs = {"this tree": run(None), args.base: run(base)}  # two cores: both at once
-        got = {k: result(p, k) for k, p in procs.items()}
+        procs = {"this tree": start("offline_fingerprint", "fingerprint()", None),  # two cores: both at once
+                 args.base: start("offline_fingerprint", "fingerprint()", base)}
+        got = {k: outcome(p, f"the fingerprint of {k}") for k, p in procs.items()}
     rows = {f"this tree against {args.base}": compare(got["this tree"], got[args.base])}
     table = "\n".join(["| compared | runs | counts that differ | e2 bitwise equal | worst relative e2 difference |",
                        "|---|---|---|---|---|",

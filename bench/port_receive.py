@@ -13,16 +13,14 @@ each in a fresh process (the baseline from `git archive REV`, bench/_baseline.py
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import package_of  # noqa: E402
+from _baseline import package_of, run_in  # noqa: E402
 from _report import write  # noqa: E402
 
 GROUP, PORT = "239.74.163.9", 43199  # a group of its own: a service or rig running beside it is not heard
@@ -62,17 +60,6 @@ def measure(frames: int) -> dict:
     return out
 
 
-def run(path: Path | None, frames: int) -> dict:
-    """One process's figures: this checkout's (None) or the tree at `path`."""
-    env_path = [str(path)] if path else []
-    code = ("import sys, json; sys.path[:0] = %r; sys.path.insert(0, %r); import port_receive; "
-            "print(json.dumps(port_receive.measure(%d)))" % (env_path, str(Path(__file__).resolve().parent), frames))
-    got = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
-    if got.returncode != 0:
-        raise SystemExit(f"the measurement failed in {path or 'this checkout'}:\n{got.stderr}")
-    return json.loads(got.stdout.strip().splitlines()[-1])
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline", default="d8d9e78")
@@ -83,7 +70,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = package_of(args.baseline, Path(tmp))
         for _ in range(args.rounds):
-            rounds.append((run(None, args.frames), run(base, args.frames)))
+            call = f"measure({args.frames})"
+            rounds.append((run_in("port_receive", call, None), run_in("port_receive", call, base)))
     figures = {"baseline": args.baseline, "rounds": args.rounds, "frames": args.frames,
                "this tree": {k: statistics.median(now[k] for now, _ in rounds) for k in rounds[0][0]},
                "baseline tree": {k: statistics.median(then[k] for _, then in rounds) for k in rounds[0][1]},
