@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -60,3 +61,11 @@ def outcome(proc: subprocess.Popen, what: str) -> Any:
 def run_in(module: str, call: str, tree: Path | None) -> Any:
     """start() and its outcome, one process at a time."""
     return outcome(start(module, call, tree), f"the measurement in {tree or 'this checkout'}")
+
+
+def rounds(module: str, call: str, rev: str, n: int) -> list[tuple[Any, Any]]:
+    """`n` rounds of `module.call` on this tree and then on REV, each in a fresh process: the
+    machine's speed drifts, and a pair of neighbours shares it. [(this tree's, REV's)]"""
+    with tempfile.TemporaryDirectory() as tmp:
+        base = package_of(rev, Path(tmp))
+        return [(run_in(module, call, None), run_in(module, call, base)) for _ in range(n)]

@@ -15,12 +15,11 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import package_of, run_in  # noqa: E402
+from _baseline import rounds as in_rounds  # noqa: E402
 from _report import write  # noqa: E402
 
 FRAMES = 4096  # a multiple of every alive counter's modulus: the list repeats without a counter error
@@ -73,11 +72,7 @@ def main() -> None:
     ap.add_argument("--baseline", default="58ac93a")
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
-    rounds = []
-    with tempfile.TemporaryDirectory() as tmp:
-        base = package_of(args.baseline, Path(tmp))
-        for _ in range(args.rounds):
-            rounds.append((run_in("codec_cost", "measure()", None), run_in("codec_cost", "measure()", base)))
+    rounds = in_rounds("codec_cost", "measure()", args.baseline, args.rounds)
     figures: dict = {"baseline": args.baseline, "rounds": args.rounds, "frames": FRAMES}
     ops = list(rounds[0][0]["contract"])
     for bus in rounds[0][0]:

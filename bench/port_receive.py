@@ -15,12 +15,11 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline import package_of, run_in  # noqa: E402
+from _baseline import rounds as in_rounds  # noqa: E402
 from _report import write  # noqa: E402
 
 GROUP, PORT = "239.74.163.9", 43199  # a group of its own: a service or rig running beside it is not heard
@@ -66,12 +65,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--frames", type=int, default=4000)
     args = ap.parse_args()
-    rounds = []
-    with tempfile.TemporaryDirectory() as tmp:
-        base = package_of(args.baseline, Path(tmp))
-        for _ in range(args.rounds):
-            call = f"measure({args.frames})"
-            rounds.append((run_in("port_receive", call, None), run_in("port_receive", call, base)))
+    rounds = in_rounds("port_receive", f"measure({args.frames})", args.baseline, args.rounds)
     figures = {"baseline": args.baseline, "rounds": args.rounds, "frames": args.frames,
                "this tree": {k: statistics.median(now[k] for now, _ in rounds) for k in rounds[0][0]},
                "baseline tree": {k: statistics.median(then[k] for _, then in rounds) for k in rounds[0][1]},
