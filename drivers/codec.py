@@ -132,7 +132,8 @@ class _Rx:
     counter: CounterCheck
 
     # the content read at the signals' bit positions (bitfields.py), for a role whose fields are
-    # its signals as they are: (layout, typed, ranges by position, the integer fields' positions)
+    # its signals as they are: (layout, typed, ranges by position, the integer fields' positions,
+    # how many of the layout's signals are the role's fields)
     fast: tuple | None = None
 
     def __post_init__(self) -> None:  # read on every frame received: bound once here
@@ -202,16 +203,15 @@ class _Tx:
         layout = Layout.of(self.msg, tuple(dict.fromkeys(names)))
         if layout is None or len(layout.fields) != len(names):
             return None
-        n = len(self.rename)
         # a signal without a DBC range: any finite value (an infinite one has no raw value)
         ranges = tuple(self.ranges.get(sig, (-sys.float_info.max, sys.float_info.max)) for sig in self.rename.values())
-        return layout, n, ranges, tuple(self.fixed.values())
+        return layout, ranges, tuple(self.fixed.values())
 
     def place(self, values: tuple) -> bytes | None:
         """The payload for a role's field values (in the binding's order), with the next counter
         and unsealed; None where a value is outside its DBC range or its bits (the cantools path
         then says which), the counter then untouched."""
-        layout, n, ranges, fixed = self.fast
+        layout, ranges, fixed = self.fast
         for v, (lo, hi) in zip(values, ranges):
             if not lo <= v <= hi:  # a NaN fails it too
                 return None

@@ -285,8 +285,8 @@ def test_an_answer_prepared_early_is_the_answer_prepared_late(monkeypatch, strat
         def eager(self, *args, _call=getattr(Controller, name), _name=name, **kwargs):
             self.prepare()  # made before the call: the call is to discard it if it changes the state
             out = _call(self, *args, **kwargs)
-            kept = self._plan
-            if kept is not None and kept != self.prepare():
+            kept, self._plan = self._plan, None
+            if kept is not None and kept != self.prepare():  # the plan of the state after the call
                 stale.append(_name)
             return out
         monkeypatch.setattr(Controller, name, eager)

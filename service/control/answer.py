@@ -7,7 +7,7 @@ needs of the controller's state is worked out when the state changes (a Plan, ma
 loop has nothing to do), and what only the record needs (the trace, the faults, the booking
 of the command) waits until after the send. Offline, update() runs the two halves back to
 back: the same computations in the same order, so a study or a replay computes the commands
-the service sent (docs/operation.md, "The answer path").
+the service sent (docs/control.md, section 7).
 """
 from __future__ import annotations
 
@@ -20,9 +20,7 @@ from .safety import Fault, Mode
 class Plan(NamedTuple):
     """What an answer reads of the state: valid until the next input, tick or settle."""
     encoder_t: float | None  # the last valid sample's instant (the mode at the latch)
-    tick: TickResult | None
-    u_k: float  # the tick's u(k) and u(k+1); 0 before the first tick
-    u_k1: float
+    tick: TickResult | None  # the last tick's u(k) and u(k+1); None before the first
     tick_valid: bool
     v: float  # |body speed| / v_max
     law: Any  # strategies.Law: the strategy's, or the held-input law while updates are missed

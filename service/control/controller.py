@@ -260,9 +260,10 @@ class Controller:
         """An update's command and no more: what has to be known before it is sent. The daemon
         sends it, then settles it; update() is the two in one, so the offline loop and a replay
         compute what the service sent, in the same order."""
-        p = self._plan or self.prepare()
+        p = self.prepare()
+        tick = p.tick
         mode = safety.mode(p.encoder_t, t, self.settings.limits)
-        s = 0.0 if p.tick is None else min(max((t - p.tick.t_k) / self.settings.period, 0.0), 1.0)
+        s = 0.0 if tick is None else min(max((t - tick.t_k) / self.settings.period, 0.0), 1.0)
         demand = self.demand_at(t)
         law = p.law if mode is Mode.ACTIVE and p.tick_valid else FALLBACK  # safety.feedback_allowed
         hold = spread = math.nan
@@ -270,7 +271,8 @@ class Controller:
             hold = self.holds.predict(crank_angle, engine_speed)
             self.holds.observe(t, hold)
             spread = self.holds.spread
-        u_comp = law.command(strategies.AtUpdate(t, p.u_k, p.u_k1, s, p.v, hold, demand,
+        u_comp = law.command(strategies.AtUpdate(t, 0.0 if tick is None else tick.u_k,
+                                                 0.0 if tick is None else tick.u_k1, s, p.v, hold, demand,
                                                  lambda: self.reference.state(t), spread, p.miss_share,
                                                  lambda: self.predicted_state(t)))
         if law is not FALLBACK and self._spec.feedback:  # a law without feedback (the excitation keeps its own envelope)
@@ -298,18 +300,19 @@ class Controller:
         return Command(t, a.u, a.mode, self.faults(t) | a.limited, trace)
 
     def prepare(self) -> Plan:
-        """What an answer needs of the state, worked out once per change of it. The daemon calls
-        this when the loop has nothing to do, so that a trigger finds it ready."""
-        tick, sup = self._s.tick, self.supervisor
+        """What an answer needs of the state, worked out once per change of it (the plan kept
+        while the state has not changed). The daemon calls this when the loop has nothing to do,
+        so that a trigger finds it ready."""
+        if self._plan is not None:
+            return self._plan
+        sup = self.supervisor
         # while updates are being missed, the SDC's own observer (which assumes its commands
         # were applied) is not to be trusted: the held-input state feedback on the filter's
         # estimate, which integrates the forces really held, takes over (supervisor.py)
         # (and stays the law that a gentler mode on top of it backs off); open loop stays open
         law = self.design.held if sup.plans_for_misses() and self._spec.feedback else self._law
         v = min(abs(self.estimator.body_speed) / self.settings.v_max, 1.0) if self.estimator.initialised else 0.0
-        self._plan = Plan(self._s.encoder_t, tick, 0.0 if tick is None else tick.u_k,
-                          0.0 if tick is None else tick.u_k1, self._s.tick_valid, v, law, sup.degrade(),
-                          sup.miss_share())
+        self._plan = Plan(self._s.encoder_t, self._s.tick, self._s.tick_valid, v, law, sup.degrade(), sup.miss_share())
         return self._plan
 
     def off(self, t: float) -> Command:

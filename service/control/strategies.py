@@ -22,8 +22,8 @@ from .timing_aware import TimingAwareLaw
 
 class AtUpdate(NamedTuple):
     """What a law may use at an update, and nothing more: the controller hands this, not itself.
-    It is made on the answer path, before the command is sent (a tuple: a third of a frozen
-    dataclass's cost), and what only some laws read is computed when they ask."""
+    It is made on the answer path, before the command is sent (a tuple: cheaper to make than a
+    frozen dataclass), and what only some laws read is computed when they ask."""
     t: float  # the latch instant
     u_k: float  # the SDC's u(k) and u(k+1) of the last tick
     u_k1: float
