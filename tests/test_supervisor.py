@@ -331,16 +331,19 @@ class TestSupervisor:
     def test_the_modes_that_keep_feedback_keep_it_within_authority_of_the_demand(self, degrade):
         s = self.sup()
         far, near = 2.0 + 3 * self.AUTHORITY, 2.0 - 0.5 * self.AUTHORITY
-        assert s.allow(degrade, far, 2.0) == pytest.approx(2.0 + self.AUTHORITY)
-        assert s.allow(degrade, -far, 2.0) == pytest.approx(2.0 - self.AUTHORITY)
-        assert s.allow(degrade, near, 2.0) == supervisor.blend(degrade, near, 2.0, self.SETTINGS)
+        allowed = [s.allow(degrade, far, 2.0), s.allow(degrade, -far, 2.0), s.allow(degrade, near, 2.0)]
+        assert [u for u, _ in allowed] == [pytest.approx(2.0 + self.AUTHORITY), pytest.approx(2.0 - self.AUTHORITY),
+                                           supervisor.blend(degrade, near, 2.0, self.SETTINGS)]
+        assert [c for _, c in allowed] == [True, True, False]
+        assert s.counts["capped"] == 0  # an answer is not yet a command: counted when it is settled
+        for i, (_, c) in enumerate(allowed):
+            s.limited(i * self.DT, False, c)
         assert s.counts["capped"] == 2
 
     def test_the_full_law_and_feed_forward_are_not_capped(self):
         s = self.sup()
-        assert s.allow(Degrade.NONE, 100.0, 2.0) == 100.0  # the safety layer's clamp and slew act on it
-        assert s.allow(Degrade.FEED_FORWARD, 100.0, 2.0) == 2.0
-        assert s.counts["capped"] == 0
+        assert s.allow(Degrade.NONE, 100.0, 2.0) == (100.0, False)  # the safety layer's clamp and slew act on it
+        assert s.allow(Degrade.FEED_FORWARD, 100.0, 2.0) == (2.0, False)
 
     def test_disabled_it_counts_and_judges_but_never_degrades(self):
         s = Supervisor(SupervisorSettings(enabled=False))

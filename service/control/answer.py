@@ -37,6 +37,7 @@ class Answer(NamedTuple):
     hold: float  # NaN for a law that does not read it: predicted when settled
     u_comp: float
     limited: Fault
+    capped: bool  # the degraded mode's cap changed it (counted when settled)
     crank_angle: float | None
     engine_speed: float | None
     plan: Plan

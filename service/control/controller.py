@@ -275,10 +275,11 @@ class Controller:
                                                  0.0 if tick is None else tick.u_k1, s, p.v, hold, demand,
                                                  lambda: self.reference.state(t), spread, p.miss_share,
                                                  lambda: self.predicted_state(t)))
+        capped = False
         if law is not FALLBACK and self._spec.feedback:  # a law without feedback (the excitation keeps its own envelope)
-            u_comp = self.supervisor.allow(p.degrade, u_comp, demand)
+            u_comp, capped = self.supervisor.allow(p.degrade, u_comp, demand)
         u, limited = safety.limit(u_comp, self._s.last_u, self.settings.limits)
-        return Answer(t, u, mode, s, hold, u_comp, limited, crank_angle, engine_speed, p)
+        return Answer(t, u, mode, s, hold, u_comp, limited, capped, crank_angle, engine_speed, p)
 
     def settle(self, a: Answer, event: int | None = None) -> Command:
         """The rest of an update once its command is on its way: the hold of a law that did not
@@ -288,7 +289,7 @@ class Controller:
         if math.isnan(hold):
             hold = self.holds.predict(a.crank_angle, a.engine_speed)
             self.holds.observe(t, hold)
-        self.supervisor.limited(t, bool(a.limited))
+        self.supervisor.limited(t, bool(a.limited), a.capped)
         self._s.last_u = a.u
         self._s.outcomes.sent(t, a.u, event)
         self._plan = None

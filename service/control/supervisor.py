@@ -309,7 +309,9 @@ class Supervisor:
                 self._judge(t, JUDGED_ON["sample"])
                 return
 
-    def limited(self, t: float, limited: bool) -> None:
+    def limited(self, t: float, limited: bool, capped: bool = False) -> None:
+        """A command settled: whether the safety limits changed it, and the degraded mode's cap."""
+        self.counts["capped"] += capped
         self.limits.append((t, limited))
         while t - self.limits[0][0] > self.s.limited_for:
             self.limits.popleft()
@@ -339,13 +341,12 @@ class Supervisor:
             watch = watch or (state.active and state.good_since is not None)
         self._watch = watch
 
-    def allow(self, degrade: Degrade, u_law: float, u_ff: float) -> float:
-        """The command the degraded mode allows (blend, then capped); commands the cap changed
-        are counted."""
+    def allow(self, degrade: Degrade, u_law: float, u_ff: float) -> tuple[float, bool]:
+        """The command the degraded mode allows (blend, then capped), and whether the cap changed
+        it: counted when the command is settled (`limited`), so that an answer changes nothing."""
         u = blend(degrade, u_law, u_ff, self.s)
         allowed = capped(degrade, u, u_ff, self.s)
-        self.counts["capped"] += allowed != u
-        return allowed
+        return allowed, allowed != u
 
     def miss_share(self) -> float:
         """The share of missed updates the held-input law plans its gain for, supervised or
