@@ -207,19 +207,15 @@ class _Tx:
         ranges = tuple(self.ranges.get(sig, (-sys.float_info.max, sys.float_info.max)) for sig in self.rename.values())
         return layout, ranges, tuple(self.fixed.values())
 
-    def place(self, values: tuple) -> bytes | None:
-        """The payload for a role's field values (in the binding's order), with the next counter
-        and unsealed; None where a value is outside its DBC range or its bits (the cantools path
-        then says which), the counter then untouched."""
+    def place(self, values: tuple, counter: int) -> bytes | None:
+        """The payload for a role's field values (in the binding's order) with alive counter
+        `counter`, unsealed; None where a value is outside its DBC range or its bits (the cantools
+        path then says which). The caller moves the counter on."""
         layout, ranges, fixed = self.fast
         for v, (lo, hi) in zip(values, ranges):
             if not lo <= v <= hi:  # a NaN fails it too
                 return None
-        counter = self.counter
-        payload = layout.place((*values, *self.protection.prepare({}, counter).values(), *fixed), self.msg.length)
-        if payload is not None:
-            self.counter = (counter + 1) % self.modulus
-        return payload
+        return layout.place((*values, *self.protection.prepare({}, counter).values(), *fixed), self.msg.length)
 
     def signals_of(self, fields: dict) -> dict:
         """The message's signals for a role's fields (ptdamp's own frames: they are the signals)."""
@@ -413,21 +409,13 @@ class Codec:
     def decode(self, frame: Frame):
         """A typed sample (a tuple of them for a frame two roles share), a Rejection (counted),
         or None for an ID not consumed here (or a source message, whose value is kept)."""
-        if frame.is_extended_id:
-            fid = frame.arbitration_id
-            rx = self._rx_ext.get(fid) or (self._rx_pgn.get(pgn_of(fid)) if self._rx_pgn else None)
-        else:
-            rx = self._rx.get(frame.arbitration_id)
+        rx = self._rx_of(frame)
         if rx is None:
             return None
         data, t = frame.data, frame.timestamp
-        # before the length and the CRC: an FD frame of 8 bytes can carry a valid E2E payload
-        if frame.is_fd:
-            return self._reject(t, rx, Reason.FD, f"CAN FD frame of {len(data)} bytes")
-        if len(data) != rx.length:
-            return self._reject(t, rx, Reason.LENGTH, f"{len(data)} bytes, expected {rx.length}")
-        if not rx.intact(data, frame.arbitration_id):
-            return self._reject(t, rx, Reason.CRC)
+        unsound = self._unsound(rx, frame)
+        if unsound is not None:
+            return self._reject(t, rx, *unsound)
         # the CRC is good, so the counter is the sender's: check it before the content
         counter = rx.counter_of(data)
         if counter is not None:
@@ -463,6 +451,35 @@ class Codec:
             return self._reject(t, rx, Reason.RANGE, str(exc))
 
     _now = 0.0
+
+    def _rx_of(self, frame: Frame) -> _Rx | None:
+        if frame.is_extended_id:
+            fid = frame.arbitration_id
+            return self._rx_ext.get(fid) or (self._rx_pgn.get(pgn_of(fid)) if self._rx_pgn else None)
+        return self._rx.get(frame.arbitration_id)
+
+    @staticmethod
+    def _unsound(rx: _Rx, frame: Frame) -> tuple | None:
+        """Why a frame's bytes are refused before its counter is looked at: (reason, detail)."""
+        data = frame.data
+        # before the length and the CRC: an FD frame of 8 bytes can carry a valid E2E payload
+        if frame.is_fd:
+            return Reason.FD, f"CAN FD frame of {len(data)} bytes"
+        if len(data) != rx.length:
+            return Reason.LENGTH, f"{len(data)} bytes, expected {rx.length}"
+        if not rx.intact(data, frame.arbitration_id):
+            return (Reason.CRC,)
+        return None
+
+    def rehearse_decode(self, frame: Frame):
+        """decode's way through a frame of the answer path, dry: its checks and its content at the
+        bit positions, with no counter moved and nothing counted (the daemon's warm-up of the
+        path, docs/bus.md "Frames"). The typed value, or None where decode would not take that way."""
+        rx = self._rx_of(frame)
+        if rx is None or rx.fast is None or self._unsound(rx, frame) is not None:
+            return None
+        rx.counter_of(frame.data)
+        return rx.read(frame.timestamp, frame.data)
 
     def _reject(self, t: float, rx: _Rx, reason: Reason, detail: str = "") -> Rejection:
         self.rejected[reason] += 1
@@ -507,14 +524,28 @@ class Codec:
 
     def pack(self, message) -> Frame:
         """The frame for a typed outgoing message (OUTGOING), with its counter and checksum."""
-        role, fields, saturate = OUTGOING[type(message)]
+        role, fields, _ = OUTGOING[type(message)]
         tx = self._tx[role]
         values = fields(message)
         if tx.fast is not None:  # at the bit positions; a value out of range takes cantools' path to its error
-            payload = tx.place(tuple(values[k] for k in tx.rename))
-            if payload is not None:
-                return Frame(tx.frame_id, tx.protection.seal(payload, tx.frame_id), 0.0, tx.extended)
+            frame = self._placed(tx, values)
+            if frame is not None:
+                tx.counter = (tx.counter + 1) % tx.modulus
+                return frame
         return self._encode(tx, tx.signals_of(values), tx.saturate)
+
+    @staticmethod
+    def _placed(tx: _Tx, values: dict) -> Frame | None:
+        payload = tx.place(tuple(values[k] for k in tx.rename), tx.counter)
+        return None if payload is None else Frame(tx.frame_id, tx.protection.seal(payload, tx.frame_id), 0.0, tx.extended)
+
+    def rehearse_pack(self, message) -> Frame | None:
+        """pack's way to the frame for a message of the answer path, dry: the frame it would make
+        now, the alive counter not moved on (the daemon's warm-up of the path). None where pack
+        would take cantools' way."""
+        role, fields, _ = OUTGOING[type(message)]
+        tx = self._tx[role]
+        return None if tx.fast is None else self._placed(tx, fields(message))
 
     def frames(self, message) -> list[Frame]:
         """The frames that carry a typed message the rig sends: those of its fields' sources

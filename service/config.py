@@ -82,6 +82,9 @@ class ServiceSpec:
     cpu: int = -2  # CPU to pin the loop to; -2: the last one it may run on; -1: do not pin
     lock_memory: bool = True
     freeze_gc: bool = True
+    # the answer path run dry before each wait (Daemon.rehearse), so that a trigger finds it in
+    # the CPU's caches (docs/operation.md, "A warm answer path")
+    warm_answer: bool = True
 
 
 @dataclass(frozen=True)
@@ -151,7 +154,7 @@ RULES: dict[str, dict[str, tuple]] = {
             "record": None, "dbc": None, "bitrate": (10000, 1000000, "bit/s")},
     "service": {"log_level": ("DEBUG", "INFO", "WARNING", "ERROR"), "status_every": (1, 1000, "periods"),
                 "realtime_priority": (0, 99, ""), "cpu": (-2, 1023, ""), "lock_memory": None,
-                "freeze_gc": None},
+                "freeze_gc": None, "warm_answer": None},
 }
 
 
@@ -343,10 +346,14 @@ def as_dict(cfg: Config) -> dict[str, dict[str, Any]]:
     return {**out, "roles": cfg.roles} if cfg.roles else out
 
 
-def to_toml(cfg: Config, header: str = "") -> str:
-    """A complete configuration file for `cfg`; load(to_toml(cfg)) gives `cfg` back."""
+def to_toml(cfg: Config, header: str = "", known: dict[str, list[str]] | None = None) -> str:
+    """A complete configuration file for `cfg`; load(to_toml(cfg)) gives `cfg` back. `known`:
+    only these fields of each section (RULES of an older ptdamp, which refuses a field it does
+    not know: bench/_baseline.py)."""
     out = [f"# written by ptdamp from {cfg.path}"] + [f"# {line}" for line in header.splitlines()]
     for name, table in as_dict(cfg).items():
+        if known is not None and name != "roles":
+            table = {k: v for k, v in table.items() if k in known.get(name, ())}
         if name == "roles":  # a table of role tables, and the node's name
             out.append("\n[roles]")
             out += [f"{k} = {_toml_value(v)}" for k, v in table.items() if not isinstance(v, dict)]

@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import signal
 import time
+from dataclasses import replace
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.drivers.frame import Frame
@@ -77,6 +78,7 @@ class Daemon:
         # it, which wait for it (tick)
         self._due: float | None = None
         self._after_due: list[tuple[Trigger, float]] = []
+        self._rehearsal: Frame | None = None  # the last trigger's frame, which the loop's warm-up answers dry
         self._received = 0  # frames handed to on_frame
         self._taken_in = 0  # ... of which the queue had been taken in at the last learn (page 4)
         self.controller = Controller(checked.design)
@@ -112,6 +114,7 @@ class Daemon:
             log.debug("rejected %s: %s %s", sample.message, sample.reason.value, sample.detail)
         elif isinstance(sample, Trigger):
             held = self.wall()
+            self._rehearsal = frame
             if self._due is not None and sample.t > self._due:
                 self._after_due.append((sample, held))
                 return
@@ -151,6 +154,20 @@ class Daemon:
         if self._inputs:  # what came in while the trace went out, not left for the next wake-up
             self._take_in()
         self.controller.prepare()  # what the next answer reads, ready before its trigger comes
+
+    def rehearse(self) -> None:
+        """The answer path run dry before the loop waits, so that its code and data are in the
+        CPU's caches when the next trigger comes (docs/operation.md, "A warm answer path"): the last
+        trigger's frame decoded again without its counter moved, a command computed for now and
+        not settled, its frame packed without the alive counter moved, and not sent. Nothing of
+        the state changes. Not for a law that reads the hold, which books it as it answers."""
+        if self._rehearsal is None or not self.cfg.service.warm_answer:
+            return
+        trig = self.codec.rehearse_decode(self._rehearsal)
+        if trig is None or self.controller.prepare().law.timed:
+            return
+        answer = inputs.answer_for(self.controller, replace(trig, t=self.wall()))
+        self.codec.rehearse_pack(TorqueOut(answer.u, int(answer.mode), trig.event))
 
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
@@ -241,7 +258,8 @@ class Daemon:
                 self.reloads.step(self.cfg.path, self._apply, self.manager.ready, self._status_line)
                 self.manager.period(now, self.controller.mode(t_k), self._status_line)
                 continue
-            frame = self.port.recv(next_deadline - now)
+            guarded(self.counts, self.rehearse)
+            frame = self.port.recv(max(next_deadline - self.mono(), 0.0))
             if frame is not None:  # and what else is queued: answers first
                 guarded(self.counts, self.on_frame, frame)
                 self.drain()

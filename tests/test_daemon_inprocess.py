@@ -256,3 +256,54 @@ def test_the_journal_gives_each_answer_past_the_window_and_the_count_by_cause_as
     assert late == "after the latch delay 1 (loop busy 1), of them past the latch window 1 (loop busy 1)"
     assert len(misses) == 1 and misses[0].startswith("answer to event 9 past the latch window (")
     assert "loop busy 4" in misses[0]  # 0.46 s and more, in ms
+
+
+def test_the_warm_up_of_the_answer_path_changes_nothing_the_service_sends_counts_or_decides(tmp_path, monkeypatch):
+    """Daemon.rehearse runs decode, answer and pack dry before every wait of the loop. Run
+    before every call here, it must leave every frame sent (commands with their alive counters,
+    traces, statuses), every count and every decision as they are without it: a rehearsal that
+    moved a counter, counted a frame or counted a cap would show. The body swings off target and
+    encoder frames go missing, so the loss rule puts the supervisor in gentle, whose cap the
+    answer computes and the settling counts."""
+    from ptdamp.drivers.codec import Codec as Real
+
+    def run(warm: bool):
+        (tmp_path / "rig.toml").write_text("")
+        clock, port = [100.0], FakePort()
+        daemon = Daemon(checks.check(str(tmp_path / "rig.toml")), port, wall=lambda: clock[0])
+        dry, rig = [], Codec(produce=RIG_TX, consume=())  # the rig's counters from the start in each run
+
+        def frame(name, signals, t):
+            return replace(rig.encode(name, signals), timestamp=t)
+        monkeypatch.setattr(daemon.codec, "rehearse_pack", lambda m: dry.append(m) or Real.rehearse_pack(daemon.codec, m))
+
+        def at(t, call, *args):
+            clock[0] = port.now = t
+            if warm:
+                daemon.rehearse()
+            call(*args)
+
+        t = 100.0
+        for n in range(60):
+            tn = t + 0.04 * n
+            for k in range(4):
+                sample = frame("BodyEncoder", {"Position": -0.02 + 0.012 * (-1) ** (n // 3)}, tn + 0.01 * k)
+                if not (n >= 10 and k == 2):  # from the tenth period on, one frame in four lost on the way
+                    at(tn + 0.01 * k, daemon.on_frame, sample)
+            at(tn, daemon.on_frame, frame("DriverDemand", {"Force": -3.0}, tn))
+            at(tn + 0.031, daemon.learn)
+            at(tn + 0.032, daemon.on_frame, frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0,
+                                                                   "LatchDelay": 0.002, "Event": n % 256}, tn + 0.032))
+            at(tn + 0.037, daemon.learn)
+            at(tn + 0.039, daemon.tick, tn + 0.039)
+        c = daemon.controller
+        return ([(f.arbitration_id, bytes(f.data)) for f in port.sent], vars(daemon.counts),
+                dict(daemon.codec.rejected), dict(daemon.codec.lost), dict(c.supervisor.counts),
+                dict(c.supervisor.trips), daemon._status_line(),
+                [vars(rx.counter) for rx in daemon.codec._rx.values()]), dry  # the alive-counter checks' state
+
+    cold, none = run(False)
+    warm, dry = run(True)
+    assert not none and len(dry) > 200 and any(m.mode == 1 for m in dry)  # the fuzzy blend's way, not only fallback
+    assert cold[4]["capped"] > 0 and cold[5]["loss"] > 0
+    assert warm == cold
