@@ -41,6 +41,16 @@ def short(rev: str) -> str:
 
 
 
+def config_fields(tree: Path) -> dict[str, list[str]]:
+    """The configuration fields the ptdamp in `tree` (package_of's folder) knows, by section: a
+    configuration written for it names no other (config.to_toml's `known`), which it would refuse."""
+    code = ("import sys, json; sys.path.insert(0, %r); from ptdamp.service.config import RULES; "
+            "print(json.dumps({k: list(v) for k, v in RULES.items()}))" % str(tree))
+    proc = subprocess.Popen([sys.executable, "-P", "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd="/")
+    return outcome(proc, f"reading the configuration fields of {tree}")
+
+
 def start(module: str, call: str, tree: Path | None) -> subprocess.Popen:
     """`module.call` (a bench module of this folder and an expression on it, "measure()") in a
     fresh process, on this checkout's ptdamp (`tree` None) or on the folder package_of made; the

@@ -1,6 +1,6 @@
 """The daemon under a rig's load, as a real process on udp_multicast.
 
-    python bench/daemon_load.py [--seconds 60] [--triggers 5000] [--strategy six_rule]
+    python bench/daemon_load.py [--seconds 60] [--triggers 5000] [--strategy six_rule] [--warm-answer false]
 
 Phase 1 (--seconds): the rig's traffic (1 kHz encoder, 100 Hz demand, a trigger every
 37 ms): the daemon's CPU share and its resident memory after start-up and at the end.
@@ -36,11 +36,13 @@ def main() -> None:
     ap.add_argument("--trigger-every", type=float, default=0.037,
                     help="phase 2 trigger interval (s); the rig's is 28-50 ms, smaller loads the daemon harder")
     ap.add_argument("--strategy", default="six_rule", help="the daemon's strategy (results: daemon_load_STRATEGY)")
+    ap.add_argument("--warm-answer", choices=("true", "false"), default="true",
+                    help="[service] warm_answer: false for what the loop's warm-up costs (results: ..._cold)")
     args = ap.parse_args()
     port = free_udp_port()
     tmp = Path(tempfile.mkdtemp())
     proc = ServiceProcess(tmp, f'[controller]\nstrategy = "{args.strategy}"\n[bus]\ninterface = "udp_multicast"\n'
-                               f'port = {port}\n', name="rig")
+                               f'port = {port}\n[service]\nwarm_answer = {args.warm_answer}\n', name="rig")
     peer = RigPeer(port)
     proc.wait_for("READY=1", 20.0, while_doing=lambda: peer.play(0.1))
     peer.play(2.0)
@@ -74,8 +76,10 @@ def main() -> None:
     peer.close()
     text = proc.log_path.read_text()
     lat = re.search(r"answer latency: p50 (\d+) us, p99 (\d+) us, p99.9 (\d+) us over (\d+) triggers", text)
-    write("daemon_load" if args.strategy == "six_rule" else f"daemon_load_{args.strategy}", {
-        "strategy": args.strategy,
+    name = "daemon_load" + ("" if args.strategy == "six_rule" else f"_{args.strategy}") + \
+        ("" if args.warm_answer == "true" else "_cold")
+    write(name, {
+        "strategy": args.strategy, "warm_answer": args.warm_answer == "true",
         "phase1_rig_traffic_s": round(wall, 1),
         "daemon_cpu_share_percent": round(100 * (cpu1 - cpu0) / wall, 1),
         "rss_kB_after_startup": rss_start, "rss_kB_at_end": rss_end, "rss_growth_kB": rss_end - rss_start,

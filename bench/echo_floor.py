@@ -21,15 +21,16 @@ import sys
 import tempfile
 from contextlib import contextmanager
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from _baseline import package_of, short  # noqa: E402
+from _baseline import config_fields, package_of, short  # noqa: E402
 from _report import write  # noqa: E402
-from ptdamp.service.config import Config  # noqa: E402
+from ptdamp.service.config import Config, to_toml  # noqa: E402
 from ptdamp.sim import demo  # noqa: E402
 from ptdamp.sim.monitor_process import MonitorProcess, pages_on  # noqa: E402
 from ptdamp.sim.results_doc import commit  # noqa: E402
@@ -63,14 +64,17 @@ def main() -> None:
             **({"service_with_monitor": []} if args.monitor else {})}
     with tempfile.TemporaryDirectory() as tmp:
         # the older service from outside both trees (-P: not the working folder's bare ptdamp/)
-        base_python = ["env", f"PYTHONPATH={package_of(short(args.base), Path(tmp))}", sys.executable, "-P"] \
-            if args.base else None
+        base_pkg = package_of(short(args.base), Path(tmp)) if args.base else None
+        base_python = ["env", f"PYTHONPATH={base_pkg}", sys.executable, "-P"] if args.base else None
+        base_fields = config_fields(base_pkg) if args.base else None
         for i in range(args.pairs):
             for kind in runs:
                 with watched(kind, cfg, Path(tmp), args.interface, args.channel) as port:
                     rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
                                             peer=kind.split("_")[0], port=port,
-                                            interpreter=base_python if kind == "service_base" else None)
+                                            interpreter=base_python if kind == "service_base" else None,
+                                            written=partial(to_toml, known=base_fields) if kind == "service_base"
+                                            else to_toml)
                 print(f"pair {i + 1}, {kind}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
                 runs[kind].append(rep)
     floor, service = summary(runs["echo"]), summary(runs["service"])

@@ -12,13 +12,14 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from contextlib import contextmanager, nullcontext
 from dataclasses import replace
 from pathlib import Path
 
 from ptdamp.drivers.bus import BusPort
 from ptdamp.service import realtime
-from ptdamp.service.config import Config
+from ptdamp.service.config import Config, to_toml
 from ptdamp.service.control.model import PlantParams
 
 from . import canary, study
@@ -56,7 +57,8 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
                  interface: str = "udp_multicast", channel: str | None = None,
                  service_record: Path | None = None, peer: str = "service",
                  kill_service_at: float | None = None, true_plant: PlantParams | None = None,
-                 port: int | None = None, interpreter: list[str] | None = None) -> RigReport:
+                 port: int | None = None, interpreter: list[str] | None = None,
+                 written: Callable[[Config], str] = to_toml) -> RigReport:
     """One run: the service with `strategy`, the rig with the scenario's case and seed, on
     udp_multicast (a fresh port, so nothing else is heard, or `port`, where a monitor listens)
     or on a SocketCAN channel. `record`
@@ -66,13 +68,14 @@ def run_over_bus(cfg: Config, strategy: str, plant_name: str, record: Path | Non
     service is killed then with SIGKILL, as a crash ends it, and the rig runs on unanswered;
     what the service's record kept is what a crash leaves (docs/operation.md). `true_plant` is
     the rig's plant where it is none of the study's; `interpreter` runs the service
-    (ServiceProcess's, e.g. a bench's wrapper)."""
+    (ServiceProcess's, e.g. a bench's wrapper), from the file `written` makes of the run's
+    configuration (an older tree's service: the fields it knows, bench/_baseline.py)."""
     bus_cfg = replace(cfg.bus, interface=interface, record=str(service_record or ""),
                       channel=channel or cfg.bus.channel, port=port or free_udp_port())
     plan = cpu_plan(cfg.service.cpu)
     service_cfg = replace(cfg.service, cpu=plan[0]) if plan else cfg.service
     cfg = replace(cfg, controller=replace(cfg.controller, strategy=strategy), bus=bus_cfg, service=service_cfg)
-    answering = echo(cfg) if peer == "echo" else service_running(workdir, cfg, strategy, interpreter)
+    answering = echo(cfg) if peer == "echo" else service_running(workdir, cfg, strategy, interpreter, written)
     with answering as answerer:
         bus = BusPort(bus_cfg.interface, bus_cfg.channel, None, bus_cfg.port, record=str(record) if record else "")
         if not bus.open():
@@ -108,8 +111,9 @@ def service_account(journal: str) -> tuple[str, list[str]]:
 
 
 @contextmanager
-def service_running(workdir: Path, cfg: Config, name: str, interpreter: list[str] | None = None):
-    service = ServiceProcess(workdir, cfg, name=name, interpreter=interpreter)
+def service_running(workdir: Path, cfg: Config, name: str, interpreter: list[str] | None = None,
+                    written: Callable[[Config], str] = to_toml):
+    service = ServiceProcess(workdir, written(cfg), name=name, interpreter=interpreter)
     try:
         service.wait_running()
         yield service
