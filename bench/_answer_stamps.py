@@ -4,7 +4,8 @@
 
 Wraps, in this process only, the steps of the daemon's answer (the frame's receive, its decode,
 the controller's answer (its update up to the command), the pack, the send, what follows the send) and the loop's other work
-(the filter's steps, the trace's sends, the ticks, the other frames' decodes), each stamped on
+(the filter's steps, the trace's sends, the ticks, the other frames' decodes, the warm-up of
+the answer path before each wait), each stamped on
 the bus clock, and writes them to OUT.json when the service exits. No hook in the service: a
 wrapper costs about a microsecond a call, small beside the steps it times.
 """
@@ -71,7 +72,7 @@ def main() -> None:
     assert flag == "-m", "usage: _answer_stamps.py OUT.json -m MODULE ARGS..."
     D = daemon.Daemon
     D.on_frame = on_frame(D.on_frame)
-    for name, what in (("_take_in", "filter steps"), ("tick", "tick")):
+    for name, what in (("_take_in", "filter steps"), ("tick", "tick"), ("rehearse", "the warm-up")):
         setattr(D, name, timed(getattr(D, name), what))
     daemon.Tracer.flush = timed(daemon.Tracer.flush, "trace sends")
     original_decode = Codec.decode

@@ -7,7 +7,8 @@ The service runs under bench/_answer_stamps.py, which stamps each step on the bu
 answer (µs, p50 and p99 over the runs' answers):
 
 - "loop busy": the trigger was in the socket while the loop was on other work, and on what
-  (the filter's steps, the trace's sends, a tick, another frame's decode);
+  (the filter's steps, the trace's sends, a tick, another frame's decode, the warm-up of the
+  answer path that the loop runs before each wait);
 - "to the loop": from its arrival, or from when the loop turned to the bus if later, to its
   frame in the daemon's hands (the wake-up, python-can's receive, the port's filtering);
 - "decode", "update" (the controller's answer: its update up to the command), "pack", "send" (python-can's send);

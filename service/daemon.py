@@ -243,6 +243,7 @@ class Daemon:
         offset = self.offset = self.wall() - self.mono()
         next_deadline = self.mono() + self.cfg.controller.period
         while not self._stop:
+            guarded(self.counts, self.rehearse)  # before the wait below, or before a tick that is due
             now = self.mono()
             if now >= next_deadline:
                 h = self.cfg.controller.period
@@ -258,8 +259,7 @@ class Daemon:
                 self.reloads.step(self.cfg.path, self._apply, self.manager.ready, self._status_line)
                 self.manager.period(now, self.controller.mode(t_k), self._status_line)
                 continue
-            guarded(self.counts, self.rehearse)
-            frame = self.port.recv(max(next_deadline - self.mono(), 0.0))
+            frame = self.port.recv(next_deadline - now)
             if frame is not None:  # and what else is queued: answers first
                 guarded(self.counts, self.on_frame, frame)
                 self.drain()

@@ -83,6 +83,8 @@ def test_ready_one_valid_command_per_trigger_watchdog_and_status(rig):
     msgs = daemon.drain()
     assert any(m == "WATCHDOG=1" for m in msgs)
     assert any(m.startswith("STATUS=mode active") for m in msgs)
+    # nothing the loop does raised on the way: the answers, the learning, the warm-up before each wait
+    assert "; internal errors 0;" in [m for m in msgs if m.startswith("STATUS=")][-1]
     status = _since(peer.heard.status, t0)
     assert len(status) >= 55, (len(status), daemon.log_text()[-500:])  # one per 30 ms period
     assert all(s["RejectedCrc"] == 0 for _, s in status), [s for s in status if s[1]["RejectedCrc"]][:3]
