@@ -72,7 +72,7 @@ def main() -> None:
     assert flag == "-m", "usage: _answer_stamps.py OUT.json -m MODULE ARGS..."
     D = daemon.Daemon
     D.on_frame = on_frame(D.on_frame)
-    for name, what in (("_take_in", "filter steps"), ("tick", "tick"), ("rehearse", "the warm-up")):
+    for name, what in (("_take_in", "filter steps"), ("tick", "tick")):
         setattr(D, name, timed(getattr(D, name), what))
     daemon.Tracer.flush = timed(daemon.Tracer.flush, "trace sends")
     original_decode = Codec.decode
@@ -83,7 +83,10 @@ def main() -> None:
             current.setdefault("decoded", time.time())
         return got
     Codec.decode = decode
-    inputs.answer_for = stamped(inputs.answer_for, "computed")
+    # the warm-up's steps each (Daemon.rehearse): a frame that comes in between two is taken at once
+    Codec.rehearse_decode = timed(Codec.rehearse_decode, "the warm-up")
+    Codec.rehearse_pack = timed(Codec.rehearse_pack, "the warm-up")
+    inputs.answer_for = timed(stamped(inputs.answer_for, "computed"), "the warm-up")  # an answer's, or the warm-up's
     Codec.pack = stamped(Codec.pack, "packed")
     original_send = BusPort.send
 

@@ -3,8 +3,10 @@ arrival and its TorqueCommand's send, step by step, over the bus with the virtua
 
     python bench/answer_trace.py [--runs 2] [--interface udp_multicast|socketcan] [--channel vcan0]
 
-The service runs under bench/_answer_stamps.py, which stamps each step on the bus clock. Per
-answer (µs, p50 and p99 over the runs' answers):
+The service runs under bench/_answer_stamps.py, which stamps each step on the bus clock, in
+runs that take turns with the loop's warm-up of the answer path on and off ([service]
+warm_answer, docs/operation.md "A warm answer path"). Per answer (µs, p50 and p99 over the
+runs' answers):
 
 - "loop busy": the trigger was in the socket while the loop was on other work, and on what
   (the filter's steps, the trace's sends, a tick, another frame's decode, the warm-up of the
@@ -21,6 +23,7 @@ import argparse
 import json
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -46,21 +49,8 @@ def parts(a: dict) -> dict[str, float]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=2)
-    ap.add_argument("--interface", default="udp_multicast")
-    ap.add_argument("--channel", default=None)
-    args = ap.parse_args()
-    cfg = Config()
-    answers = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(args.runs):
-            out = Path(tmp) / f"stamps{i}.json"
-            rep = demo.run_over_bus(cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
-                                    interpreter=[sys.executable, STAMPS, str(out)])
-            print(f"run {i + 1}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
-            answers += json.loads(out.read_text())
+def summary(answers: list[dict]) -> tuple[dict, dict]:
+    """Each step's p50 and p99, and what the triggers that waited in the socket waited behind."""
     steps = [parts(a) for a in answers]
     table = {name: {"p50_us": float(np.percentile([s[name] for s in steps], 50)),
                     "p99_us": float(np.percentile([s[name] for s in steps], 99))} for name, _, _ in STEPS}
@@ -70,17 +60,44 @@ def main() -> None:
             causes.setdefault(what, []).append(span * 1e6)
     waited = {what: {"answers": len(v), "mean_us": float(np.mean(v)), "max_us": float(max(v))}
               for what, v in sorted(causes.items())}
-    for name, row in table.items():
-        print(f"{name:>16}: p50 {row['p50_us']:7.1f} us, p99 {row['p99_us']:7.1f} us")
-    for what, row in waited.items():
-        print(f"  waited behind {what}: {row['answers']} of {len(answers)} answers, mean {row['mean_us']:.0f} us")
-    rows = [f"| {name} | {row['p50_us']:.0f} / {row['p99_us']:.0f} µs |" for name, row in table.items()]
-    busy = [f"{what} in {row['answers']} ({row['mean_us']:.0f} µs on average)" for what, row in waited.items()]
-    doc = "\n".join([f"| step of one answer ({len(answers)} answers of six_rule, {args.runs} runs, {args.interface}) "
-                      "| p50 / p99 |", "|---|---|", *rows, "",
-                      "What a trigger waited behind in the socket, when it waited: " + (", ".join(busy) or "nothing") + "."])
-    write(f"answer_trace_{args.interface}", {"interface": args.interface, "answers": len(answers), "steps": table,
-                                             "loop_busy_with": waited}, doc)
+    return table, waited
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=2, help="runs of each kind, the kinds in turn")
+    ap.add_argument("--interface", default="udp_multicast")
+    ap.add_argument("--channel", default=None)
+    args = ap.parse_args()
+    cfg = Config()
+    kinds = {"warmed": [], "cold": []}  # [service] warm_answer true and false, run by run in turn
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.runs):
+            for kind, answers in kinds.items():
+                out = Path(tmp) / f"stamps{i}{kind}.json"
+                run_cfg = replace(cfg, service=replace(cfg.service, warm_answer=kind == "warmed"))
+                rep = demo.run_over_bus(run_cfg, "six_rule", "nominal", None, Path(tmp), args.interface, args.channel,
+                                        interpreter=[sys.executable, STAMPS, str(out)])
+                print(f"run {i + 1}, {kind}: round trip {rep.answer_rtt_us}; {rep.line()}", flush=True)
+                answers += json.loads(out.read_text())
+    results = {kind: summary(answers) for kind, answers in kinds.items()}
+    for kind, (table, waited) in results.items():
+        for name, row in table.items():
+            print(f"{kind:>6} {name:>16}: p50 {row['p50_us']:7.1f} us, p99 {row['p99_us']:7.1f} us")
+        for what, row in waited.items():
+            print(f"{kind:>6}   waited behind {what}: {row['answers']} of {len(kinds[kind])} answers, "
+                  f"mean {row['mean_us']:.0f} us")
+    rows = [f"| {name} | " + " | ".join(f"{results[k][0][name]['p50_us']:.0f} / {results[k][0][name]['p99_us']:.0f} µs"
+                                        for k in kinds) + " |" for name, _, _ in STEPS]
+    busy = [f"{kind} ({len(kinds[kind])} answers): " + (", ".join(
+        f"{what} in {row['answers']} ({row['mean_us']:.0f} µs on average)" for what, row in results[kind][1].items())
+        or "nothing") for kind in kinds]
+    doc = "\n".join([f"| step of one answer (six_rule, {args.runs} runs of each, {args.interface}) | p50 / p99, the "
+                      "path warmed before each wait | p50 / p99, not warmed (`warm_answer = false`) |", "|---|---|---|",
+                      *rows, "", "What a trigger waited behind in the socket, when it waited: " + "; ".join(busy) + "."])
+    write(f"answer_trace_{args.interface}", {"interface": args.interface,
+                                             **{kind: {"answers": len(kinds[kind]), "steps": results[kind][0],
+                                                       "loop_busy_with": results[kind][1]} for kind in kinds}}, doc)
 
 
 if __name__ == "__main__":

@@ -474,7 +474,8 @@ class Codec:
     def rehearse_decode(self, frame: Frame):
         """decode's way through a frame of the answer path, dry: its checks and its content at the
         bit positions, with no counter moved and nothing counted (the daemon's warm-up of the
-        path, docs/bus.md "Frames"). The typed value, or None where decode would not take that way."""
+        path, docs/operation.md "A warm answer path"). The typed value, or None where decode
+        would not take that way."""
         rx = self._rx_of(frame)
         if rx is None or rx.fast is None or self._unsound(rx, frame) is not None:
             return None

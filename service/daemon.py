@@ -164,10 +164,29 @@ class Daemon:
         if self._rehearsal is None or not self.cfg.service.warm_answer:
             return
         trig = self.codec.rehearse_decode(self._rehearsal)
-        if trig is None or self.controller.prepare().law.timed:
+        if trig is None or self.controller.prepare().law.timed or self._came_in():
             return
         answer = inputs.answer_for(self.controller, replace(trig, t=self.wall()))
-        self.codec.rehearse_pack(TorqueOut(answer.u, int(answer.mode), trig.event))
+        if not self._came_in():
+            self.codec.rehearse_pack(TorqueOut(answer.u, int(answer.mode), trig.event))
+
+    def _came_in(self) -> bool:
+        """Whether a frame came in during the warm-up: then it is taken as the loop takes one (a
+        trigger answered at once) and the rest of the warm-up is dropped, so that a trigger waits
+        behind one of its steps at most."""
+        frame = self.port.recv(0.0)
+        if frame is None:
+            return False
+        self._woken(frame)
+        return True
+
+    def _woken(self, frame: Frame | None) -> None:
+        """What the loop does with what its wait brought: the frame and every one queued behind it
+        handed on (triggers answered), then the learning."""
+        if frame is not None:
+            guarded(self.counts, self.on_frame, frame)
+            self.drain()
+        guarded(self.counts, self.learn, True)
 
     def _take_in(self) -> None:
         """The queued input, in the order it was received: what the core computes from it then
@@ -259,11 +278,7 @@ class Daemon:
                 self.reloads.step(self.cfg.path, self._apply, self.manager.ready, self._status_line)
                 self.manager.period(now, self.controller.mode(t_k), self._status_line)
                 continue
-            frame = self.port.recv(next_deadline - now)
-            if frame is not None:  # and what else is queued: answers first
-                guarded(self.counts, self.on_frame, frame)
-                self.drain()
-            guarded(self.counts, self.learn, True)
+            self._woken(self.port.recv(next_deadline - now))  # and what else is queued: answers first
             self.manager.ready_if(lambda: self.controller.mode(self.wall()) is Mode.ACTIVE, self._status_line)
         return self.shutdown()
 
