@@ -307,3 +307,33 @@ def test_the_warm_up_of_the_answer_path_changes_nothing_the_service_sends_counts
     assert not none and len(dry) > 200 and any(m.mode == 1 for m in dry)  # the fuzzy blend's way, not only fallback
     assert cold[4]["capped"] > 0 and cold[5]["loss"] > 0
     assert warm == cold
+
+
+def test_a_frame_that_comes_in_during_the_warm_up_is_taken_at_once_and_the_warm_up_given_up(tmp_path, monkeypatch):
+    """A trigger that comes in while the loop warms its answer path waits for one step of the
+    warm-up at most: it is answered there and then, what came with it is learnt, and the rest
+    of the warm-up is dropped (Daemon._came_in)."""
+    from ptdamp.drivers.messages import CommandSample
+
+    daemon, port = in_process(tmp_path)
+    listener = Codec(consume=("torque_command",), produce=())
+    t = 100.0
+    for k in range(40):
+        daemon.on_frame(frame("BodyEncoder", {"Position": -0.02}, t + k * 1e-3))
+    daemon.on_frame(frame("DriverDemand", {"Force": -3.0}, t))
+    daemon.tick(t + 0.040)
+    trigger = {"CrankAngle": 0.0, "EngineSpeed": 800.0, "LatchDelay": 0.002}
+    daemon.on_frame(frame("CrankTrigger", {**trigger, "Event": 0}, t + 0.041))  # the frame the warm-up answers dry
+    packed = []
+    monkeypatch.setattr(daemon.codec, "rehearse_pack", packed.append)
+    port.queued = [frame("BodyEncoder", {"Position": -0.021}, t + 0.0415),
+                   frame("CrankTrigger", {**trigger, "Event": 1}, t + 0.042)]
+    port.sent.clear()
+    daemon.rehearse()
+    commands = [c for c in map(listener.decode, port.sent) if isinstance(c, CommandSample)]
+    assert [c.event for c in commands] == [1] and not port.queued
+    assert not daemon._inputs and daemon._taken_in == daemon._received  # the sample with it learnt as well
+    assert packed == []  # the rest of the warm-up dropped: the trigger's own way has run
+    port.sent.clear()
+    daemon.rehearse()  # nothing in the socket: the whole warm-up, and nothing sent
+    assert len(packed) == 1 and port.sent == []
