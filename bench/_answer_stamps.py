@@ -5,11 +5,12 @@
 Wraps, in this process only, the steps of the daemon's answer (the frame's receive, its decode,
 the controller's answer (its update up to the command), the pack, the send, what follows the send) and the loop's other work
 (the filter's steps, the trace's sends, the ticks, the other frames' decodes, the warm-up of
-the answer path before each wait), each stamped on
+the answer path before each wait, the garbage collector's runs), each stamped on
 the bus clock, and writes them to OUT.json when the service exits. No hook in the service: a
 wrapper costs about a microsecond a call, small beside the steps it times.
 """
 import atexit
+import gc
 import json
 import runpy
 import sys
@@ -67,8 +68,17 @@ def on_frame(original):
     return wrapper
 
 
+def collections(phase: str, info: dict, began=[0.0]) -> None:  # noqa: B006 (the start's stamp, kept between calls)
+    """The garbage collector's runs, as the loop's other work (gc.callbacks)."""
+    if phase == "start":
+        began[0] = time.time()
+    elif not current:
+        busy.append((f"a collection of generation {info['generation']}", began[0], time.time()))
+
+
 def main() -> None:
     out, flag, module, *args = sys.argv[1:]
+    gc.callbacks.append(collections)
     assert flag == "-m", "usage: _answer_stamps.py OUT.json -m MODULE ARGS..."
     D = daemon.Daemon
     D.on_frame = on_frame(D.on_frame)
