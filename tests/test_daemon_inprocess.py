@@ -17,9 +17,9 @@ from tests.test_checks import finish_reload
 RIG = Codec(produce=RIG_TX, consume=())
 
 
-def frame(name: str, signals: dict, t: float):
+def frame(name: str, signals: dict, t: float, rig: Codec = RIG):
     """A frame the rig sends, stamped t."""
-    return replace(RIG.encode(name, signals), timestamp=t)
+    return replace(rig.encode(name, signals), timestamp=t)
 
 
 def in_process(tmp_path, text: str = "") -> tuple[Daemon, FakePort]:
@@ -272,9 +272,6 @@ def test_the_warm_up_of_the_answer_path_changes_nothing_the_service_sends_counts
         clock, port = [100.0], FakePort()
         daemon = Daemon(checks.check(str(tmp_path / "rig.toml")), port, wall=lambda: clock[0])
         dry, rig = [], Codec(produce=RIG_TX, consume=())  # the rig's counters from the start in each run
-
-        def frame(name, signals, t):
-            return replace(rig.encode(name, signals), timestamp=t)
         monkeypatch.setattr(daemon.codec, "rehearse_pack", lambda m: dry.append(m) or Real.rehearse_pack(daemon.codec, m))
 
         def at(t, call, *args):
@@ -287,13 +284,13 @@ def test_the_warm_up_of_the_answer_path_changes_nothing_the_service_sends_counts
         for n in range(60):
             tn = t + 0.04 * n
             for k in range(4):
-                sample = frame("BodyEncoder", {"Position": -0.02 + 0.012 * (-1) ** (n // 3)}, tn + 0.01 * k)
+                sample = frame("BodyEncoder", {"Position": -0.02 + 0.012 * (-1) ** (n // 3)}, tn + 0.01 * k, rig)
                 if not (n >= 10 and k == 2):  # from the tenth period on, one frame in four lost on the way
                     at(tn + 0.01 * k, daemon.on_frame, sample)
-            at(tn, daemon.on_frame, frame("DriverDemand", {"Force": -3.0}, tn))
+            at(tn, daemon.on_frame, frame("DriverDemand", {"Force": -3.0}, tn, rig))
             at(tn + 0.031, daemon.learn)
             at(tn + 0.032, daemon.on_frame, frame("CrankTrigger", {"CrankAngle": 0.0, "EngineSpeed": 800.0,
-                                                                   "LatchDelay": 0.002, "Event": n % 256}, tn + 0.032))
+                                                                   "LatchDelay": 0.002, "Event": n % 256}, tn + 0.032, rig))
             at(tn + 0.037, daemon.learn)
             at(tn + 0.039, daemon.tick, tn + 0.039)
         c = daemon.controller

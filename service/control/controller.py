@@ -265,7 +265,7 @@ class Controller:
         mode = safety.mode(p.encoder_t, t, self.settings.limits)
         s = 0.0 if tick is None else min(max((t - tick.t_k) / self.settings.period, 0.0), 1.0)
         demand = self.demand_at(t)
-        law = p.law if mode is Mode.ACTIVE and p.tick_valid else FALLBACK  # safety.feedback_allowed
+        law = p.law if safety.feedback_allowed(mode, p.tick_valid) else FALLBACK
         hold = spread = math.nan
         if law.timed:
             hold = self.holds.predict(crank_angle, engine_speed)
